@@ -1,0 +1,213 @@
+"""The physical parameter set of the joint: its config schema and its compiled form.
+
+`PlantConfig` is what `config/joint.yaml` states (SI units, validated). `ModelParams` is
+the flat tuple of floats that the model equations take, derived once at start-up, so the
+compiled integrator and the controller's model read plain floats and never touch pydantic.
+The controller builds its own `ModelParams` from its own (possibly mis-tuned) copy.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+G_STANDARD = 9.80665
+
+
+class Strict(BaseModel):
+    """Base of every config section: unknown keys are errors, values are immutable."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class GasConfig(Strict):
+    p_supply: float = Field(7.013e5, gt=0, description="supply pressure, Pa absolute")
+    p_atm: float = Field(1.013e5, gt=0, description="ambient pressure, Pa absolute")
+    temperature: float = Field(293.0, gt=0, description="ambient temperature T_atm, K")
+    gas_constant: float = Field(287.0, gt=0, description="specific gas constant R, J/(kg K)")
+    kappa: float = Field(1.4, gt=1.0, lt=2.0, description="ratio of specific heats k")
+    alpha: float = Field(1.2, gt=0, le=2.0, description="polytropic coefficient for piston motion in (3)")
+    alpha_in: float = Field(1.4, gt=0, le=2.0, description="coefficient for inflow in (3)")
+    alpha_out: float = Field(1.0, gt=0, le=2.0, description="coefficient for outflow in (3)")
+
+    @model_validator(mode="after")
+    def _supply_above_atm(self):
+        if self.p_supply <= self.p_atm:
+            raise ValueError(f"p_supply must be above p_atm (got {self.p_supply} <= {self.p_atm})")
+        return self
+
+
+class CylinderConfig(Strict):
+    bore: float = Field(0.010, gt=0, description="piston diameter, m")
+    rod: float = Field(0.004, gt=0, description="rod diameter, m")
+    stroke: float = Field(0.050, gt=0, description="stroke L, m")
+    dead_volume: float = Field(1.3e-6, gt=0, description="dead volume V0 per chamber, m^3")
+    piston_mass: float = Field(0.015, ge=0, description="moving mass of piston and rod M_p, kg")
+
+    @model_validator(mode="after")
+    def _rod_in_bore(self):
+        if self.rod >= self.bore:
+            raise ValueError(f"rod must be thinner than bore (got rod {self.rod} >= bore {self.bore})")
+        return self
+
+
+class ValveConfig(Strict):
+    area_max: float = Field(2.5e-6, gt=0, description="orifice area at full spool opening, m^2")
+    discharge_coefficient: float = Field(0.8, gt=0, le=1.0, description="attenuation factor c_f in (4)")
+    leak_fraction: float = Field(0.015, ge=0, lt=0.2,
+                                 description="orifice area of every path at the centre, as a fraction of area_max")
+    leak_overlap: float = Field(0.05, gt=0, le=0.5,
+                                description="spool travel (fraction of full) over which a closing path's leak vanishes")
+    u_min: float = Field(0.0, description="lowest valve voltage, V")
+    u_max: float = Field(10.0, description="highest valve voltage, V")
+    u_center: float = Field(5.0, description="voltage of the closed centre position, V")
+    spool_frequency: float = Field(100.0, gt=0, description="spool natural frequency, Hz")
+    spool_damping: float = Field(0.7, gt=0, description="spool damping ratio")
+    flow_linear_above: float = Field(0.999, gt=0.5283, lt=1.0,
+                                     description="pressure ratio above which the flow function is linearised to 0 at 1")
+
+    @model_validator(mode="after")
+    def _voltage_order(self):
+        if not (self.u_min < self.u_center < self.u_max):
+            raise ValueError(f"need u_min < u_center < u_max (got {self.u_min}, {self.u_center}, {self.u_max})")
+        return self
+
+
+class LinkConfig(Strict):
+    pulley_radius: float = Field(0.018, gt=0, description="tendon radius r on the pulley, m")
+    inertia: float = Field(3.0e-4, gt=0, description="inertia J of pulley and link about the axis, kg m^2")
+    mass: float = Field(0.10, ge=0, description="link mass M_j, kg")
+    com_distance: float = Field(0.05, ge=0, description="distance l_CM of the centre of mass from the axis, m")
+    gravity: float = Field(G_STANDARD, ge=0, description="gravitational acceleration, m/s^2 (0 disables gravity)")
+
+
+class TendonConfig(Strict):
+    force_min: float = Field(5.0, gt=0, description="lowest allowed tendon tension F_min, N (no slack)")
+    force_max: float = Field(34.0, gt=0, description="highest allowed tendon tension F_max, N")
+
+
+class EndStopConfig(Strict):
+    stiffness: float = Field(200.0, ge=0, description="end stop stiffness at the stroke ends, N m/rad")
+    damping: float = Field(2.0, ge=0, description="end stop damping, N m s/rad")
+    margin: float = Field(0.002, ge=0, description="piston travel before the stroke end where the stop engages, m")
+
+
+class PlantConfig(Strict):
+    """The physical joint: two cylinders, two valves, tendons, pulley and link."""
+
+    gas: GasConfig = GasConfig()
+    cylinder: CylinderConfig = CylinderConfig()
+    valve: ValveConfig = ValveConfig()
+    link: LinkConfig = LinkConfig()
+    tendon: TendonConfig = TendonConfig()
+    end_stop: EndStopConfig = EndStopConfig()
+
+    @model_validator(mode="after")
+    def _tension_range(self):
+        p = ModelParams.from_config(self)
+        t = self.tendon
+        if t.force_min >= t.force_max:
+            raise ValueError(f"tendon.force_min must be below tendon.force_max (got {t.force_min} >= {t.force_max})")
+        if t.force_max >= p.F_pull_max:
+            raise ValueError(f"tendon.force_max must be below the largest tension the cylinder can make "
+                             f"({p.F_pull_max:.1f} N at supply pressure) (got {t.force_max})")
+        if self.end_stop.margin >= self.cylinder.stroke / 2:
+            raise ValueError(f"end_stop.margin must be below half the stroke (got {self.end_stop.margin})")
+        return self
+
+
+class ModelParams(NamedTuple):
+    """Flat float parameters of the model equations (SI); derived, never edited by hand."""
+
+    # gas
+    P_sup: float
+    P_atm: float
+    T: float
+    R: float
+    kappa: float
+    alpha: float
+    alpha_in: float
+    alpha_out: float
+    C1: float  # choked flow constant of Psi
+    C2: float  # subsonic flow constant of Psi
+    r_crit: float  # critical pressure ratio
+    r_lin: float  # start of the linear branch of Psi
+    psi_lin_slope: float  # Psi(r_lin) / (1 - r_lin)
+    inv_sqrt_T: float
+    psi_poly: tuple  # polynomial fit of Psi's subsonic branch, see hal.model.gas.psi_poly_coefficients
+    psi_s_sum: float
+    psi_s_inv_span: float
+    # cylinder
+    A1: float
+    A2: float
+    Ar: float
+    L: float
+    V0: float
+    M_p: float
+    # valve
+    cfA_max: float  # c_f * area_max
+    leak: float  # leak_fraction
+    leak_overlap: float
+    u_min: float
+    u_max: float
+    u_center: float
+    u_half: float  # voltage from the centre to full opening
+    w_spool: float  # rad/s
+    z_spool: float
+    # link and tendons
+    r: float
+    J_c: float  # J + 2 M_p r^2, (1)
+    gml: float  # M_j * g * l_CM
+    F_min: float
+    F_max: float
+    F_pull_max: float  # tension with rod side at supply, bore side at atmosphere
+    # end stops
+    q_stop: float  # angle where the end stop engages (symmetric)
+    k_stop: float
+    d_stop: float
+
+    @classmethod
+    def from_config(cls, c: PlantConfig) -> "ModelParams":
+        g, cy, v, lk = c.gas, c.cylinder, c.valve, c.link
+        k = g.kappa
+        r_crit = (2.0 / (k + 1.0)) ** (k / (k - 1.0))
+        C1 = math.sqrt(k / g.gas_constant * (2.0 / (k + 1.0)) ** ((k + 1.0) / (k - 1.0)))
+        C2 = math.sqrt(2.0 * k / (g.gas_constant * (k - 1.0)))
+        rl = v.flow_linear_above
+        psi_rl = C2 * rl ** (1.0 / k) * math.sqrt(1.0 - rl ** ((k - 1.0) / k))
+        A1 = math.pi * cy.bore ** 2 / 4.0
+        Ar = math.pi * cy.rod ** 2 / 4.0
+        A2 = A1 - Ar
+        r = lk.pulley_radius
+        F_pull_max = -g.p_atm * A1 + g.p_supply * A2 + g.p_atm * Ar
+        half = cy.stroke / 2.0
+        p = cls(
+            P_sup=g.p_supply, P_atm=g.p_atm, T=g.temperature, R=g.gas_constant, kappa=k,
+            alpha=g.alpha, alpha_in=g.alpha_in, alpha_out=g.alpha_out,
+            C1=C1, C2=C2, r_crit=r_crit, r_lin=rl, psi_lin_slope=psi_rl / (1.0 - rl),
+            inv_sqrt_T=1.0 / math.sqrt(g.temperature), psi_poly=(0.0,), psi_s_sum=0.0, psi_s_inv_span=0.0,
+            A1=A1, A2=A2, Ar=Ar, L=cy.stroke, V0=cy.dead_volume, M_p=cy.piston_mass,
+            cfA_max=v.discharge_coefficient * v.area_max, leak=v.leak_fraction, leak_overlap=v.leak_overlap,
+            u_min=v.u_min, u_max=v.u_max, u_center=v.u_center,
+            u_half=min(v.u_max - v.u_center, v.u_center - v.u_min),
+            w_spool=2.0 * math.pi * v.spool_frequency, z_spool=v.spool_damping,
+            r=r, J_c=lk.inertia + 2.0 * cy.piston_mass * r * r, gml=lk.mass * lk.gravity * lk.com_distance,
+            F_min=c.tendon.force_min, F_max=c.tendon.force_max, F_pull_max=F_pull_max,
+            q_stop=(half - c.end_stop.margin) / r, k_stop=c.end_stop.stiffness, d_stop=c.end_stop.damping,
+        )
+        from hal.model.gas import psi_poly_coefficients  # needs the scalar fields above
+
+        lo, hi = math.sqrt(1.0 - rl), math.sqrt(1.0 - r_crit)
+        return p._replace(psi_poly=psi_poly_coefficients(p), psi_s_sum=lo + hi, psi_s_inv_span=1.0 / (hi - lo))
+
+    @property
+    def tau_max(self) -> float:
+        """Largest joint torque with both tendons inside [F_min, F_max]: r (F_max - F_min)."""
+        return self.r * (self.F_max - self.F_min)
+
+    @property
+    def q_limit(self) -> float:
+        """Joint angle at which a piston reaches its stroke end."""
+        return self.L / 2.0 / self.r

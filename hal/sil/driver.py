@@ -1,0 +1,59 @@
+"""The `sil` driver: the simulated plant behind the same contract as the hardware drivers.
+
+Each `read()` first lets the plant run, with the last written voltages held, for the time
+since the previous read, then samples the sensors. In lockstep (`pneuctl sim`, tests) that
+time is exactly one loop period, so a run is deterministic and faster than real time. A
+real-time loop passes the time that actually elapsed (`elapsed=`), so a late cycle has the
+physical consequence it would have on the rig.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hal.contract import Driver, GroundTruth, SensorSample, ValveCommand
+from hal.model.params import ModelParams
+from hal.registry import register
+from hal.sil.config import SilConfig
+from hal.sil.plant import Plant
+
+
+@register("sil")
+class SilDriver(Driver):
+    paces_loop = False
+
+    def __init__(self, plant: Plant, period: float):
+        super().__init__()
+        self.plant = plant
+        self.loop_period = period
+        self._sample = SensorSample()
+        self._truth = GroundTruth()
+        self._u1 = self._u2 = 5.0
+        self._first = True
+
+    @classmethod
+    def from_config(cls, config: Any) -> "SilDriver":
+        sil = getattr(config, "sil", None) or SilConfig()
+        return cls(Plant(ModelParams.from_config(config.plant), sil), config.loop.period)
+
+    def _on_activate(self) -> None:
+        self._first = True
+
+    def read(self, elapsed: float | None = None) -> SensorSample:
+        if self._first:
+            self._first = False  # the first sample is the initial state
+        else:
+            self.plant.advance(self._u1, self._u2, self.loop_period if elapsed is None else elapsed)
+        return self.plant.measure(self._sample)
+
+    def write(self, cmd: ValveCommand) -> None:
+        self._u1 = cmd.u1
+        self._u2 = cmd.u2
+
+    def truth(self) -> GroundTruth:
+        return self.plant.truth(self._truth)
+
+    @property
+    def command(self) -> ValveCommand:
+        """The voltages the simulated valves hold now."""
+        return ValveCommand(self._u1, self._u2)

@@ -1,0 +1,103 @@
+"""The root config schema and `load_config`: one validated, typed object per run.
+
+Sections owned by `hal` (the physical `plant`, the `sil` plant settings, later `can` and
+`daqmx`) are defined there; this module composes them with the runtime's own sections.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+
+from pydantic import Field, field_validator, model_validator
+
+from hal.configfile import ConfigError, ConfigTree, load_tree, validate
+from hal.model.params import ModelParams, PlantConfig, Strict
+from hal.registry import KNOWN_DRIVERS
+from hal.sil.config import SilConfig
+
+__all__ = ["Config", "ConfigError", "LoopConfig", "load_config"]
+
+
+class LoopConfig(Strict):
+    period: float = Field(4.0e-4, gt=0, le=0.1, description="control cycle time Ts, s (paper: 0.4 ms)")
+
+
+class Config(Strict):
+    """A whole run: which driver, the loop, the physical joint, and the driver's own section."""
+
+    name: str | None = Field(None, description="a name for this rig or run, shown in logs")
+    description: str | None = None
+    driver: str = Field(description="I/O backend: " + ", ".join(sorted(KNOWN_DRIVERS)))
+    loop: LoopConfig = LoopConfig()
+    plant: PlantConfig = PlantConfig()
+    sil: SilConfig | None = None
+
+    @field_validator("driver")
+    @classmethod
+    def _known_driver(cls, v: str) -> str:
+        if v not in KNOWN_DRIVERS:
+            raise ValueError(f"must be one of {', '.join(sorted(KNOWN_DRIVERS))} (got {v!r})")
+        return v
+
+    @model_validator(mode="after")
+    def _sil_section(self):
+        if self.driver == "sil":
+            if self.sil is None:
+                object.__setattr__(self, "sil", SilConfig())
+            n = self.loop.period / self.sil.step
+            if abs(n - round(n)) > 1e-6 * n:
+                raise ValueError(f"sil.step must divide loop.period into whole sub-steps "
+                                 f"(got {self.sil.step} into {self.loop.period}: {n:.3f})")
+        return self
+
+    @property
+    def model(self) -> ModelParams:
+        """The plant's physical parameters in the form the model equations take."""
+        return ModelParams.from_config(self.plant)
+
+
+def load_tree_and_config(path: str | os.PathLike) -> tuple[ConfigTree, Config]:
+    tree = load_tree(path)
+    return tree, validate(Config, tree)
+
+
+def load_config(path: str | os.PathLike) -> Config:
+    """Load and validate a config file; ConfigError with one line per problem."""
+    return load_tree_and_config(path)[1]
+
+
+def summary(cfg: Config, tree: ConfigTree) -> list[str]:
+    """A one-screen account of a config: what runs, and the numbers derived from it."""
+    P = cfg.model
+    pl = cfg.plant
+    Ts = cfg.loop.period
+    bases = [f for f in tree.files if f != tree.file]
+    lines = [f"file        {tree.file}" + (f" (extends {', '.join(bases)})" if bases else "")]
+    if cfg.name:
+        lines.append(f"name        {cfg.name}")
+    lines += [
+        f"driver      {cfg.driver}",
+        f"cycle       {Ts * 1e3:.3f} ms ({1.0 / Ts:.0f} Hz)",
+        f"tau_max     {P.tau_max:.3f} N m = r (F_max - F_min) = {P.r * 1e3:.1f} mm x "
+        f"({P.F_max:g} - {P.F_min:g}) N",
+        f"tension     {P.F_min:g} .. {P.F_max:g} N allowed; the cylinder pulls up to {P.F_pull_max:.1f} N "
+        f"at supply",
+        f"cylinder    A1 {P.A1 * 1e6:.1f} mm2, A2 {P.A2 * 1e6:.1f} mm2, Ar {P.Ar * 1e6:.1f} mm2, stroke "
+        f"{P.L * 1e3:.0f} mm -> |q| <= {P.q_limit:.3f} rad ({math.degrees(P.q_limit):.1f} deg)",
+        f"chambers    V0 {P.V0 * 1e6:.2f} cm3; bore side up to {(P.V0 + P.A1 * P.L) * 1e6:.2f} cm3",
+        f"link        J_c {P.J_c:.3e} kg m2, gravity up to {P.gml:.3f} N m "
+        f"({100 * P.gml / P.tau_max:.0f} % of tau_max)",
+        f"valve       c_f A_max {P.cfA_max * 1e6:.2f} mm2, centre leak {100 * P.leak:.1f} %, spool "
+        f"{P.w_spool / 2 / math.pi:.0f} Hz / zeta {P.z_spool:g}",
+        f"gas         supply {P.P_sup / 1e5:.3f} bar abs ({(P.P_sup - P.P_atm) / 1e5:.2f} bar gauge), "
+        f"T {P.T:g} K, alpha {pl.gas.alpha:g} / in {pl.gas.alpha_in:g} / out {pl.gas.alpha_out:g}",
+    ]
+    if cfg.driver == "sil" and cfg.sil is not None:
+        s = cfg.sil
+        c = s.contact
+        contact = (f"contact at {math.degrees(c.q_c):.2f} deg (k {c.stiffness:g}, d {c.damping:g})"
+                   if c.enabled else "no contact at start")
+        lines.append(f"sil         RK4 step {s.step * 1e6:g} us ({round(Ts / s.step)} per cycle), seed "
+                     f"{s.seed}, {contact}")
+    return lines
