@@ -1,0 +1,30 @@
+# Shared by scripts/demo and scripts/test: make .venv and install the project into it,
+# skipping the install when pyproject.toml has not changed since the last one.
+# Usage: source scripts/_venv.sh EXTRAS   (EXTRAS: "" or "test")
+set -euo pipefail
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+PY="${PYTHON:-python3}"
+if ! "$PY" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else 1)' 2>/dev/null; then
+    echo "pneuctl needs Python >= 3.11 (set PYTHON=/path/to/python3.11); found: $("$PY" --version 2>&1)" >&2
+    exit 2
+fi
+if [ ! -x .venv/bin/python ]; then
+    echo "setting up .venv (once) ..."
+    "$PY" -m venv .venv
+fi
+extras="${1:-}"
+spec="."
+[ -n "$extras" ] && spec=".[${extras}]"
+stamp=".venv/.pneuctl-installed"
+want="$(cat pyproject.toml | sha256sum | cut -d' ' -f1) ${extras} $(ls -d pneuctl hal | tr '\n' ' ')"
+if [ ! -f "$stamp" ] || ! grep -qxF -- "$want" "$stamp"; then
+    echo "installing pneuctl${extras:+ with [$extras]} into .venv ..."
+    .venv/bin/python -m pip install --quiet --disable-pip-version-check -e "$spec" 2>&1 \
+        | grep -v "is ignored: it is neither a file nor a directory" || true
+    .venv/bin/python -c "import pneuctl, hal" || { echo "install failed" >&2; exit 1; }
+    # compile the plant's numba code now (cached on disk), not inside the first run
+    echo "compiling the simulated plant (first time only, ~10 s) ..."
+    .venv/bin/python -c "from hal.sil import Plant; from hal.model.params import ModelParams, PlantConfig; Plant(ModelParams.from_config(PlantConfig()))"
+    echo "$want" > "$stamp"
+fi
