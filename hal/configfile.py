@@ -54,9 +54,12 @@ class ConfigTree:
 def display_path(path: Path) -> str:
     """A path as short as it is unambiguous: relative to the cwd when below it."""
     try:
-        return os.path.relpath(path)
+        rel = os.path.relpath(path)
     except ValueError:
         return str(path)
+    if Path(path).is_absolute() and (rel == os.pardir or rel.startswith(os.pardir + os.sep)):
+        return os.path.normpath(path)  # outside the cwd: "../../tmp/x.yaml" helps nobody
+    return rel
 
 
 def _construct(loader: yaml.SafeLoader, node: yaml.Node, fname: str, prefix: tuple,
@@ -81,15 +84,19 @@ def _construct(loader: yaml.SafeLoader, node: yaml.Node, fname: str, prefix: tup
     return loader.construct_object(node, deep=True)
 
 
-def _read_one(path: Path, fname: str) -> tuple[dict, dict[tuple, Origin]]:
+def _read_one(path: Path, fname: str, via: str | None = None) -> tuple[dict, dict[tuple, Origin]]:
     try:
-        text = path.read_text()
+        text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
+        if via is not None:  # blame the file whose `extends` names it
+            raise ConfigError(f"{via}: extends: {fname}: file not found") from None
         raise ConfigError(f"{fname}: file not found") from None
     except IsADirectoryError:
         raise ConfigError(f"{fname}: is a directory, not a config file") from None
     except OSError as e:
         raise ConfigError(f"{fname}: cannot read ({e.strerror})") from None
+    except UnicodeDecodeError as e:
+        raise ConfigError(f"{fname}: not a UTF-8 text file (byte {e.start})") from None
     origins: dict[tuple, Origin] = {}
     loader = yaml.SafeLoader(text)
     try:
@@ -98,7 +105,7 @@ def _read_one(path: Path, fname: str) -> tuple[dict, dict[tuple, Origin]]:
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        raise ConfigError(f"{fname}: {where}YAML syntax error: {e.problem or e.context}") from None
+        raise ConfigError(f"{fname}: {where}YAML syntax error: {_yaml_problem(e)}") from None
     except yaml.YAMLError as e:
         raise ConfigError(f"{fname}: YAML error: {e}") from None
     finally:
@@ -106,6 +113,18 @@ def _read_one(path: Path, fname: str) -> tuple[dict, dict[tuple, Origin]]:
     if not isinstance(data, dict):
         raise ConfigError(f"{fname}: top level must be a mapping of sections (got {type(data).__name__})")
     return data, origins
+
+
+def _yaml_problem(e: yaml.MarkedYAMLError) -> str:
+    """PyYAML's problem, with its context when the problem alone does not say enough."""
+    if not (e.problem and e.context):
+        return e.problem or e.context or "invalid YAML"
+    if e.problem.startswith("but "):  # "expected a single document in the stream, but found ..."
+        return f"{e.context}, {e.problem}"
+    ctx = e.context
+    if e.context_mark and not (e.problem_mark and e.problem_mark.line == e.context_mark.line):
+        ctx += f" started on line {e.context_mark.line + 1}"
+    return f"{e.problem} ({ctx})"
 
 
 def _merge(base: dict, over: dict) -> dict:
@@ -129,13 +148,14 @@ def _drop_below(origins: dict[tuple, Origin], data: dict, prefix: tuple = ()) ->
             _drop_below(origins, v, prefix + (k,))
 
 
-def _load(path: Path, stack: list[Path], files: list[str]) -> tuple[dict, dict[tuple, Origin]]:
+def _load(path: Path, stack: list[Path], files: list[str],
+          via: str | None = None) -> tuple[dict, dict[tuple, Origin]]:
     real = path.resolve()
     fname = display_path(path)
     if real in stack:
         chain = " -> ".join(display_path(p) for p in stack + [real])
         raise ConfigError(f"{display_path(stack[-1])}: extends: loop {chain}")
-    data, origins = _read_one(path, fname)
+    data, origins = _read_one(path, fname, via)
     files.append(fname)
     ext = data.pop("extends", None)
     if ext is None:
@@ -146,7 +166,7 @@ def _load(path: Path, stack: list[Path], files: list[str]) -> tuple[dict, dict[t
     merged: dict = {}
     merged_origins: dict[tuple, Origin] = {}
     for b in bases:
-        bdata, borigins = _load(path.parent / b, stack + [real], files)
+        bdata, borigins = _load(path.parent / b, stack + [real], files, via=fname)
         merged = _merge(merged, bdata)
         _drop_below(merged_origins, bdata)
         merged_origins.update(borigins)
@@ -172,23 +192,32 @@ def _fmt_value(v: Any) -> str:
     return repr(v) if isinstance(v, str) else str(v)
 
 
+def _fmt_bound(v: Any) -> str:
+    """A schema limit as written in the schema: `0`, not `0.0`; `1e-05` stays as it is."""
+    if isinstance(v, float) and v.is_integer() and abs(v) < 1e15:
+        return str(int(v))
+    return str(v)
+
+
 def _message(err: dict) -> str:
     t = err["type"]
     ctx = err.get("ctx") or {}
     got = f" (got {_fmt_value(err['input'])})" if "input" in err and t != "missing" else ""
     if t == "greater_than":
-        return f"must be > {ctx['gt']}{got}"
+        return f"must be > {_fmt_bound(ctx['gt'])}{got}"
     if t == "greater_than_equal":
-        return f"must be >= {ctx['ge']}{got}"
+        return f"must be >= {_fmt_bound(ctx['ge'])}{got}"
     if t == "less_than":
-        return f"must be < {ctx['lt']}{got}"
+        return f"must be < {_fmt_bound(ctx['lt'])}{got}"
     if t == "less_than_equal":
-        return f"must be <= {ctx['le']}{got}"
+        return f"must be <= {_fmt_bound(ctx['le'])}{got}"
     if t == "missing":
         return "required but not given"
     if t == "extra_forbidden":
         return f"unknown key{got}"
-    if t in ("float_parsing", "float_type", "finite_number"):
+    if t == "finite_number":
+        return f"must be a finite number{got}"
+    if t in ("float_parsing", "float_type"):
         return f"must be a number{got}"
     if t in ("int_parsing", "int_type", "int_from_float"):
         return f"must be a whole number{got}"

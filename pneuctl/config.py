@@ -15,6 +15,7 @@ from hal.configfile import ConfigError, ConfigTree, load_tree, validate
 from hal.model.params import ModelParams, PlantConfig, Strict
 from hal.registry import KNOWN_DRIVERS
 from hal.sil.config import SilConfig
+from pneuctl.control.config import ControllerConfig, SupervisorConfig
 
 __all__ = ["Config", "ConfigError", "LoopConfig", "load_config"]
 
@@ -32,6 +33,8 @@ class Config(Strict):
     loop: LoopConfig = LoopConfig()
     plant: PlantConfig = PlantConfig()
     sil: SilConfig | None = None
+    controller: ControllerConfig = ControllerConfig()
+    supervisor: SupervisorConfig = SupervisorConfig()
 
     @field_validator("driver")
     @classmethod
@@ -51,10 +54,37 @@ class Config(Strict):
                                  f"(got {self.sil.step} into {self.loop.period}: {n:.3f})")
         return self
 
+    @model_validator(mode="after")
+    def _controller_model(self):
+        self.controller_plant  # validate the overrides now, not at start-up of a run
+        return self
+
     @property
     def model(self) -> ModelParams:
         """The plant's physical parameters in the form the model equations take."""
         return ModelParams.from_config(self.plant)
+
+    @property
+    def controller_plant(self) -> PlantConfig:
+        """The controller's parameter copy: `plant` with `controller.model` merged over it."""
+        over = self.controller.model
+        if not over:
+            return self.plant
+        from hal.configfile import _merge
+
+        try:
+            return PlantConfig.model_validate(_merge(self.plant.model_dump(), over))
+        except Exception as e:  # pydantic.ValidationError: report under controller.model
+            errs = getattr(e, "errors", None)
+            if errs is None:
+                raise
+            first = errs()[0]
+            where = ".".join(str(x) for x in first["loc"])
+            raise ValueError(f"controller.model.{where}: {first['msg']} (got {first.get('input')!r})") from None
+
+    @property
+    def controller_model(self) -> ModelParams:
+        return ModelParams.from_config(self.controller_plant)
 
 
 def load_tree_and_config(path: str | os.PathLike) -> tuple[ConfigTree, Config]:

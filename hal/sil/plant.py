@@ -22,7 +22,7 @@ from hal.contract import DriverError, GroundTruth, SensorSample
 from hal.model import cylinder, joint
 from hal.model.dynamics import (ENV_CONTACT, ENV_DC, ENV_KC, ENV_LOCKED, ENV_QC, ENV_TAU, M11, N_ENV,
                                 N_STATE, P11, P12, P21, P22, P_BOUND_FACTOR, Q, DQ, STATE_NAMES, VS1, VS2,
-                                XS1, XS2, env_torque, new_scratch, rk4)
+                                XS1, XS2, check_state, env_torque, new_scratch, rk4)
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil.config import SilConfig
 from hal.sil.sensors import SensorModel
@@ -136,6 +136,13 @@ class Plant:
         for k, V in enumerate(self.volumes()):
             self.x[M11 + k] = self.x[P11 + k] * V / (P.R * P.T)
         self._diverged = None
+        # rk4 checks the state only after each step, and one step can carry a state set
+        # outside the physical domain (say p11 = -1 Pa) back inside unnoticed: check it here
+        bad = check_state.py_func(self.x, P)
+        if bad >= 0:
+            name = STATE_NAMES[bad]
+            self._diverged = (f"SIL plant state set outside the physical domain at t = {self.t:.6f} s: "
+                              f"{name} = {self.x[bad]:.6g} ({_bound_text(name, P)})")
 
     def volumes(self) -> tuple[float, float, float, float]:
         """Chamber volumes V11, V12, V21, V22 at the current angle, m^3."""
@@ -197,6 +204,10 @@ class Plant:
                 raise PlantDivergedError(f"SIL plant: valve voltage {name} is {u} at t = {self.t:.6f} s")
         if duration < 0:
             raise ValueError(f"duration must be >= 0 (got {duration})")
+        # numba compiles rk4 once per argument type: an int voltage would otherwise trigger a
+        # new ~10 s compile here, inside the loop, despite the warm-up
+        u1 = float(u1)
+        u2 = float(u2)
         n = int(duration / self.h + 1e-9)
         rest = duration - n * self.h
         self._run(u1, u2, self.h, n)
@@ -244,7 +255,7 @@ class Plant:
         out.tau_contact = tau_c
         out.tau_env = env_torque.py_func(q, dq, env, P)
         out.contact = touching
-        out.slack = F1 < 0.0 or F2 < 0.0
+        out.slack = bool(F1 < 0.0 or F2 < 0.0)  # a plain bool, not numpy.bool_ (telemetry, JSON)
         return out
 
 

@@ -1,0 +1,96 @@
+"""Operator commands: parsed from text, applied to a running cycle at a cycle boundary.
+
+The same commands come from scenario files now and from the operator CLI later:
+
+    set torque 0.3                          desired contact torque tau_d_f, N m
+    set impedance --stiffness 0.5 [--damping-ratio 0.7 | --damping 0.01]
+    set position 0.2                        desired trajectory q_d2 (holds it), rad
+
+A malformed command raises CommandError with a one-line message naming the field, the value
+and what is allowed; it never stops a running loop.
+"""
+
+from __future__ import annotations
+
+import math
+import shlex
+from dataclasses import dataclass
+
+
+class CommandError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class SetTorque:
+    value: float
+
+
+@dataclass(frozen=True)
+class SetImpedance:
+    stiffness: float | None = None
+    damping_ratio: float | None = None
+    damping: float | None = None
+
+
+@dataclass(frozen=True)
+class SetPosition:
+    value: float
+
+
+Command = SetTorque | SetImpedance | SetPosition
+
+USAGE = ("set torque NM | set impedance [--stiffness K] [--damping-ratio Z | --damping D] | "
+         "set position RAD")
+
+
+def _number(field: str, text: str, lo: float | None = None, hi: float | None = None) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise CommandError(f"{field}: must be a number (got {text!r})") from None
+    if not math.isfinite(v):
+        raise CommandError(f"{field}: must be finite (got {text!r})")
+    if lo is not None and v < lo:
+        raise CommandError(f"{field}: must be >= {lo:g} (got {v:g})")
+    if hi is not None and v > hi:
+        raise CommandError(f"{field}: must be <= {hi:g} (got {v:g})")
+    return v
+
+
+def parse(text: str, tau_max: float | None = None) -> Command:
+    """Parse one command line; `tau_max` bounds torque set points when given."""
+    try:
+        words = shlex.split(text)
+    except ValueError as e:
+        raise CommandError(f"command: {e} (got {text!r})") from None
+    if len(words) < 2 or words[0] != "set":
+        raise CommandError(f"command: unknown command {text!r}; use: {USAGE}")
+    what, args = words[1], words[2:]
+    if what == "torque":
+        if len(args) != 1:
+            raise CommandError(f"set torque: needs one value in N m (got {' '.join(args) or 'nothing'})")
+        lim = tau_max
+        return SetTorque(_number("torque", args[0], -lim if lim else None, lim))
+    if what == "position":
+        if len(args) != 1:
+            raise CommandError(f"set position: needs one value in rad (got {' '.join(args) or 'nothing'})")
+        return SetPosition(_number("position", args[0], -math.pi, math.pi))
+    if what == "impedance":
+        opts: dict[str, float] = {}
+        names = {"--stiffness": "stiffness", "--damping-ratio": "damping_ratio", "--damping": "damping"}
+        i = 0
+        while i < len(args):
+            key = args[i]
+            if key not in names:
+                raise CommandError(f"set impedance: unknown option {key!r}; allowed: {', '.join(names)}")
+            if i + 1 >= len(args):
+                raise CommandError(f"set impedance: {key} needs a value")
+            opts[names[key]] = _number(key.lstrip("-"), args[i + 1], 0.0)
+            i += 2
+        if not opts:
+            raise CommandError(f"set impedance: give at least one of {', '.join(names)}")
+        if "damping_ratio" in opts and "damping" in opts:
+            raise CommandError("set impedance: give one of --damping-ratio and --damping, not both")
+        return SetImpedance(**opts)
+    raise CommandError(f"command: unknown setting {what!r}; use: {USAGE}")

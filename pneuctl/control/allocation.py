@@ -1,0 +1,41 @@
+"""Force allocation (7): F_d = J^+ tau_d + F_P, both tensions kept inside [F_min, F_max].
+
+J = (r, -r) is the tension-to-torque map tau = r (F_t1 - F_t2) of (1) (not the paper's
+P = r (-1, 1) of (6), whose sign disagrees with (1); see docs/design.md). Its right
+pseudo-inverse is J^+ = (1, -1) / (2 r). The torque is first saturated to what the actuators
+can produce around the pretension, so clamping never distorts the torque it delivers.
+"""
+
+from __future__ import annotations
+
+
+class ForceAllocation:
+    def __init__(self, r: float, F_min: float, F_max: float, pretension: float):
+        if not F_min < pretension < F_max:
+            raise ValueError(f"pretension must lie inside ({F_min}, {F_max}) N (got {pretension})")
+        self.r = r
+        self.F_min = F_min
+        self.F_max = F_max
+        self.F_P = pretension
+        # largest |tau| keeping both tendons in range: limited by the nearer bound
+        self.tau_max = 2.0 * r * min(F_max - pretension, pretension - F_min)
+        self.saturated = 0  # +1 / -1 when the last tau_d was cut at +/- tau_max
+
+    def allocate(self, tau_d: float) -> tuple[float, float, float]:
+        """Returns (tau actually allocated, F_d1, F_d2)."""
+        lim = self.tau_max
+        if tau_d > lim:
+            tau_d = lim
+            self.saturated = 1
+        elif tau_d < -lim:
+            tau_d = -lim
+            self.saturated = -1
+        else:
+            self.saturated = 0
+        half = tau_d / (2.0 * self.r)
+        F1 = self.F_P + half
+        F2 = self.F_P - half
+        # guard against rounding at the limits
+        F1 = min(max(F1, self.F_min), self.F_max)
+        F2 = min(max(F2, self.F_min), self.F_max)
+        return tau_d, F1, F2

@@ -1,0 +1,93 @@
+"""Config schema of the control chain (`controller:`) and the supervisor (`supervisor:`).
+
+Defaults are the paper's simulation parameters (section IV-A) where it gives them.
+"""
+
+from __future__ import annotations
+
+import math
+
+from pydantic import Field, model_validator
+
+from hal.model.params import Strict
+
+
+class ImpedanceConfig(Strict):
+    stiffness: float = Field(0.25, ge=0, description="k_imp, N m/rad (paper: 0.25 in simulation, 0.5 on the rig)")
+    damping_ratio: float | None = Field(None, ge=0, description="d_imp as a damping ratio: d = 2 zeta sqrt(k J_c)")
+    damping: float | None = Field(None, ge=0, description="d_imp in N m s/rad")
+
+    @model_validator(mode="after")
+    def _one_damping(self):
+        if self.damping_ratio is not None and self.damping is not None:
+            raise ValueError("give one of damping_ratio and damping (N m s/rad), not both")
+        if self.damping_ratio is None and self.damping is None:
+            object.__setattr__(self, "damping_ratio", 0.7)  # the paper's d_imp = 0.7, read as a ratio
+        return self
+
+
+class TorquePIDConfig(Strict):
+    kp: float = Field(0.56, ge=0, description="K_p (paper 0.56)")
+    kd: float = Field(0.03, ge=0, description="K_d, s (paper 0.03)")
+    ki: float = Field(180.0, ge=0, description="K_i, 1/s (paper 180)")
+    derivative_filter: float = Field(0.002, ge=0, description="time constant of the derivative's low-pass, s")
+
+
+class ObserverConfig(Strict):
+    gain: float = Field(40.0, gt=0, description="K_O, 1/s (paper 40)")
+
+
+class EstimatorConfig(Strict):
+    velocity_cutoff: float = Field(150.0, gt=0, description="cutoff of the q_dot filter (two first-order stages), Hz")
+
+
+class TankConfig(Strict):
+    initial: float = Field(0.02, gt=0, description="initial tank energy T(0), J")
+    lower: float = Field(0.005, ge=0, description="lower bound T_l, J: no injection below it")
+    upper: float = Field(0.05, gt=0, description="upper bound T_u, J: no storage above it")
+
+    @model_validator(mode="after")
+    def _order(self):
+        if not self.lower < self.initial <= self.upper:
+            raise ValueError(f"need lower < initial <= upper (got {self.lower}, {self.initial}, {self.upper})")
+        return self
+
+
+class ShapingConfig(Strict):
+    band: float = Field(0.01, ge=0, description="robustness band Delta_q_s1, rad (paper 0.01)")
+    width: float = Field(0.05, gt=0, description="transition width d_max, rad (paper 0.05)")
+
+
+class AllocationConfig(Strict):
+    pretension: float | None = Field(None, gt=0, description="F_P, N; default: the middle of [F_min, F_max]")
+
+
+class ForceControlConfig(Strict):
+    surface_gain: float = Field(150.0, gt=0, description="lambda of the sliding surface, 1/s")
+    switching_gain: float = Field(300.0, ge=0, description="K, N/s")
+    boundary_layer: float = Field(1.0, gt=0, description="Phi, N")
+    rate_filter: float = Field(0.002, ge=0, description="time constant of the dF_d/dt low-pass, s")
+
+
+class ControllerConfig(Strict):
+    impedance: ImpedanceConfig = ImpedanceConfig()
+    torque_pid: TorquePIDConfig = TorquePIDConfig()
+    observer: ObserverConfig = ObserverConfig()
+    estimator: EstimatorConfig = EstimatorConfig()
+    tank: TankConfig = TankConfig()
+    shaping: ShapingConfig = ShapingConfig()
+    allocation: AllocationConfig = AllocationConfig()
+    force: ForceControlConfig = ForceControlConfig()
+    safe_voltage: list[float] = Field([5.0, 5.0], min_length=2, max_length=2,
+                                      description="valve voltages of the safe state, V")
+    model: dict = Field({}, description="the controller's own copy of the physical parameters: "
+                        "keys of `plant:` that differ from the plant (to study model mismatch)")
+
+
+class SupervisorConfig(Strict):
+    contact_threshold: float = Field(0.15, gt=0, description="|tau_ext_hat| for contact recognition, N m (paper 0.15)")
+    contact_time: float = Field(0.2, ge=0, description="Delta_t the threshold must be exceeded, s (paper 0.2)")
+    epsilon: float = Field(math.pi / 180.0, ge=0, description="set point depth q_c - eps into the contact, rad")
+    fade_rate: float = Field(2000.0, gt=0, description="lambda of the fading function (27), 1/s (paper 2000)")
+    hold_time: float = Field(1.0, ge=0, description="time to hold position after a contact loss, s")
+    realign_time: float = Field(1.0, gt=0, description="time to realign q_d with q_d2 after the hold, s")

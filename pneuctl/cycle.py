@@ -1,0 +1,146 @@
+"""One control cycle: sample in -> valve voltages out, through every block of the chain.
+
+    estimate (8),(2),(5) -> observer (12) -> shaping rho (25) -> supervisor (Fig. 10)
+    -> impedance (9) + PID (10)-(11) through the tank (17)-(23) -> allocation (7)
+    -> sliding-mode force control per cylinder -> u1, u2
+
+Pure: the cycle never reads a clock or does I/O; time is k * Ts from the loop. The values
+of the last cycle stay on the object for telemetry (`row()`), in `CONTROL_CHANNELS` order.
+Set points that an operator or a scenario changes (q_d2, tau_d_f, stiffness, damping) are
+plain attributes of `setpoints`, read once per cycle, so a change lands at a cycle boundary.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from hal.contract import SensorSample, ValveCommand
+from hal.model.params import ModelParams
+from pneuctl.control.allocation import ForceAllocation
+from pneuctl.control.config import ControllerConfig, SupervisorConfig
+from pneuctl.control.estimation import StateEstimator
+from pneuctl.control.force_control import SlidingModeForceController
+from pneuctl.control.impedance import damping_from_ratio, impedance_torque
+from pneuctl.control.observer import MomentumObserver
+from pneuctl.control.shaping import shaping
+from pneuctl.control.supervisor import State, Supervisor
+from pneuctl.control.tank import EnergyTank
+from pneuctl.control.torque_pid import TorquePID
+
+
+@dataclass
+class Setpoints:
+    q_d2: float = 0.0  # desired trajectory, rad
+    tau_d_f: float = 0.0  # desired contact torque (acting on the joint), N m
+    stiffness: float = 0.25  # k_imp, N m/rad
+    damping: float = 0.0  # d_imp, N m s/rad (resolved from a ratio when set that way)
+
+
+class ControlCycle:
+    def __init__(self, P: ModelParams, ctrl: ControllerConfig, sup: SupervisorConfig, Ts: float):
+        self.P = P
+        self.Ts = Ts
+        self.cfg = ctrl
+        self.est = StateEstimator(P, Ts, ctrl.estimator.velocity_cutoff)
+        self.obs = MomentumObserver(P.J_c, ctrl.observer.gain, Ts)
+        pretension = ctrl.allocation.pretension or 0.5 * (P.F_min + P.F_max)
+        self.alloc = ForceAllocation(P.r, P.F_min, P.F_max, pretension)
+        pid = ctrl.torque_pid
+        self.pid = TorquePID(pid.kp, pid.kd, pid.ki, Ts, pid.derivative_filter, self.alloc.tau_max)
+        tk = ctrl.tank
+        self.tank = EnergyTank(tk.initial, tk.lower, tk.upper, Ts)
+        fc = ctrl.force
+        self.fc1 = SlidingModeForceController(P, Ts, fc.surface_gain, fc.switching_gain, fc.boundary_layer,
+                                              fc.rate_filter)
+        self.fc2 = SlidingModeForceController(P, Ts, fc.surface_gain, fc.switching_gain, fc.boundary_layer,
+                                              fc.rate_filter)
+        self.sup = Supervisor(sup)
+        self.band = ctrl.shaping.band
+        self.width = ctrl.shaping.width
+        imp = ctrl.impedance
+        self.setpoints = Setpoints(stiffness=imp.stiffness)
+        self.set_impedance(imp.stiffness, damping_ratio=imp.damping_ratio, damping=imp.damping)
+        self.cmd = ValveCommand()
+        self.u_min, self.u_max = P.u_min, P.u_max
+        self._started = False
+        # outputs of the last cycle (telemetry)
+        self.t = 0.0
+        self.g_hat = 0.0
+        self.tau_ext_hat = 0.0
+        self.rho = 1.0
+        self.q_d = 0.0
+        self.tau_imp = 0.0
+        self.tau_trq = 0.0
+        self.Gamma = 0.0
+        self.tau_d = 0.0
+        self.F_d1 = self.F_d2 = 0.0
+
+    @classmethod
+    def from_config(cls, cfg) -> "ControlCycle":
+        """The chain for a validated root Config, with the controller's own model copy."""
+        return cls(cfg.controller_model, cfg.controller, cfg.supervisor, cfg.loop.period)
+
+    def set_impedance(self, stiffness: float, damping_ratio: float | None = None,
+                      damping: float | None = None) -> None:
+        """Change k_imp and d_imp (as N m s/rad or as a damping ratio on J_c) at the next cycle."""
+        sp = self.setpoints
+        sp.stiffness = stiffness
+        if damping is not None:
+            sp.damping = damping
+        elif damping_ratio is not None:
+            sp.damping = damping_from_ratio(damping_ratio, stiffness, self.P.J_c)
+
+    def step(self, s: SensorSample, k: int) -> ValveCommand:
+        P = self.P
+        t = k * self.Ts
+        self.t = t
+        sp = self.setpoints
+        est = self.est
+        est.update(s.p11, s.p12, s.p21, s.p22, s.x1, s.x2)
+        q, dq = est.q, est.dq
+        if not self._started:
+            self._started = True
+            est.reset(q)
+            dq = 0.0
+            self.obs.reset(0.0)
+            self.sup.start(sp.q_d2)
+        g_hat = P.gml * math.cos(q)
+        tau_ext_hat = self.obs.update(dq, est.tau_m, g_hat)
+        sup = self.sup
+        rho = shaping(q, sup.q_d, sup.push, self.band, self.width) if self.pid.enabled else 1.0
+        q_d = sup.update(t, q, tau_ext_hat, rho, sp.q_d2)
+        if sup.pid_changed:
+            if sup.pid_on:
+                self.pid.enable(sp.tau_d_f - tau_ext_hat)
+                rho = 1.0
+            else:
+                self.pid.disable()
+        k_imp, d_imp = sp.stiffness, sp.damping
+        tau_imp = impedance_torque(k_imp, d_imp, q_d, q, dq, g_hat)
+        tau_trq = self.pid.update(sp.tau_d_f, tau_ext_hat, self.alloc.saturated)
+        Gamma = self.tank.step(dq, rho * tau_trq, d_imp)
+        tau_d, F_d1, F_d2 = self.alloc.allocate(tau_imp + Gamma)
+        rdq = P.r * dq  # piston velocities: x_p1' = -r q', x_p2' = r q'
+        u1 = self.fc1.update(F_d1, s.p11, s.p12, s.x1, -rdq)
+        u2 = self.fc2.update(F_d2, s.p21, s.p22, s.x2, rdq)
+        cmd = self.cmd
+        cmd.u1 = min(max(u1, self.u_min), self.u_max)
+        cmd.u2 = min(max(u2, self.u_min), self.u_max)
+        self.g_hat, self.tau_ext_hat, self.rho, self.q_d = g_hat, tau_ext_hat, rho, q_d
+        self.tau_imp, self.tau_trq, self.Gamma, self.tau_d = tau_imp, tau_trq, Gamma, tau_d
+        self.F_d1, self.F_d2 = F_d1, F_d2
+        return cmd
+
+    @property
+    def state(self) -> State:
+        return self.sup.state
+
+    def row(self, s: SensorSample, compute_ns: int) -> tuple:
+        """This cycle's values in CONTROL_CHANNELS order."""
+        est, sp, tank = self.est, self.setpoints, self.tank
+        return (self.t, int(self.sup.state), est.q, est.dq, self.q_d, sp.q_d2, est.tau_m, self.tau_ext_hat,
+                sp.tau_d_f, self.tau_imp, self.tau_trq, self.Gamma, self.tau_d, self.rho, tank.T,
+                tank.power_in, tank.power_out, sp.damping, sp.stiffness, 1 if self.pid.enabled else 0,
+                self.F_d1, self.F_d2, est.F_t1, est.F_t2, self.cmd.u1, self.cmd.u2,
+                s.p11, s.p12, s.p21, s.p22, s.x1, s.x2, s.seq, compute_ns)

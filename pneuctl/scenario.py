@@ -1,0 +1,239 @@
+"""Scripted SIL experiments: schema, set-point profiles, timed events.
+
+A scenario file names its base config, how long to run, the seed, the desired trajectory
+q_d2(t), the desired contact torque tau_d_f(t), environment events (place / move / remove
+the contact) and operator commands at given times:
+
+    name: contact-loss
+    config: ../sil.yaml              # relative to the scenario file
+    overrides: {controller: {tank: {initial: 0.02}}}   # merged over the config
+    duration: 10.0
+    seed: 1
+    trajectory:
+      start: 0.0
+      segments:
+        - {hold: 0.5}
+        - {move_to: 0.4, duration: 1.0}            # quintic, zero velocity at both ends
+        - {repeat: 2, segments: [{move_to: 0.2, duration: 0.5}, {move_to: 0.0, duration: 0.5}]}
+    torque: {offset: 0.3, amplitude: 0.1, frequency: 2.0, steps: [{at: 5.0, value: 0.4}]}
+    environment:
+      - {at: 0.0, contact_angle_deg: -0.57}
+      - {at: 6.0, remove_contact: true}
+    commands:
+      - {at: 3.0, command: "set impedance --stiffness 0.5"}
+    metrics: {kind: contact_loss}
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from hal.configfile import ConfigError, ConfigTree, _merge, display_path, load_tree, validate
+from hal.model.params import Strict
+from pneuctl import commands
+from pneuctl.config import Config
+
+
+class Segment(Strict):
+    hold: float | None = Field(None, ge=0, description="hold the current angle for this long, s")
+    move_to: float | None = Field(None, description="move smoothly to this angle, rad")
+    move_to_deg: float | None = Field(None, description="the same in degrees")
+    duration: float | None = Field(None, gt=0, description="duration of the move, s")
+    repeat: int | None = Field(None, ge=1, description="repeat `segments` this many times")
+    segments: list["Segment"] | None = None
+
+    @model_validator(mode="after")
+    def _one_kind(self):
+        kinds = [k for k in ("hold", "move_to", "move_to_deg", "repeat") if getattr(self, k) is not None]
+        if len(kinds) != 1:
+            raise ValueError(f"a segment is one of hold, move_to, move_to_deg, repeat (got {', '.join(kinds) or 'none'})")
+        if kinds[0] in ("move_to", "move_to_deg") and self.duration is None:
+            raise ValueError(f"{kinds[0]} needs a duration")
+        if kinds[0] == "repeat" and not self.segments:
+            raise ValueError("repeat needs segments")
+        return self
+
+
+class Trajectory(Strict):
+    start: float = Field(0.0, description="q_d2 at t = 0, rad")
+    segments: list[Segment] = []
+
+
+class TorqueStep(Strict):
+    at: float = Field(ge=0)
+    value: float
+
+
+class TorqueProfile(Strict):
+    """tau_d_f(t) = (offset, or the latest step's value) + amplitude sin(2 pi frequency t)."""
+
+    offset: float = 0.0
+    amplitude: float = 0.0
+    frequency: float = Field(0.0, ge=0)
+    steps: list[TorqueStep] = []
+
+
+class EnvEvent(Strict):
+    at: float = Field(ge=0)
+    contact_angle: float | None = None
+    contact_angle_deg: float | None = None
+    stiffness: float | None = Field(None, ge=0)
+    damping: float | None = Field(None, ge=0)
+    remove_contact: bool = False
+
+    @model_validator(mode="after")
+    def _what(self):
+        placing = self.contact_angle is not None or self.contact_angle_deg is not None
+        if placing == self.remove_contact:
+            raise ValueError("an environment event either places the contact (contact_angle or "
+                             "contact_angle_deg) or removes it (remove_contact: true)")
+        if self.contact_angle is not None and self.contact_angle_deg is not None:
+            raise ValueError("give one of contact_angle and contact_angle_deg")
+        return self
+
+    @property
+    def angle(self) -> float:
+        return self.contact_angle if self.contact_angle is not None else math.radians(self.contact_angle_deg)
+
+
+class TimedCommand(Strict):
+    at: float = Field(ge=0)
+    command: str
+
+
+class MetricsSpec(Strict):
+    kind: Literal["contact_loss", "tracking", "step", "none"] = "none"
+    settle: float = Field(1.0, ge=0, description="tracking: time after torque control starts before fitting, s")
+
+
+class Scenario(Strict):
+    name: str
+    description: str | None = None
+    config: str = Field(description="base config file, relative to the scenario file")
+    overrides: dict = {}
+    duration: float = Field(gt=0)
+    seed: int | None = Field(None, ge=0)
+    trajectory: Trajectory = Trajectory()
+    torque: TorqueProfile = TorqueProfile()
+    environment: list[EnvEvent] = []
+    commands: list[TimedCommand] = []
+    metrics: MetricsSpec = MetricsSpec()
+    notes: str | None = None
+
+
+@dataclass
+class LoadedScenario:
+    scenario: Scenario
+    config: Config
+    file: str
+    config_tree: ConfigTree
+
+
+def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedScenario:
+    """Load a scenario and its config (with overrides and seed applied); ConfigError on bad input."""
+    tree = load_tree(path)
+    sc = validate(Scenario, tree)
+    base = Path(path).parent / sc.config
+    ctree = load_tree(base)
+    data = _merge(ctree.data, sc.overrides)
+    if seed is not None or sc.seed is not None:
+        data = _merge(data, {"sil": {"seed": seed if seed is not None else sc.seed}})
+    for k in _paths(sc.overrides):
+        ctree.origins[k] = (display_path(Path(path)), tree.origin(("overrides",) + k)[1]
+                            if tree.origin(("overrides",) + k) else 0)
+    ctree = ConfigTree(data=data, origins=ctree.origins, file=ctree.file, files=ctree.files)
+    cfg = validate(Config, ctree)
+    if cfg.driver != "sil":
+        raise ConfigError(f"{tree.file}: config: a scenario runs the simulated plant; {sc.config} has "
+                          f"driver {cfg.driver!r}")
+    tau_max = cfg.model.tau_max
+    lines = []
+    for i, c in enumerate(sc.commands):
+        try:
+            commands.parse(c.command, tau_max)
+        except commands.CommandError as e:
+            lines.append(f"{tree.file}: commands.{i}.command: {e}")
+    for name, t in [("environment", e.at) for e in sc.environment] + [("commands", c.at) for c in sc.commands]:
+        if t > sc.duration:
+            lines.append(f"{tree.file}: {name}: event at {t:g} s is after the end of the run ({sc.duration:g} s)")
+    if lines:
+        raise ConfigError(lines)
+    return LoadedScenario(sc, cfg, tree.file, ctree)
+
+
+def _paths(d: dict, prefix: tuple = ()) -> list[tuple]:
+    out = []
+    for k, v in d.items():
+        out.append(prefix + (k,))
+        if isinstance(v, dict):
+            out += _paths(v, prefix + (k,))
+    return out
+
+
+def smooth_step(x: float) -> float:
+    """0 -> 1 on [0, 1], zero velocity and acceleration at both ends (quintic)."""
+    if x <= 0.0:
+        return 0.0
+    if x >= 1.0:
+        return 1.0
+    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
+
+
+class TrajectoryProfile:
+    """q_d2(t) from a Trajectory: pieces (t0, t1, q0, q1), evaluated in O(1) for rising t."""
+
+    def __init__(self, tr: Trajectory):
+        self.pieces: list[tuple[float, float, float, float]] = []
+        self._t = 0.0
+        self._q = tr.start
+        self._add(tr.segments)
+        self.end_q = self._q
+        self._i = 0
+
+    def _add(self, segs: list[Segment]) -> None:
+        for s in segs:
+            if s.hold is not None:
+                self.pieces.append((self._t, self._t + s.hold, self._q, self._q))
+                self._t += s.hold
+            elif s.repeat is not None:
+                for _ in range(s.repeat):
+                    self._add(s.segments)
+            else:
+                target = s.move_to if s.move_to is not None else math.radians(s.move_to_deg)
+                self.pieces.append((self._t, self._t + s.duration, self._q, target))
+                self._t += s.duration
+                self._q = target
+
+    def __call__(self, t: float) -> float:
+        p = self.pieces
+        if self._i >= len(p) or t < p[self._i][0]:
+            self._i = 0
+        while self._i < len(p) and t >= p[self._i][1]:
+            self._i += 1
+        if self._i >= len(p):
+            return self.end_q
+        t0, t1, q0, q1 = p[self._i]
+        if t < t0:
+            return q0
+        return q0 + (q1 - q0) * smooth_step((t - t0) / (t1 - t0))
+
+
+class TorqueFunction:
+    def __init__(self, tp: TorqueProfile):
+        self.offset = tp.offset
+        self.amplitude = tp.amplitude
+        self.w = 2.0 * math.pi * tp.frequency
+        self.steps = sorted((s.at, s.value) for s in tp.steps)
+        self._i = 0
+
+    def __call__(self, t: float) -> float:
+        while self._i < len(self.steps) and t >= self.steps[self._i][0] - 1e-12:
+            self.offset = self.steps[self._i][1]
+            self._i += 1
+        return self.offset + self.amplitude * math.sin(self.w * t)
