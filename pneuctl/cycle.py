@@ -47,7 +47,8 @@ class ControlCycle:
         pretension = ctrl.allocation.pretension or 0.5 * (P.F_min + P.F_max)
         self.alloc = ForceAllocation(P.r, P.F_min, P.F_max, pretension)
         pid = ctrl.torque_pid
-        self.pid = TorquePID(pid.kp, pid.kd, pid.ki, Ts, pid.derivative_filter, self.alloc.tau_max)
+        self.pid = TorquePID(pid.kp, pid.kd, pid.ki, Ts, pid.derivative_filter, self.alloc.tau_max,
+                             ctrl.observer.gain if pid.reference_filter else 0.0)
         tk = ctrl.tank
         self.tank = EnergyTank(tk.initial, tk.lower, tk.upper, Ts)
         fc = ctrl.force
@@ -112,7 +113,7 @@ class ControlCycle:
         q_d = sup.update(t, q, tau_ext_hat, rho, sp.q_d2)
         if sup.pid_changed:
             if sup.pid_on:
-                self.pid.enable(sp.tau_d_f - tau_ext_hat)
+                self.pid.enable(tau_ext_hat, sp.tau_d_f)
                 rho = 1.0
             else:
                 self.pid.disable()

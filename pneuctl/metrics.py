@@ -14,7 +14,9 @@ from typing import Mapping
 import numpy as np
 
 REST_BAND = 0.01  # rad: "at rest" means within this of the resting angle ...
-REST_SPEED = 0.05  # rad/s ... and slower than this
+REST_SPEED = 0.05  # rad/s ... and slower than this,
+REST_WINDOW = 0.02  # s: speed measured as the slope over this window, so the +-1 mrad
+                    # jitter (10-50 Hz) of the light link under pressure noise is not motion
 
 
 def tank_balance(tel: Mapping[str, np.ndarray], Ts: float) -> dict[str, float]:
@@ -34,7 +36,6 @@ def contact_loss(tel: Mapping[str, np.ndarray], t_loss: float, Ts: float, hold_s
     """
     t = tel["t"]
     q = tel["q_true"] if "q_true" in tel else tel["q"]
-    dq = tel["dq_true"] if "dq_true" in tel else tel["dq"]
     state, pid, rho = tel["state"], tel["pid_enabled"], tel["rho"]
     i0 = int(np.searchsorted(t, t_loss - 1e-9))
     out: dict = {"t_loss_s": float(t_loss)}
@@ -46,12 +47,18 @@ def contact_loss(tel: Mapping[str, np.ndarray], t_loss: float, Ts: float, hold_s
         left = np.nonzero(state[i0 + in_hold[0]:] != hold_state)[0]
         if len(left):
             i1 = i0 + int(in_hold[0]) + int(left[0])
-    seg_q, seg_dq = q[i0:i1], dq[i0:i1]
+    seg_q = q[i0:i1]
     q_loss = float(q[i0])
     out["travel_rad"] = float(np.max(np.abs(seg_q - q_loss)))
     out["travel_deg"] = math.degrees(out["travel_rad"])
-    q_rest = float(seg_q[-1])
-    moving = (np.abs(seg_q - q_rest) > REST_BAND) | (np.abs(seg_dq) > REST_SPEED)
+    q_rest = float(np.mean(seg_q[-max(1, int(REST_WINDOW / Ts)):]))
+    w = max(1, int(round(REST_WINDOW / Ts)))
+    speed = np.zeros_like(seg_q)
+    if len(seg_q) > w:
+        slope = np.abs(seg_q[w:] - seg_q[:-w]) / (w * Ts)
+        speed[:len(slope)] = slope  # the slope over [i, i + w] describes sample i
+        speed[len(slope):] = slope[-1]
+    moving = (np.abs(seg_q - q_rest) > REST_BAND) | (speed > REST_SPEED)
     idx = np.nonzero(moving)[0]
     out["time_to_rest_s"] = float((idx[-1] + 1) * Ts) if len(idx) else 0.0
     out["rest_angle_rad"] = q_rest

@@ -30,7 +30,9 @@ class TorquePIDConfig(Strict):
     kp: float = Field(0.56, ge=0, description="K_p (paper 0.56)")
     kd: float = Field(0.03, ge=0, description="K_d, s (paper 0.03)")
     ki: float = Field(180.0, ge=0, description="K_i, 1/s (paper 180)")
-    derivative_filter: float = Field(0.002, ge=0, description="time constant of the derivative's low-pass, s")
+    derivative_filter: float = Field(0.01, ge=0, description="time constant of the derivative's low-pass, s")
+    reference_filter: bool = Field(True, description="pass tau_d_f through the observer's lag before the error, "
+                                   "so the true contact torque (not the estimate) follows it")
 
 
 class ObserverConfig(Strict):
@@ -42,9 +44,14 @@ class EstimatorConfig(Strict):
 
 
 class TankConfig(Strict):
-    initial: float = Field(0.02, gt=0, description="initial tank energy T(0), J")
-    lower: float = Field(0.005, ge=0, description="lower bound T_l, J: no injection below it")
-    upper: float = Field(0.05, gt=0, description="upper bound T_u, J: no storage above it")
+    """The paper gives no tank energies. Sizing rule used here: the budget T_u - T_l is the
+    energy the torque controller may inject beyond what it takes back, and after a contact
+    loss the impedance spring has to absorb it: 1/2 k_imp dq^2 = 3 mJ for k_imp = 0.25 N m/rad
+    allows dq ~ 0.15 rad. Tracking in contact at 2-8 Hz needs ~1.5 mJ of it (measured in SIL)."""
+
+    initial: float = Field(0.004, gt=0, description="initial tank energy T(0), J")
+    lower: float = Field(0.001, ge=0, description="lower bound T_l, J: no injection below it")
+    upper: float = Field(0.004, gt=0, description="upper bound T_u, J: no storage above it")
 
     @model_validator(mode="after")
     def _order(self):

@@ -8,7 +8,16 @@ is tau_d,trq = -(K_p e + K_d de/dt + K_i integral e): raising tau_d_f raises the
 `enabled` is the paper's alpha of (10); enabling resets the integral (t_1 = t_0). The
 integral does not wind up: it stops growing while the command it feeds is saturated in the
 direction the error pushes (conditional integration), and is clamped to the torque range.
-The derivative acts on the error through a first-order low-pass (tau_ext_hat is noisy).
+The derivative acts on the error through a first-order low-pass: tau_ext_hat is noisy, and
+through the observer the D path has a high-frequency loop gain of K_d K_O (1.2 with the
+paper's numbers), which with the lag of the pneumatic force loop sustains an ~80 Hz
+oscillation unless the derivative is filtered at ~10 ms (measured in SIL).
+
+Reference filter (an addition to the paper, `reference_gain`): the observer reports
+tau_ext through a first-order lag K_O / (s + K_O), so a PID that makes tau_ext_hat follow
+tau_d_f makes the *true* contact torque lead it (17 deg at 2 Hz with K_O = 40). Passing
+tau_d_f through the same lag (same exact discretisation, same one-cycle delay) before the
+error makes the true torque follow tau_d_f instead. reference_gain = 0 disables it.
 """
 
 from __future__ import annotations
@@ -17,8 +26,13 @@ import math
 
 
 class TorquePID:
-    def __init__(self, kp: float, kd: float, ki: float, Ts: float, derivative_filter: float, limit: float):
+    def __init__(self, kp: float, kd: float, ki: float, Ts: float, derivative_filter: float, limit: float,
+                 reference_gain: float = 0.0):
         self.kp, self.kd, self.ki, self.Ts = kp, kd, ki, Ts
+        self.a_ref = math.exp(-reference_gain * Ts) if reference_gain > 0 else 0.0
+        self.filter_ref = reference_gain > 0
+        self.ref = 0.0  # the reference the error is taken against (filtered tau_d_f)
+        self._ref_next = 0.0
         self.limit = limit
         self.a_d = math.exp(-Ts / derivative_filter) if derivative_filter > 0 else 0.0
         self.enabled = False
@@ -28,12 +42,17 @@ class TorquePID:
         self.e = 0.0
         self.output = 0.0
 
-    def enable(self, e_now: float = 0.0) -> None:
-        """Switch on (alpha = 1) and reset the integral: t_1 = now."""
+    def enable(self, tau_ext_hat: float, tau_d_f: float) -> None:
+        """Switch on (alpha = 1) and reset the integral: t_1 = now.
+
+        The filtered reference starts at the current estimate, so it moves from there to
+        tau_d_f with the observer's time constant instead of stepping.
+        """
         self.enabled = True
         self.integral = 0.0
         self.de = 0.0
-        self.e_prev = e_now
+        self.ref = self._ref_next = tau_ext_hat if self.filter_ref else tau_d_f
+        self.e_prev = self.ref - tau_ext_hat
 
     def disable(self) -> None:
         self.enabled = False
@@ -41,7 +60,12 @@ class TorquePID:
 
     def update(self, tau_d_f: float, tau_ext_hat: float, saturated: int) -> float:
         """One cycle. `saturated`: +1/-1 if last cycle's joint command hit +/-tau_max, else 0."""
-        e = tau_d_f - tau_ext_hat
+        if self.filter_ref:
+            self.ref = self._ref_next  # like the observer: this cycle sees last cycle's input
+            self._ref_next = self.a_ref * self._ref_next + (1.0 - self.a_ref) * tau_d_f
+        else:
+            self.ref = tau_d_f
+        e = self.ref - tau_ext_hat
         self.e = e
         if not self.enabled:
             self.e_prev = e
