@@ -12,7 +12,7 @@ from hal.configfile import ConfigError
 # backend (nidaqmx, ...) only matters to the configs that ask for it
 KNOWN_DRIVERS = {"sil": "hal.sil.driver"}
 
-_factories: dict[str, Callable[[Any], Driver]] = {}
+_factories: dict[str, Callable[..., Driver]] = {}
 
 
 def register(name: str):
@@ -34,11 +34,14 @@ def available() -> list[str]:
     return sorted(KNOWN_DRIVERS)
 
 
-def create(name: str, config: Any) -> Driver:
-    """Build the driver named `name` for `config`; ConfigError if there is no such driver."""
+def create(name: str, config: Any, **options: Any) -> Driver:
+    """Build the driver named `name` for `config`; ConfigError if there is no such driver.
+
+    `options` go to the driver's from_config (e.g. realtime=True for the sil driver).
+    """
     if name not in _factories:
         module = KNOWN_DRIVERS.get(name)
         if module is None:
             raise ConfigError(f"driver: unknown driver {name!r}; available: {', '.join(available())}")
         importlib.import_module(module)
-    return _factories[name](config)
+    return _factories[name](config, **options)

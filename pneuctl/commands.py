@@ -5,6 +5,8 @@ The same commands come from scenario files now and from the operator CLI later:
     set torque 0.3                          desired contact torque tau_d_f, N m
     set impedance --stiffness 0.5 [--damping-ratio 0.7 | --damping 0.01]
     set position 0.2                        desired trajectory q_d2 (holds it), rad
+    reset                                   clear a latched fault (only once its cause is gone)
+    stop                                    end the run (safe state, recording flushed)
 
 A malformed command raises CommandError with a one-line message naming the field, the value
 and what is allowed; it never stops a running loop.
@@ -38,10 +40,20 @@ class SetPosition:
     value: float
 
 
-Command = SetTorque | SetImpedance | SetPosition
+@dataclass(frozen=True)
+class Reset:
+    pass
+
+
+@dataclass(frozen=True)
+class Stop:
+    pass
+
+
+Command = SetTorque | SetImpedance | SetPosition | Reset | Stop
 
 USAGE = ("set torque NM | set impedance [--stiffness K] [--damping-ratio Z | --damping D] | "
-         "set position RAD")
+         "set position RAD | reset | stop")
 
 
 def _number(field: str, text: str, lo: float | None = None, hi: float | None = None) -> float:
@@ -64,6 +76,8 @@ def parse(text: str, tau_max: float | None = None) -> Command:
         words = shlex.split(text)
     except ValueError as e:
         raise CommandError(f"command: {e} (got {text!r})") from None
+    if words in (["reset"], ["stop"]):
+        return Reset() if words[0] == "reset" else Stop()
     if len(words) < 2 or words[0] != "set":
         raise CommandError(f"command: unknown command {text!r}; use: {USAGE}")
     what, args = words[1], words[2:]

@@ -16,12 +16,15 @@ from hal.model.params import ModelParams, PlantConfig, Strict
 from hal.registry import KNOWN_DRIVERS
 from hal.sil.config import SilConfig
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
+from pneuctl.realtime import RealtimeConfig
+from pneuctl.watchdog import WatchdogConfig
 
 __all__ = ["Config", "ConfigError", "LoopConfig", "load_config"]
 
 
 class LoopConfig(Strict):
     period: float = Field(4.0e-4, gt=0, le=0.1, description="control cycle time Ts, s (paper: 0.4 ms)")
+    realtime: RealtimeConfig = RealtimeConfig()
 
 
 class Config(Strict):
@@ -35,6 +38,7 @@ class Config(Strict):
     sil: SilConfig | None = None
     controller: ControllerConfig = ControllerConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
+    watchdog: WatchdogConfig = WatchdogConfig()
 
     @field_validator("driver")
     @classmethod

@@ -65,6 +65,7 @@ class ControlCycle:
         self.cmd = ValveCommand()
         self.u_min, self.u_max = P.u_min, P.u_max
         self._started = False
+        self.safe = ValveCommand(*ctrl.safe_voltage)
         # outputs of the last cycle (telemetry)
         self.t = 0.0
         self.g_hat = 0.0
@@ -92,12 +93,32 @@ class ControlCycle:
         elif damping_ratio is not None:
             sp.damping = damping_from_ratio(damping_ratio, stiffness, self.P.J_c)
 
+    @property
+    def faulted(self) -> bool:
+        return self.sup.state is State.FAULT
+
+    def enter_fault(self, k: int, cause: str) -> None:
+        """FAULT: the PID goes off and step() returns the safe command until leave_fault()."""
+        self.sup.fault(k * self.Ts, cause)
+        self.pid.disable()
+
+    def leave_fault(self, k: int) -> None:
+        """After a cleared reset: restart the filters from the current sample, realign q_d."""
+        q = self.est.q
+        self.est.reset(q)
+        self.obs.reset(0.0)
+        self.fc1.reset()
+        self.fc2.reset()
+        self.sup.resume(k * self.Ts, q)
+
     def step(self, s: SensorSample, k: int) -> ValveCommand:
         P = self.P
         t = k * self.Ts
         self.t = t
         sp = self.setpoints
         est = self.est
+        if self.sup.state is State.FAULT:
+            return self._fault_step(s)
         est.update(s.p11, s.p12, s.p21, s.p22, s.x1, s.x2)
         q, dq = est.q, est.dq
         if not self._started:
@@ -132,6 +153,19 @@ class ControlCycle:
         self.tau_imp, self.tau_trq, self.Gamma, self.tau_d = tau_imp, tau_trq, Gamma, tau_d
         self.F_d1, self.F_d2 = F_d1, F_d2
         return cmd
+
+    def _fault_step(self, s: SensorSample) -> ValveCommand:
+        """In FAULT only the measurement side runs (for the recording); the valves get the safe state."""
+        est = self.est
+        try:
+            est.update(s.p11, s.p12, s.p21, s.p22, s.x1, s.x2)
+        except (ValueError, ZeroDivisionError, OverflowError):
+            pass  # a broken sample must not end the recording of the fault
+        self.tau_trq = self.Gamma = self.tau_d = 0.0
+        self.F_d1 = self.F_d2 = 0.0
+        self.rho = 1.0
+        self.cmd.u1, self.cmd.u2 = self.safe.u1, self.safe.u2
+        return self.cmd
 
     @property
     def state(self) -> State:

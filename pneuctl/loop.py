@@ -1,52 +1,64 @@
-"""The one loop core: read -> (hook) -> control cycle -> write -> telemetry, every Ts.
+"""The one loop core: wait -> read -> (hook) -> control cycle -> watchdog -> write -> record.
 
 SIL lockstep (as fast as possible, simulated time), SIL real time and hardware differ only
-in the driver and the clock; they all run `ControlLoop.run`. The clock decides when a cycle
-starts: `LockstepClock` never waits (the SIL plant advances exactly one period per read);
-the real-time scheduler (absolute deadlines, overrun handling) is another Clock.
+in the driver and the clock; they all run `ControlLoop.run`. The clock decides when cycle k
+starts (`LockstepClock` never waits; `RealtimeClock` sleeps to absolute deadlines and skips
+forward after an overrun; `DriverPacedClock` lets a hardware-timed read() pace the loop).
 
-On every exit path (end, exception, KeyboardInterrupt) the driver gets the safe command and
-the telemetry is flushed.
+Faults latch in the watchdog; from the cycle a fault is seen, the safe command goes out,
+and reading and recording go on. On every exit path (end, stop request, exception,
+KeyboardInterrupt) the driver gets the safe command and the telemetry is flushed.
+
+Nothing is logged or formatted inside a cycle: events (transitions, faults, resets, overrun
+summaries) are queued and handed to `on_events` when the telemetry is flushed, i.e. in the
+slack after a cycle's write, at most every batch (100 ms at 2.5 kHz).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Callable
 
-from hal.contract import Driver, ValveCommand
+from hal.contract import Driver, DriverError, SensorSample, SensorStatus, ValveCommand
 from pneuctl.cycle import ControlCycle
-from pneuctl.telemetry import CONTROL_CHANNELS, SIL_CHANNELS, TelemetryWriter
+from pneuctl.realtime import LockstepClock
+from pneuctl.telemetry import CONTROL_CHANNELS, LOOP_CHANNELS, SIL_CHANNELS, TelemetryWriter
+from pneuctl.watchdog import Watchdog
 
+__all__ = ["ControlLoop", "LockstepClock", "LoopResult", "channels_for", "safe_command"]
 
-class LockstepClock:
-    """No waiting: the next cycle starts when the previous one is done (simulated time)."""
-
-    def start(self) -> None:
-        pass
-
-    def wait(self, k: int) -> None:
-        pass
+OVERRUN_LOG_INTERVAL = 1.0  # s: at most one overrun summary event per second
 
 
 @dataclass
 class LoopResult:
-    cycles: int = 0
+    cycles: int = 0  # cycles run
+    last_k: int = 0  # index of the last cycle (cycles + missed - 1)
+    missed: int = 0  # cycles skipped after overruns
+    overruns: int = 0  # overrun events (each may skip several cycles)
     transitions: list[tuple[float, str, str, str]] = field(default_factory=list)
+    faults: list[tuple[float, str]] = field(default_factory=list)
     wall_s: float = 0.0
+    stopped_by: str = ""
     error: BaseException | None = None
 
 
 def channels_for(driver: Driver) -> tuple:
-    return CONTROL_CHANNELS + (SIL_CHANNELS if driver.truth() is not None else ())
+    return CONTROL_CHANNELS + LOOP_CHANNELS + (SIL_CHANNELS if driver.truth() is not None else ())
+
+
+def safe_command(values: list[float]) -> ValveCommand:
+    return ValveCommand(float(values[0]), float(values[1]))
 
 
 class ControlLoop:
     def __init__(self, driver: Driver, cycle: ControlCycle, writer: TelemetryWriter | None = None,
-                 clock: LockstepClock | None = None,
-                 before_cycle: Callable[[int, float], None] | None = None,
-                 progress: Callable[[int], None] | None = None, progress_every: int = 2500):
+                 clock=None, before_cycle: Callable[[int, float], None] | None = None,
+                 progress: Callable[[int], None] | None = None, progress_every: int = 2500,
+                 watchdog: Watchdog | None = None,
+                 on_events: Callable[[list[dict]], None] | None = None):
         self.driver = driver
         self.cycle = cycle
         self.writer = writer
@@ -54,55 +66,146 @@ class ControlLoop:
         self.before_cycle = before_cycle
         self.progress = progress
         self.progress_every = progress_every
+        self.watchdog = watchdog
+        self.on_events = on_events
         self.result = LoopResult()
+        self.stop_reason: str | None = None  # set from a signal handler or a hook: stops at a cycle boundary
+        self._reset_requested = False
+        self.events: list[dict] = []
 
-    def run(self, n_cycles: int) -> LoopResult:
-        driver, cycle, writer = self.driver, self.cycle, self.writer
+    def request_stop(self, reason: str) -> None:
+        if self.stop_reason is None:
+            self.stop_reason = reason
+
+    def request_reset(self) -> None:
+        """Picked up at the next cycle boundary (the watchdog decides whether it clears)."""
+        self._reset_requested = True
+
+    def _event(self, t: float, event: str, **kw) -> None:
+        e = {"t": round(t, 6), "event": event}
+        e.update(kw)
+        self.events.append(e)
+
+    def _emit(self) -> None:
+        if self.events and self.on_events is not None:
+            batch, self.events = self.events, []
+            self.on_events(batch)
+
+    def run(self, n_cycles: int | None) -> LoopResult:
+        """Run until n_cycles cycle slots have passed (None: until stopped)."""
+        driver, cycle, writer, wd = self.driver, self.cycle, self.writer, self.watchdog
         res = self.result
         hook = self.before_cycle
         clock = self.clock
         Ts = cycle.Ts
         has_truth = driver.truth() is not None
         transitions = cycle.sup.transitions
+        safe = cycle.safe
         perf_ns = time.perf_counter_ns
+        last = SensorSample()
+        n_limit = n_cycles if n_cycles is not None else 1 << 62
         t_wall = time.perf_counter()
-        clock.start()
+        overrun_pending = 0
+        overrun_logged_at = -1.0
         k = 0
+        ran = 0
+        clock.start()
         try:
-            for k in range(n_cycles):
-                clock.wait(k)
-                s = driver.read()
+            while True:
+                k = clock.wait(k)
+                if k >= n_limit:
+                    res.stopped_by = "duration"
+                    break
+                if self.stop_reason is not None:
+                    res.stopped_by = self.stop_reason
+                    break
+                t = k * Ts
+                missed = clock.missed
+                if missed:
+                    res.missed += missed
+                    res.overruns += 1
+                    overrun_pending += missed
+                err = None
+                try:
+                    s = driver.read()
+                except DriverError as e:
+                    err = str(e) or type(e).__name__
+                    s = last
+                    s.status |= SensorStatus.DRIVER_ERROR
                 if hook is not None:
-                    hook(k, k * Ts)
+                    hook(k, t)
+                if self._reset_requested and wd is not None:
+                    self._reset_requested = False
+                    ok, msg = wd.request_reset()
+                    self._event(t, "reset", accepted=ok, message=msg)
                 c0 = perf_ns()
                 cmd = cycle.step(s, k)
+                if wd is not None:
+                    wd.check(s, cmd, clock.lateness_ns, err)
+                    if wd.fault is not None:
+                        if not cycle.faulted:
+                            cycle.enter_fault(k, wd.fault)
+                        if wd.new_fault:
+                            res.faults.append((t, wd.fault))
+                            self._event(t, "fault", cause=wd.fault)
+                        cmd = cycle.cmd  # the recorded command is the written one
+                        cmd.u1, cmd.u2 = safe.u1, safe.u2
+                    elif cycle.faulted:
+                        cycle.leave_fault(k)
+                        self._event(t, "fault cleared")
+                elif not (math.isfinite(cmd.u1) and math.isfinite(cmd.u2)):
+                    cmd.u1, cmd.u2 = safe.u1, safe.u2  # without a watchdog a NaN still never reaches the valves
                 c1 = perf_ns()
-                driver.write(cmd)
+                try:
+                    driver.write(cmd)
+                except DriverError as e:
+                    if wd is not None:
+                        wd.check(None, None, 0, f"write: {e}")
+                        if wd.new_fault:
+                            res.faults.append((t, wd.fault))
+                            self._event(t, "fault", cause=wd.fault)
+                    else:
+                        raise
                 if writer is not None:
-                    row = cycle.row(s, c1 - c0)
+                    row = cycle.row(s, c1 - c0) + (clock.latency_ns, missed, 0 if wd is None or wd.fault is None else 1)
                     if has_truth:
                         g = driver.truth()
                         row += (g.tau_contact, 1 if g.contact else 0, g.q, g.dq, g.F_t1, g.F_t2)
-                    writer.append(row)
+                    if writer.append(row):  # the batch just went to disk: slack-time work
+                        self._housekeeping(t, overrun_pending, overrun_logged_at)
+                        if overrun_pending and t - overrun_logged_at >= OVERRUN_LOG_INTERVAL:
+                            overrun_pending, overrun_logged_at = 0, t
                 if transitions:
-                    res.transitions.extend(transitions)
+                    for tr in transitions:
+                        res.transitions.append(tr)
+                        self._event(tr[0], "transition", **{"from": tr[1], "to": tr[2], "cause": tr[3]})
                     transitions.clear()
+                if err is None:
+                    last = s
+                ran += 1
                 if self.progress is not None and k % self.progress_every == 0:
                     self.progress(k)
-            res.cycles = n_cycles
+                k += 1
         except BaseException as e:
-            res.cycles = k
             res.error = e
+            res.stopped_by = res.stopped_by or f"error: {type(e).__name__}: {e}"
             raise
         finally:
+            res.cycles = ran
+            res.last_k = k
             try:
                 driver.write(driver.safe_command)
             finally:
+                if overrun_pending:
+                    self._event(k * Ts, "overruns", missed_cycles=overrun_pending, total_missed=res.missed)
+                self._event(k * Ts, "stop", reason=res.stopped_by, cycles=ran, missed=res.missed)
                 if writer is not None:
                     writer.flush()
+                self._emit()
                 res.wall_s = time.perf_counter() - t_wall
         return res
 
-
-def safe_command(values: list[float]) -> ValveCommand:
-    return ValveCommand(float(values[0]), float(values[1]))
+    def _housekeeping(self, t: float, overrun_pending: int, logged_at: float) -> None:
+        if overrun_pending and t - logged_at >= OVERRUN_LOG_INTERVAL:
+            self._event(t, "overruns", missed_cycles=overrun_pending, total_missed=self.result.missed)
+        self._emit()

@@ -37,6 +37,7 @@ from pydantic import Field, model_validator
 from hal.configfile import ConfigError, ConfigTree, _merge, display_path, load_tree, validate
 from hal.model.params import Strict
 from pneuctl import commands
+from hal.sil.faults import FaultEvent
 from pneuctl.config import Config
 
 
@@ -123,6 +124,7 @@ class Scenario(Strict):
     torque: TorqueProfile = TorqueProfile()
     environment: list[EnvEvent] = []
     commands: list[TimedCommand] = []
+    faults: list[FaultEvent] = Field([], description="sensor / driver faults injected into the SIL driver")
     metrics: MetricsSpec = MetricsSpec()
     notes: str | None = None
 
@@ -142,6 +144,10 @@ def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedSce
     base = Path(path).parent / sc.config
     ctree = load_tree(base)
     data = _merge(ctree.data, sc.overrides)
+    if sc.faults:
+        sil = dict(data.get("sil") or {})
+        sil["faults"] = list(sil.get("faults") or []) + [f.model_dump() for f in sc.faults]
+        data = _merge(data, {"sil": sil})
     if seed is not None or sc.seed is not None:
         data = _merge(data, {"sil": {"seed": seed if seed is not None else sc.seed}})
     for k in _paths(sc.overrides):

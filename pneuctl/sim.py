@@ -16,6 +16,7 @@ from pneuctl.cycle import ControlCycle
 from pneuctl.loop import ControlLoop, LoopResult, channels_for, safe_command
 from pneuctl.scenario import LoadedScenario, TorqueFunction, TrajectoryProfile
 from pneuctl.telemetry import FILE_NAME, TelemetryWriter, load
+from pneuctl.watchdog import Watchdog
 
 
 @dataclass
@@ -28,8 +29,14 @@ class SimRun:
 
 
 def apply_command(cycle: ControlCycle, cmd: commands.Command, torque: TorqueFunction | None,
-                  trajectory_hold: list) -> None:
-    if isinstance(cmd, commands.SetTorque):
+                  trajectory_hold: list, loop: ControlLoop | None = None) -> None:
+    if isinstance(cmd, commands.Reset):
+        if loop is not None:
+            loop.request_reset()
+    elif isinstance(cmd, commands.Stop):
+        if loop is not None:
+            loop.request_stop("stop command")
+    elif isinstance(cmd, commands.SetTorque):
         if torque is not None:
             torque.offset = cmd.value
         else:
@@ -63,8 +70,10 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
         timeline.append((int(round(c.at / Ts)), "cmd", commands.parse(c.command, tau_max)))
     timeline.sort(key=lambda x: x[0])
     events: list[dict] = []
+    loop_events: list[dict] = []
     held: list = [None]  # a `set position` holds q_d2 at a value instead of the trajectory
     nxt = [0]
+    loop_ref: list = [None]
     sp = cycle.setpoints
 
     def before_cycle(k: int, t: float) -> None:
@@ -79,7 +88,7 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
                     plant.set_contact(what.angle, what.stiffness, what.damping)
                     events.append({"t": t, "event": "contact placed", "angle_rad": what.angle})
             else:
-                apply_command(cycle, what, torque, held)
+                apply_command(cycle, what, torque, held, loop_ref[0])
                 events.append({"t": t, "event": "command", "command": repr(what)})
             i += 1
         nxt[0] = i
@@ -93,14 +102,16 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
     driver.configure(safe_command(cfg.controller.safe_voltage))
     driver.activate()
     loop = ControlLoop(driver, cycle, writer, before_cycle=before_cycle,
-                       progress=(lambda k: progress(k, n)) if progress else None)
+                       progress=(lambda k: progress(k, n)) if progress else None,
+                       watchdog=Watchdog(cfg.watchdog, cfg.controller_model),
+                       on_events=loop_events.extend)
+    loop_ref[0] = loop
     try:
         res = loop.run(n)
     finally:
         driver.close()
         writer.close()
-    for (t, a, b, cause) in res.transitions:
-        events.append({"t": t, "event": "transition", "from": a, "to": b, "cause": cause})
+    events.extend(e for e in loop_events if e["event"] != "stop")
     events.sort(key=lambda e: e["t"])
     with open(out / "events.jsonl", "w") as f:
         for e in events:

@@ -75,6 +75,12 @@ CONTROL_CHANNELS: tuple[Channel, ...] = (
     _ch("compute_ns", "ns", "time spent computing this cycle", "i8"),
 )
 
+LOOP_CHANNELS: tuple[Channel, ...] = (
+    _ch("wake_latency_ns", "ns", "how late the cycle woke after its deadline", "i8"),
+    _ch("overrun", "", "cycles skipped just before this one (an overrun)", "i4"),
+    _ch("fault", "", "watchdog fault latched", "i1"),
+)
+
 SIL_CHANNELS: tuple[Channel, ...] = (
     _ch("tau_contact", "N m", "true torque of the environment contact on the joint"),
     _ch("contact", "", "true contact flag", "i1"),
@@ -119,11 +125,14 @@ class TelemetryWriter:
         self.n = 0
         self.rows = 0
 
-    def append(self, row: tuple) -> None:
+    def append(self, row: tuple) -> bool:
+        """Copy one row in; True when this filled the batch and it went to the file."""
         self.buf[self.n] = row
         self.n += 1
         if self.n == len(self.buf):
             self.flush()
+            return True
+        return False
 
     def flush(self) -> None:
         if self.n:

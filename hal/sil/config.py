@@ -7,6 +7,7 @@ import math
 from pydantic import Field, model_validator
 
 from hal.model.params import Strict
+from hal.sil.faults import FaultEvent
 
 
 class InitialState(Strict):
@@ -62,3 +63,4 @@ class SilConfig(Strict):
     initial: InitialState = InitialState()
     sensors: SensorConfig = SensorConfig()
     contact: ContactConfig = ContactConfig()
+    faults: list[FaultEvent] = Field([], description="injected sensor / driver faults (hal.sil.faults)")

@@ -62,6 +62,18 @@ class Supervisor:
     def start(self, q_d2: float) -> None:
         self.q_d = q_d2
 
+    def fault(self, t: float, cause: str) -> None:
+        """Enter FAULT (the loop commands the safe state); the PID goes off."""
+        if self.state is not State.FAULT:
+            self.pid_on = False
+            self._go(t, State.FAULT, cause)
+
+    def resume(self, t: float, q: float) -> None:
+        """Leave FAULT after a reset: q_d starts where the link is and realigns with q_d2."""
+        self.q_d = self._q_from = q
+        self._above_since = None
+        self._go(t, State.REALIGN, "fault reset: realigning q_d with q_d2 from the current angle")
+
     def update(self, t: float, q: float, tau_ext_hat: float, rho: float, q_d2: float) -> float:
         """Advance one cycle; returns the impedance set point q_d."""
         c = self.cfg
@@ -97,6 +109,8 @@ class Supervisor:
             if t - self._t_state >= c.hold_time - 1e-12:
                 self._q_from = self.q_d
                 self._go(t, State.REALIGN, f"hold of {c.hold_time:g} s over")
+        elif st is State.FAULT:
+            pass  # q_d holds; the loop commands the safe state
         elif st is State.REALIGN:
             s = smooth_step((t - self._t_state) / c.realign_time)
             self.q_d = self._q_from + (q_d2 - self._q_from) * s

@@ -7,7 +7,8 @@ Integrating T = x_t^2 / 2 directly (DESIGN.md 4.4), (17)-(22) with the Dirac str
 where Gamma is the torque-controller torque actually applied (after the tank and the
 shaping function rho), gamma = 1 when q_dot Gamma < 0 (the controller absorbs energy, which
 the tank stores), beta = 0 at or above T_u (the tank is full: absorbed energy is dissipated),
-and the energy a controller injects comes out of the tank.
+and the energy a controller injects comes out of the tank. The stored power is also limited
+so that one step never carries T past T_u.
 
 The paper's key tank_alpha (21) switches injection off at T_l. Here one step may never take T
 below T_l: the injected power is limited to (T - T_l) / Ts by scaling Gamma down, so the
@@ -47,6 +48,9 @@ class EnergyTank:
                     applied = gamma_wanted * available / p
                     p = available
             p_out = p
+        room = (self.T_u - self.T) / Ts + p_out  # storing stops at T_u (beta), not past it
+        if p_in > room:
+            p_in = room if room > 0.0 else 0.0
         self.T += (p_in - p_out) * Ts
         if self.T < self.T_l:  # rounding only: p_out was limited to keep T >= T_l
             self.T = self.T_l

@@ -1,0 +1,94 @@
+"""Fault injection in the SIL driver: what a broken sensor, bus or driver looks like to the loop.
+
+Kinds (each from `at` seconds of simulated time for `duration` seconds; 0 = one sample,
+omitted = until the end):
+    drop          the channel reads 0 and its status bit says invalid (open wire)
+    freeze        the channel holds the value it had when the fault started (stuck sensor)
+    spike         `value` is added to the channel (pressure spike, encoder glitch)
+    stale         the driver returns the previous sample again, sequence number included
+    timeout       the sample arrives flagged as timed out
+    driver_error  read() raises DriverError
+    stall         read() blocks for `duration` seconds of wall-clock time, once (a hung I/O call)
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Literal
+
+from pydantic import Field, model_validator
+
+from hal.contract import DriverError, SensorSample, SensorStatus
+from hal.model.params import Strict
+
+Channel = Literal["p11", "p12", "p21", "p22", "x1", "x2"]
+_BIT = {"p11": SensorStatus.PRESSURE_INVALID, "p12": SensorStatus.PRESSURE_INVALID,
+        "p21": SensorStatus.PRESSURE_INVALID, "p22": SensorStatus.PRESSURE_INVALID,
+        "x1": SensorStatus.ENCODER_INVALID, "x2": SensorStatus.ENCODER_INVALID}
+
+
+class FaultEvent(Strict):
+    at: float = Field(ge=0, description="start, s of simulated time")
+    kind: Literal["drop", "freeze", "spike", "stale", "timeout", "driver_error", "stall"]
+    channel: Channel | None = Field(None, description="sensor channel for drop, freeze, spike")
+    duration: float | None = Field(None, ge=0, description="s; 0 = one sample; omitted = to the end "
+                                   "(stall: how long read() blocks, wall clock)")
+    value: float = Field(0.0, description="spike: added to the channel (Pa or m)")
+
+    @model_validator(mode="after")
+    def _needs(self):
+        if self.kind in ("drop", "freeze", "spike") and self.channel is None:
+            raise ValueError(f"a {self.kind} fault needs a channel (p11, p12, p21, p22, x1, x2)")
+        if self.kind == "stall" and not self.duration:
+            raise ValueError("a stall fault needs a duration > 0 (seconds the read blocks)")
+        return self
+
+
+class FaultInjector:
+    def __init__(self, events: list[FaultEvent]):
+        self.events = sorted(events, key=lambda e: e.at)
+        self._frozen: dict[int, float] = {}
+        self._stalled: set[int] = set()
+        self._fired_once: set[int] = set()
+        self.prev = SensorSample()
+
+    def _active(self, i: int, e: FaultEvent, t: float) -> bool:
+        if t < e.at - 1e-12:
+            return False
+        if e.duration is None or e.kind == "stall":
+            return True
+        if e.duration == 0:
+            if i in self._fired_once:
+                return False
+            self._fired_once.add(i)
+            return True
+        return t < e.at + e.duration - 1e-12
+
+    def apply(self, s: SensorSample, t: float) -> SensorSample:
+        """Change sample `s` (in place) by the faults active at simulated time t."""
+        for i, e in enumerate(self.events):
+            if not self._active(i, e, t):
+                continue
+            k = e.kind
+            if k == "stall":
+                if i not in self._stalled:
+                    self._stalled.add(i)
+                    time.sleep(e.duration)
+            elif k == "driver_error":
+                raise DriverError(f"injected driver error at t = {t:.4f} s")
+            elif k == "stale":
+                for f in ("seq", "t", "p11", "p12", "p21", "p22", "x1", "x2", "status"):
+                    setattr(s, f, getattr(self.prev, f))
+            elif k == "timeout":
+                s.status |= SensorStatus.TIMEOUT
+            elif k == "drop":
+                setattr(s, e.channel, 0.0)
+                s.status |= _BIT[e.channel]
+            elif k == "freeze":
+                if i not in self._frozen:
+                    self._frozen[i] = getattr(s, e.channel)
+                setattr(s, e.channel, self._frozen[i])
+            elif k == "spike":
+                setattr(s, e.channel, getattr(s, e.channel) + e.value)
+        self.prev = s.copy()
+        return s

@@ -1,0 +1,207 @@
+"""Real-time scheduling: absolute deadlines, sleep-then-spin, overrun skipping, OS settings.
+
+The clock never sleeps a period; it sleeps until shortly before the absolute deadline
+t0 + k Ts (monotonic clock) and spins the rest (DESIGN.md 7: time.sleep wakes up tens of
+microseconds late at best). A cycle that cannot start before the *next* deadline has
+overrun: the clock skips forward to the first deadline still in the future (no burst of
+catch-up cycles) and reports how many cycles were missed.
+
+OS settings (SCHED_FIFO, CPU affinity, mlockall, timer slack) are applied by
+`apply_realtime`; each refusal (not root, no rtprio limit, no such CPU) becomes one warning,
+or a RealtimeError when the config lists it under `require`.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import gc
+import os
+import time
+from dataclasses import dataclass, field
+from typing import Literal
+
+from pydantic import Field
+
+from hal.model.params import Strict
+
+Requirement = Literal["sched_fifo", "affinity", "lock_memory", "timer_slack"]
+
+
+class RealtimeConfig(Strict):
+    priority: int = Field(80, ge=0, le=99, description="SCHED_FIFO priority; 0 keeps normal scheduling")
+    cpus: list[int] = Field([], description="CPU affinity of the loop process; [] = any CPU")
+    lock_memory: bool = Field(True, description="mlockall(MCL_CURRENT | MCL_FUTURE): no page faults in the loop")
+    freeze_gc: bool = Field(True, description="gc.freeze() and gc.disable() while the loop runs")
+    timer_slack_ns: int = Field(1, ge=1, description="prctl(PR_SET_TIMERSLACK): how late the kernel may wake us")
+    spin_time: float = Field(2.0e-4, ge=0, le=0.01, description="stop sleeping this long before a deadline, then spin, s")
+    require: list[Requirement] = Field([], description="settings without which the loop refuses to start")
+
+
+class RealtimeError(RuntimeError):
+    """A setting the config requires could not be applied: the loop does not start."""
+
+
+@dataclass
+class RealtimeReport:
+    applied: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+_libc = None
+
+
+def _lib():
+    global _libc
+    if _libc is None:
+        _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    return _libc
+
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+PR_SET_TIMERSLACK = 29
+
+
+def apply_realtime(cfg: RealtimeConfig) -> RealtimeReport:
+    """Apply the OS side of `cfg` to this process; warnings for what the system refuses."""
+    rep = RealtimeReport()
+
+    def refused(what: Requirement, msg: str) -> None:
+        if what in cfg.require:
+            raise RealtimeError(f"loop.realtime: {msg}, and the config requires {what} "
+                                f"(remove it from loop.realtime.require to run without it)")
+        rep.warnings.append(f"{msg}; running without it")
+
+    if cfg.priority > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.priority))
+            rep.applied.append(f"SCHED_FIFO priority {cfg.priority}")
+        except (PermissionError, OSError, AttributeError) as e:
+            refused("sched_fifo", f"SCHED_FIFO priority {cfg.priority} refused ({_why(e)}; needs root or an "
+                    f"rtprio limit, e.g. 'ulimit -r 99')")
+    elif "sched_fifo" in cfg.require:
+        raise RealtimeError("loop.realtime: require lists sched_fifo but priority is 0")
+    if cfg.cpus:
+        try:
+            os.sched_setaffinity(0, set(cfg.cpus))
+            rep.applied.append(f"CPU affinity {sorted(cfg.cpus)}")
+        except (OSError, ValueError) as e:
+            refused("affinity", f"CPU affinity {sorted(cfg.cpus)} refused ({_why(e)}; this machine has CPUs "
+                    f"{sorted(os.sched_getaffinity(0))})")
+    if cfg.lock_memory:
+        if _lib().mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            rep.applied.append("memory locked (mlockall)")
+        else:
+            refused("lock_memory", f"mlockall refused ({os.strerror(ctypes.get_errno())}; needs root or a "
+                    f"memlock limit, e.g. 'ulimit -l unlimited')")
+    if _lib().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(cfg.timer_slack_ns), 0, 0, 0) == 0:
+        rep.applied.append(f"timer slack {cfg.timer_slack_ns} ns")
+    else:
+        refused("timer_slack", f"timer slack refused ({os.strerror(ctypes.get_errno())})")
+    return rep
+
+
+def _why(e: BaseException) -> str:
+    return e.strerror if isinstance(e, OSError) and e.strerror else str(e)
+
+
+def release_realtime() -> None:
+    """Back to normal scheduling (for the shutdown work after the loop)."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (PermissionError, OSError, AttributeError):
+        pass
+
+
+class GcFreeze:
+    """Context: collect once, freeze the survivors and switch the collector off."""
+
+    def __init__(self, enabled: bool = True):
+        self.enabled = enabled
+        self._was = gc.isenabled()
+
+    def __enter__(self) -> "GcFreeze":
+        if self.enabled:
+            gc.collect()
+            gc.freeze()
+            gc.disable()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.enabled:
+            gc.unfreeze()
+            if self._was:
+                gc.enable()
+
+
+class RealtimeClock:
+    """Absolute deadlines t0 + k Ts on the monotonic clock, sleep-then-spin, overrun skipping.
+
+    `wait(k)` blocks until the deadline of cycle k, or, when that deadline is already gone
+    by more than one period, until the first future deadline j > k; it returns the cycle
+    index that starts now and sets `missed` (j - k), `latency_ns` (now - the deadline it
+    waited for) and `lateness_ns` (now - the deadline of cycle k: what the watchdog judges).
+    """
+
+    realtime = True
+
+    def __init__(self, period: float, spin_time: float = 2.0e-4):
+        self.Ts_ns = int(round(period * 1e9))
+        self.spin_ns = int(spin_time * 1e9)
+        self.t0 = 0
+        self.missed = 0
+        self.latency_ns = 0
+        self.lateness_ns = 0
+        self.total_missed = 0
+
+    def start(self) -> None:
+        # the first deadline is one period from now: the set-up before it is not a cycle
+        self.t0 = time.monotonic_ns() + self.Ts_ns
+
+    def deadline(self, k: int) -> int:
+        return self.t0 + k * self.Ts_ns
+
+    def wait(self, k: int) -> int:
+        now = time.monotonic_ns
+        d = d_k = self.t0 + k * self.Ts_ns
+        t = now()
+        missed = 0
+        if t >= d + self.Ts_ns:  # past the next deadline as well: this cycle's slot is gone
+            j = (t - self.t0) // self.Ts_ns + 1
+            missed = j - k
+            k = j
+            d = self.t0 + k * self.Ts_ns
+        rest = d - t
+        if rest > self.spin_ns:
+            time.sleep((rest - self.spin_ns) / 1e9)
+        while True:
+            t = now()
+            if t >= d:
+                break
+        self.latency_ns = t - d
+        self.lateness_ns = t - d_k
+        self.missed = missed
+        self.total_missed += missed
+        return k
+
+
+class LockstepClock:
+    """No waiting: the next cycle starts when the previous one is done (simulated time)."""
+
+    realtime = False
+    missed = 0
+    latency_ns = 0
+    lateness_ns = 0
+    total_missed = 0
+
+    def start(self) -> None:
+        pass
+
+    def wait(self, k: int) -> int:
+        return k
+
+
+class DriverPacedClock(LockstepClock):
+    """The driver's read() blocks on its hardware sample clock: the loop does not sleep."""
+
+    realtime = True
