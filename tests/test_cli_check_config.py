@@ -20,16 +20,20 @@ from click.testing import CliRunner
 
 from hal.registry import KNOWN_DRIVERS
 from pneuctl.cli import main
+from pneuctl.config import Config
+from hal.model.params import ValveConfig
+from hal.sil.config import SilConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINT = ROOT / "config" / "joint.yaml"
 SIL = ROOT / "config" / "sil.yaml"
 DRIVERS = ", ".join(sorted(KNOWN_DRIVERS))
 
-TOP_KEYS = "description, driver, loop, name, plant, sil"
-VALVE_KEYS = ("area_max, discharge_coefficient, flow_linear_above, leak_fraction, leak_overlap, "
-              "spool_damping, spool_frequency, u_center, u_max, u_min")
-SIL_KEYS = "contact, initial, seed, sensors, step"
+# the message lists the keys the schema accepts there, sorted
+TOP_KEYS = ", ".join(sorted(Config.model_fields))
+VALVE_KEYS = ", ".join(sorted(ValveConfig.model_fields))
+SIL_KEYS = ", ".join(sorted(SilConfig.model_fields))
+assert "driver" in TOP_KEYS and "area_max" in VALVE_KEYS and "seed" in SIL_KEYS
 
 
 def _pneuctl_command() -> list[str]:
