@@ -104,5 +104,70 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
     click.echo(f"real-time factor: {run.realtime_factor:.1f}")
 
 
+@main.command("run")
+@click.option("--config", "config_file", required=True, type=click.Path(dir_okay=False),
+              help="rig or SIL config (driver: sil runs the simulated plant in real time)")
+@click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), default=None,
+              help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
+@click.option("--record", "record_dir", type=click.Path(file_okay=False), default=None,
+              help="write a crash-safe recording (telemetry, events, config) into this directory")
+def run_cmd(config_file: str, duration: float | None, record_dir: str | None) -> None:
+    """Run the control loop in real time until Ctrl-C, SIGTERM, the duration or a fault."""
+    from pneuctl.config import load_config
+    from pneuctl.realtime import RealtimeError
+    from pneuctl.run import run
+
+    try:
+        cfg = load_config(config_file)
+    except ConfigError as e:
+        _fail(e.lines)
+    try:
+        summary = run(cfg, duration, record_dir, echo=click.echo, config_file=config_file)
+    except (RealtimeError, ConfigError) as e:
+        _fail([str(e)] if isinstance(e, RealtimeError) else e.lines)
+    except Exception as e:
+        click.echo(f"pneuctl run: stopped by an error: {type(e).__name__}: {e}; the valves were commanded to "
+                   f"the safe state" + (f"; the recording in {record_dir} is readable" if record_dir else ""),
+                   err=True)
+        raise SystemExit(1) from e
+    for line in summary.lines():
+        click.echo(line)
+    if summary.result.faults:
+        raise SystemExit(3)
+
+
+@main.command("export")
+@click.argument("recording", type=click.Path(exists=True))
+@click.option("--csv", "csv_file", type=click.Path(dir_okay=False), default=None, help="write a CSV file")
+@click.option("--mat", "mat_file", type=click.Path(dir_okay=False), default=None,
+              help="write a MATLAB .mat file (load('file.mat') in MATLAB)")
+def export_cmd(recording: str, csv_file: str | None, mat_file: str | None) -> None:
+    """Convert a recording (directory or telemetry file) to CSV and/or MATLAB .mat."""
+    from pneuctl.export import to_csv, to_mat
+
+    if not csv_file and not mat_file:
+        _fail(["export: give --csv FILE and/or --mat FILE"])
+    try:
+        if csv_file:
+            click.echo(f"{csv_file}: {to_csv(recording, csv_file)} rows")
+        if mat_file:
+            click.echo(f"{mat_file}: {to_mat(recording, mat_file)} rows")
+    except (ValueError, OSError) as e:
+        _fail([f"{recording}: {e}"])
+
+
+@main.command("plot")
+@click.argument("recording", type=click.Path(exists=True, file_okay=False))
+def plot_cmd(recording: str) -> None:
+    """Write paper-style figures (PNG) of a recording into its directory."""
+    from pneuctl.plots import plot_run
+
+    try:
+        for p in plot_run(recording):
+            click.echo(f"figure: {p}")
+    except (ValueError, OSError) as e:
+        _fail([f"{recording}: {e}"])
+
+
 if __name__ == "__main__":
     main()

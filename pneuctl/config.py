@@ -27,6 +27,11 @@ class LoopConfig(Strict):
     realtime: RealtimeConfig = RealtimeConfig()
 
 
+class SetpointConfig(Strict):
+    position: float = Field(0.0, description="desired trajectory q_d2 at start, rad")
+    torque: float = Field(0.0, description="desired contact torque tau_d_f at start, N m")
+
+
 class Config(Strict):
     """A whole run: which driver, the loop, the physical joint, and the driver's own section."""
 
@@ -39,6 +44,7 @@ class Config(Strict):
     controller: ControllerConfig = ControllerConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
     watchdog: WatchdogConfig = WatchdogConfig()
+    setpoints: SetpointConfig = SetpointConfig()
 
     @field_validator("driver")
     @classmethod

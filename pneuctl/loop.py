@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 import time
+
+import numpy as np
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -58,7 +60,7 @@ class ControlLoop:
                  clock=None, before_cycle: Callable[[int, float], None] | None = None,
                  progress: Callable[[int], None] | None = None, progress_every: int = 2500,
                  watchdog: Watchdog | None = None,
-                 on_events: Callable[[list[dict]], None] | None = None):
+                 on_events: Callable[[list[dict]], None] | None = None, keep_stats: int = 0):
         self.driver = driver
         self.cycle = cycle
         self.writer = writer
@@ -72,6 +74,10 @@ class ControlLoop:
         self.stop_reason: str | None = None  # set from a signal handler or a hook: stops at a cycle boundary
         self._reset_requested = False
         self.events: list[dict] = []
+        # wake latency and compute time of the last `keep_stats` cycles (a ring), for summaries
+        self.stats_n = keep_stats
+        self.stat_latency = np.zeros(keep_stats, dtype=np.int64)
+        self.stat_compute = np.zeros(keep_stats, dtype=np.int64)
 
     def request_stop(self, reason: str) -> None:
         if self.stop_reason is None:
@@ -182,6 +188,10 @@ class ControlLoop:
                     transitions.clear()
                 if err is None:
                     last = s
+                if self.stats_n:
+                    j = ran % self.stats_n
+                    self.stat_latency[j] = clock.latency_ns
+                    self.stat_compute[j] = c1 - c0
                 ran += 1
                 if self.progress is not None and k % self.progress_every == 0:
                     self.progress(k)
@@ -204,6 +214,11 @@ class ControlLoop:
                 self._emit()
                 res.wall_s = time.perf_counter() - t_wall
         return res
+
+    def stats(self) -> dict[str, np.ndarray]:
+        """Wake latency and compute time (ns) of the cycles kept (the most recent keep_stats)."""
+        n = min(self.result.cycles, self.stats_n)
+        return {"latency_ns": self.stat_latency[:n].copy(), "compute_ns": self.stat_compute[:n].copy()}
 
     def _housekeeping(self, t: float, overrun_pending: int, logged_at: float) -> None:
         if overrun_pending and t - logged_at >= OVERRUN_LOG_INTERVAL:

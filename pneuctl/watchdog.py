@@ -11,6 +11,7 @@ only when no cause has been present for `clear_cycles` consecutive cycles.
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 from pydantic import Field
 
@@ -27,6 +28,9 @@ class WatchdogConfig(Strict):
     late_cycles: int = Field(25, ge=1, description="fault after this many consecutive late cycles")
     late_max: float = Field(5.0e-3, gt=0, description="fault on one cycle later than this, s")
     clear_cycles: int = Field(25, ge=1, description="a reset clears only after this many clean cycles")
+    on_fault: Literal["stop", "hold"] = Field("stop", description="pneuctl run: stop after a fault (once "
+                                              "stop_delay of it is recorded), or hold in FAULT until a reset")
+    stop_delay: float = Field(0.5, ge=0, description="s of FAULT recorded before a run stops on a fault")
 
 
 class Watchdog:
