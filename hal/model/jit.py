@@ -15,7 +15,30 @@ Why these options (measured on the 2-vCPU VMs, see scripts/bench_plant.py):
   infinity keep their meaning so the divergence check still sees them.
 """
 
+import hashlib
+import os
+from pathlib import Path
+
 import numba
+
+# numba invalidates a cached function only when its *own* file changes, but rk4 inlines the
+# equations of gas.py, valve.py, ...: after an edit there, the plant would keep integrating
+# the old physics from the cache. So the cache lives in a directory named after a hash of
+# every source file of the model: any edit gets a fresh cache. NUMBA_CACHE_DIR still wins.
+_MODEL_DIR = Path(__file__).resolve().parent
+
+
+def _model_hash() -> str:
+    h = hashlib.sha256()
+    for f in sorted(_MODEL_DIR.glob("*.py")):
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+if not os.environ.get("NUMBA_CACHE_DIR"):
+    _base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl"
+    numba.config.CACHE_DIR = str(_base / f"numba-{_model_hash()}")
 
 _FASTMATH = {"contract", "arcp", "reassoc", "nsz"}
 

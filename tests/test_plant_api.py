@@ -1,0 +1,311 @@
+"""The SIL plant's public API and the `sil` driver: construction, state, sensors,
+determinism, divergence, lifecycle."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+
+import numpy as np
+import pytest
+
+import hal
+from hal.contract import LifecycleError, LifecycleState, SensorStatus, ValveCommand
+from hal.model.dynamics import rk4
+from hal.sil import Plant, PlantDivergedError
+from pneuctl.config import load_config
+
+
+def pressures(plant):
+    s = plant.state
+    return [s.p11, s.p12, s.p21, s.p22]
+
+
+# --- construction and state ----------------------------------------------------------------
+
+
+def test_from_config_file(repo_root):
+    plant = Plant.from_config(repo_root / "config" / "sil.yaml")
+    assert plant.h == 1e-5 and plant.sil.seed == 1
+    assert plant.params.r == 0.018 and plant.params.P_sup == 7.013e5  # from joint.yaml via extends
+    assert plant.contact is None  # contact.enabled: false
+    plant.advance(5.0, 5.0, 0.01)
+    assert plant.t == pytest.approx(0.01, abs=1e-12)
+
+
+def test_state_in_si_units(make_plant):
+    plant = make_plant()
+    P = plant.params
+    s = plant.state
+    assert (s.q, s.dq, s.xs1, s.xs2) == (0.0, 0.0, 0.0, 0.0)
+    # absolute pascals (not bar, not gauge): bore sides at the configured 2e5 Pa, rod sides
+    # such that both tendons carry 15 N -+ half the gravity load, between atmosphere and supply
+    assert s.p11 == s.p21 == 2.0e5
+    for p in (s.p12, s.p22):
+        assert P.P_atm < p < P.P_sup
+    F1, F2 = plant.tensions()
+    assert F1 + F2 == pytest.approx(30.0, rel=1e-12)
+    assert 0.018 * (F1 - F2) == pytest.approx(0.10 * 9.80665 * 0.05, rel=1e-12)
+    # volumes at q = 0: dead volume plus half the stroke of each piston area, m^3 (a few cm^3)
+    A1 = math.pi * 0.010 ** 2 / 4
+    A2 = A1 - math.pi * 0.004 ** 2 / 4
+    V = [1.3e-6 + A1 * 0.025, 1.3e-6 + A2 * 0.025] * 2
+    assert plant.volumes() == pytest.approx(V, rel=1e-12)
+    # masses: ideal gas m = p V / (R T), kg: a few cm^3 of air at 2-4.5 bar is ~10 mg
+    m = [p * v / (287.0 * 293.0) for p, v in zip(pressures(plant), V)]
+    assert s.masses == pytest.approx(m, rel=1e-12)
+    assert all(5e-6 < x < 3e-5 for x in s.masses)
+    assert set(s.as_dict()) >= {"q", "dq", "p11", "p12", "p21", "p22", "xs1", "xs2", "m11", "m22"}
+
+
+def test_set_state_resets_masses_and_keeps_the_rest(make_plant):
+    plant = make_plant()
+    before = plant.state.as_dict()
+    plant.set_state(q=0.1, p12=5.0e5)
+    s = plant.state
+    assert s.q == 0.1 and s.p12 == 5.0e5
+    assert s.p11 == before["p11"] and s.p22 == before["p22"] and s.dq == before["dq"]
+    V = plant.volumes()
+    assert s.masses == pytest.approx([p * v / (287.0 * 293.0) for p, v in zip(pressures(plant), V)], rel=1e-12)
+
+
+def test_voltages_of_any_numeric_type_run_the_warmed_up_code(make_plant):
+    # the warm-up compiles rk4 for float voltages; an int (10, 0, ...) must not trigger a second
+    # ~10 s numba compile inside a running loop, and must give the same result as the float
+    a, b = make_plant(), make_plant()
+    before = set(rk4.signatures)
+    a.advance(10, 0, 1e-3)
+    a.advance(np.float32(7.5), 5, 1e-3)
+    assert set(rk4.signatures) == before
+    b.advance(10.0, 0.0, 1e-3)
+    b.advance(7.5, 5.0, 1e-3)
+    assert a.state.as_dict() == b.state.as_dict()
+
+
+def test_advance_time_bookkeeping(make_plant):
+    plant = make_plant()
+    for _ in range(10):
+        plant.advance(5.0, 5.0, 4e-4)  # one control cycle = 40 steps
+    assert plant.t == pytest.approx(4e-3, rel=1e-12)
+    plant.advance(5.0, 5.0, 2.5e-5)  # not a whole number of steps: two steps and a half step
+    assert plant.t == pytest.approx(4.025e-3, rel=1e-12)
+    plant.advance(5.0, 5.0, 0.0)
+    assert plant.t == pytest.approx(4.025e-3, rel=1e-12)
+    with pytest.raises(ValueError):
+        plant.advance(5.0, 5.0, -1e-3)
+
+
+# --- sensors -------------------------------------------------------------------------------
+
+
+def test_sensors_consistent_with_state(make_plant):
+    plant = make_plant(initial={"q": 0.2})
+    plant.advance(7.0, 4.0, 0.02)  # somewhere off the initial state, moving
+    P = plant.params
+    lsb = 1.0e6 / (2 ** 16 - 1)  # 0..10 bar abs over 16 bits: 15.3 Pa
+    seq0 = plant.sensors().seq
+    for i in range(50):
+        plant.advance(7.0, 4.0, 4e-4)
+        s = plant.sensors()
+        assert s.seq == seq0 + i + 1 and s.t == plant.t and s.status == SensorStatus.OK
+        # 1000 Pa noise std: 6 sigma plus one quantisation step bounds every one of 200 samples
+        # (P(|z| > 6) ~ 2e-9 each)
+        for meas, true in zip((s.p11, s.p12, s.p21, s.p22), pressures(plant)):
+            assert abs(meas - true) < 6 * 1000.0 + lsb
+            assert (meas / lsb) == pytest.approx(round(meas / lsb), abs=1e-6)  # on the ADC grid
+        # encoders: no noise by default, quantised to 1 um: x_p1 = -r q, x_p2 = r q within half a count
+        assert abs(s.x1 - (-P.r * plant.state.q)) <= 0.5e-6 + 1e-15
+        assert abs(s.x2 - P.r * plant.state.q) <= 0.5e-6 + 1e-15
+        assert (s.x2 - s.x1) / (2 * P.r) == pytest.approx(plant.state.q, abs=0.5e-6 / P.r + 1e-12)
+
+
+def test_sensor_range_clips(make_plant):
+    # a sensor rated to 5 bar abs reads its full scale when the chamber is at 7 bar
+    plant = make_plant(sensors={"pressure_max": 5.0e5, "pressure_noise": 0.0})
+    plant.lock()
+    plant.advance(10.0, 10.0, 0.05)
+    s = plant.sensors()
+    assert plant.state.p12 > 6.9e5
+    assert s.p12 == pytest.approx(5.0e5, abs=1e-6)
+
+
+# --- determinism -----------------------------------------------------------------------------
+
+
+def drive(plant, cycles=400):
+    """Open-loop voltages that make everything move; one sample per 0.4 ms cycle."""
+    out = []
+    for k in range(cycles):
+        t = k * 4e-4
+        plant.advance(5.0 + 3.0 * math.sin(2 * math.pi * 7 * t), 5.0 - 2.0 * math.sin(2 * math.pi * 11 * t), 4e-4)
+        out.append(plant.sensors().as_tuple())
+    return out
+
+
+def test_same_seed_same_samples(make_plant):
+    a, b = make_plant(seed=7), make_plant(seed=7)
+    sa, sb = drive(a), drive(b)
+    assert sa == sb  # bit for bit
+    assert a.x.tolist() == b.x.tolist()
+    assert abs(a.state.q) > 1e-3  # the link moved: the comparison is not between two idle plants
+
+
+def test_other_seed_changes_only_the_noise(make_plant):
+    a, b = make_plant(seed=1), make_plant(seed=2)
+    sa, sb = np.array(drive(a)), np.array(drive(b))
+    # the true state does not depend on the sensor noise at all (open loop)
+    assert a.x.tolist() == b.x.tolist()
+    # columns: seq, t, p11, p12, p21, p22, x1, x2, status
+    assert np.array_equal(sa[:, [0, 1, 6, 7, 8]], sb[:, [0, 1, 6, 7, 8]])  # encoders have no noise
+    d = (sa[:, 2:6] - sb[:, 2:6]).ravel()
+    assert np.count_nonzero(d) > 0.99 * d.size
+    # difference of two independent N(0, 1000 Pa) draws: std 1000 sqrt(2) Pa; 1600 samples
+    # estimate it to ~1.8 % (1 sigma), so +-10 % is 5.6 sigma. Quantisation adds 15 Pa/sqrt(6)
+    std = d.std()
+    print(f"std of pressure sample differences {std:.0f} Pa (expected {1000 * math.sqrt(2):.0f})")
+    assert std == pytest.approx(1000.0 * math.sqrt(2), rel=0.1)
+    assert abs(d.mean()) < 5 * std / math.sqrt(d.size)
+
+
+# --- divergence ------------------------------------------------------------------------------
+
+
+def time_in(message):
+    m = re.search(r"t = ([0-9.eE+-]+) s", message)
+    assert m, f"no simulated time in {message!r}"
+    return float(m.group(1))
+
+
+@pytest.mark.parametrize("u1, u2, name", [(math.nan, 5.0, "u1"), (5.0, math.nan, "u2"), (math.inf, 5.0, "u1")])
+def test_bad_voltage_raises(make_plant, u1, u2, name):
+    plant = make_plant()
+    plant.advance(5.0, 5.0, 1e-3)
+    before, t0 = plant.x.copy(), plant.t
+    with pytest.raises(PlantDivergedError) as ei:
+        plant.advance(u1, u2, 1e-3)
+    msg = str(ei.value)
+    assert name in msg and time_in(msg) == pytest.approx(t0, abs=1e-6)
+    # nothing was integrated with it
+    assert plant.t == t0 and plant.x.tolist() == before.tolist()
+    assert isinstance(ei.value, hal.DriverError)  # the loop treats it as a driver fault
+
+
+@pytest.mark.parametrize("state, name", [
+    ({"p11": -1.0e4}, "p11"),  # the first step leaves it negative
+    ({"p22": -1.0}, "p22"),  # the first step would carry it back above zero: still an error
+    ({"p12": 1.0e8}, "p12"),  # ~140 times supply
+    ({"dq": math.nan}, "dq"),
+    ({"q": 3.0}, "q"),  # beyond the stroke (|q| <= 1.39 rad)
+])
+def test_non_physical_state_raises_and_latches(make_plant, state, name):
+    plant = make_plant()
+    plant.advance(5.0, 5.0, 2e-3)
+    plant.set_state(**state)
+    with pytest.raises(PlantDivergedError) as ei:
+        plant.advance(5.0, 5.0, 1e-3)
+    msg = str(ei.value)
+    assert re.search(rf"\b{name}\b", msg), msg
+    assert time_in(msg) == pytest.approx(plant.t, abs=1e-6)
+    assert 2e-3 - 1e-9 <= plant.t <= 2e-3 + 1e-5  # stopped at (or one step after) the bad state
+    t_stop = plant.t
+    # latched: no silent continuation on the next call either
+    with pytest.raises(PlantDivergedError):
+        plant.advance(5.0, 5.0, 1e-3)
+    assert plant.t == t_stop
+    # a physical state set again clears it
+    plant.set_state(q=0.0, dq=0.0, p11=2e5, p12=4e5, p21=2e5, p22=4e5)
+    plant.advance(5.0, 5.0, 1e-3)
+    assert plant.t == pytest.approx(t_stop + 1e-3, rel=1e-9)
+
+
+def test_huge_velocity_diverges_with_time_in_message(make_plant):
+    # 1e6 rad/s carries the pistons far past the stroke ends in the first 10 us step
+    plant = make_plant()
+    plant.set_state(dq=1e6)
+    with pytest.raises(PlantDivergedError) as ei:
+        plant.advance(5.0, 5.0, 1e-3)
+    msg = str(ei.value)
+    assert re.search(r"\b(q|p1[12]|p2[12])\b", msg) and time_in(msg) == pytest.approx(1e-5, abs=1e-6)
+
+
+# --- the sil driver --------------------------------------------------------------------------
+
+
+@pytest.fixture
+def driver(repo_root):
+    cfg = load_config(repo_root / "config" / "sil.yaml")
+    d = hal.create_driver("sil", cfg)
+    yield d
+    d.close()
+
+
+def test_driver_lifecycle(driver):
+    assert "sil" in hal.available_drivers()
+    assert driver.lifecycle is LifecycleState.UNCONFIGURED
+    with pytest.raises(LifecycleError):
+        driver.activate()  # not configured
+    safe = ValveCommand(4.5, 5.5)
+    driver.configure(safe_command=safe)
+    assert driver.lifecycle is LifecycleState.INACTIVE
+    with pytest.raises(LifecycleError):
+        driver.configure()
+    # read()/write() are the hot path and unchecked by contract (hal/contract.py), so a write
+    # before activate is accepted -- but activate() must then override it with the safe command
+    driver.write(ValveCommand(10.0, 0.0))
+    driver.activate()
+    assert driver.lifecycle is LifecycleState.ACTIVE
+    assert driver.command == safe
+
+    # the first read is the initial state, at t = 0; every further read is one loop period later
+    s = driver.read()
+    assert (s.seq, s.t) == (1, 0.0)
+    assert (s.p11, s.p21) == (pytest.approx(2e5, abs=5e3), pytest.approx(2e5, abs=5e3))
+    driver.write(ValveCommand(10.0, 0.0))  # pull tendon 1, release tendon 2
+    F1_0 = driver.truth().F_t1
+    for k in range(25):
+        s = driver.read()
+    assert s.seq == 26 and s.t == pytest.approx(25 * 4e-4, rel=1e-9)
+    tr = driver.truth()
+    assert tr.t == s.t
+    assert tr.F_t1 > F1_0 + 5.0 and tr.F_t2 < 10.0 and tr.tau_m > 0.1  # the write took effect
+    assert tr.dq > 0
+    assert s is driver.read()  # the driver's own sample object, updated in place
+
+    s = driver.read(elapsed=1.2e-3)  # a late cycle: the plant runs for the time that passed
+    assert s.t == pytest.approx(26 * 4e-4 + 1.2e-3, rel=1e-9)
+
+    driver.close()
+    assert driver.lifecycle is LifecycleState.CLOSED
+    assert driver.command == safe  # closing commands the safe state
+    driver.close()  # idempotent
+    with pytest.raises(LifecycleError):
+        driver.activate()
+
+
+def test_driver_truth_is_plain_data(driver):
+    # telemetry serialises GroundTruth: it must hold plain Python numbers and bools
+    driver.configure()
+    driver.activate()
+    driver.read()
+    driver.read()
+    tr = driver.truth()
+    assert type(tr.slack) is bool and type(tr.contact) is bool
+    row = json.loads(json.dumps(dataclasses.asdict(tr)))
+    assert row["t"] == pytest.approx(4e-4)
+
+
+def test_driver_is_deterministic(repo_root):
+    def run():
+        d = hal.create_driver("sil", load_config(repo_root / "config" / "sil.yaml"))
+        d.configure()
+        d.activate()
+        out = []
+        for k in range(100):
+            out.append(d.read().as_tuple())
+            d.write(ValveCommand(5.0 + 0.03 * k, 5.0 - 0.02 * k))
+        d.close()
+        return out
+
+    assert run() == run()
