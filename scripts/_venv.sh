@@ -17,8 +17,12 @@ extras="${1:-}"
 spec="."
 [ -n "$extras" ] && spec=".[${extras}]"
 stamp=".venv/.pneuctl-installed"
-want="$(cat pyproject.toml | sha256sum | cut -d' ' -f1) ${extras} $(ls -d pneuctl hal | tr '\n' ' ')"
-if [ ! -f "$stamp" ] || ! grep -qxF -- "$want" "$stamp"; then
+# the stamp records what was installed: the project files' hash and the extras; an install
+# with the test extras also serves the demo, so alternating demo and test installs nothing
+hash="$(cat pyproject.toml | sha256sum | cut -d' ' -f1)-$(ls -d pneuctl hal | tr '\n' '-')"
+installed() { [ -f "$stamp" ] && grep -q -- "^$hash ${extras:-}" "$stamp"; }
+want="$hash ${extras}"
+if ! installed; then
     echo "installing pneuctl${extras:+ with [$extras]} into .venv ..."
     .venv/bin/python -m pip install --quiet --disable-pip-version-check -e "$spec" 2>&1 \
         | grep -v "is ignored: it is neither a file nor a directory" || true
