@@ -1,0 +1,82 @@
+"""Operator commands (pneuctl/commands.py): valid ones parse, malformed ones give a one-line
+CommandError naming the field and the value."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from pneuctl.commands import CommandError, SetImpedance, SetPosition, SetTorque, parse
+
+TAU_MAX = 0.522
+
+
+@pytest.mark.parametrize("text,expected", [
+    ("set torque 0.3", SetTorque(0.3)),
+    ("set torque -0.1", SetTorque(-0.1)),
+    ("set torque 0.522", SetTorque(0.522)),
+    ("  set   torque   2e-1 ", SetTorque(0.2)),
+    ("set position 0.2", SetPosition(0.2)),
+    ("set position -1.0", SetPosition(-1.0)),
+    ("set impedance --stiffness 0.5", SetImpedance(stiffness=0.5)),
+    ("set impedance --stiffness 0.5 --damping-ratio 0.7", SetImpedance(stiffness=0.5, damping_ratio=0.7)),
+    ("set impedance --damping 0.01", SetImpedance(damping=0.01)),
+    ("set impedance --damping-ratio 0 --stiffness 0", SetImpedance(stiffness=0.0, damping_ratio=0.0)),
+    ("set impedance '--stiffness' '0.25'", SetImpedance(stiffness=0.25)),
+])
+def test_valid_commands(text, expected):
+    assert parse(text, TAU_MAX) == expected
+
+
+def test_torque_unbounded_without_tau_max():
+    assert parse("set torque 5") == SetTorque(5.0)
+
+
+@pytest.mark.parametrize("text,field,value", [
+    ("set torque lots", "torque", "lots"),
+    ("set torque 0.6", "torque", "0.6"),  # beyond tau_max
+    ("set torque -0.6", "torque", "-0.6"),
+    ("set torque nan", "torque", "nan"),
+    ("set torque inf", "torque", "inf"),
+    ("set torque", "set torque", "nothing"),
+    ("set torque 0.1 0.2", "set torque", "0.1 0.2"),
+    ("set position 4", "position", "4"),  # beyond +-pi
+    ("set position north", "position", "north"),
+    ("set position", "set position", "nothing"),
+    ("set impedance --stiffness -1", "stiffness", "-1"),
+    ("set impedance --stiffness soft", "stiffness", "soft"),
+    ("set impedance --damping-ratio -0.5", "damping-ratio", "-0.5"),
+    ("set impedance --damping x", "damping", "x"),
+    ("set impedance --stiffness", "--stiffness", "needs a value"),
+    ("set impedance --springiness 3", "set impedance", "--springiness"),
+    ("set impedance", "set impedance", "at least one"),
+    ("set impedance --damping 0.1 --damping-ratio 0.7", "set impedance", "not both"),
+    ("set speed 3", "command", "speed"),
+    ("make coffee", "command", "make coffee"),
+    ("set", "command", "set"),
+    ("", "command", "''"),
+    ("set torque '0.3", "command", "'0.3"),  # unbalanced quote
+])
+def test_malformed_commands(text, field, value):
+    with pytest.raises(CommandError) as ei:
+        parse(text, TAU_MAX)
+    msg = str(ei.value)
+    assert "\n" not in msg
+    assert field in msg, msg
+    assert value in msg, msg
+    assert isinstance(ei.value, ValueError)  # callers may catch ValueError
+
+
+def test_limit_is_named_in_the_message():
+    with pytest.raises(CommandError, match=r"<= 0\.522"):
+        parse("set torque 0.6", TAU_MAX)
+    with pytest.raises(CommandError, match=r">= -3\.14159"):
+        parse(f"set position {-math.pi - 0.1}", TAU_MAX)
+    with pytest.raises(CommandError, match=r">= 0"):
+        parse("set impedance --stiffness -1", TAU_MAX)
+
+
+def test_usage_is_offered_for_unknown_commands():
+    with pytest.raises(CommandError, match="set torque NM"):
+        parse("frobnicate", TAU_MAX)
