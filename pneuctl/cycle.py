@@ -48,14 +48,14 @@ class ControlCycle:
         self.alloc = ForceAllocation(P.r, P.F_min, P.F_max, pretension)
         pid = ctrl.torque_pid
         self.pid = TorquePID(pid.kp, pid.kd, pid.ki, Ts, pid.derivative_filter, self.alloc.tau_max,
-                             ctrl.observer.gain if pid.reference_filter else 0.0)
+                             ctrl.observer.gain if pid.reference_filter else 0.0, pid.feedforward)
         tk = ctrl.tank
         self.tank = EnergyTank(tk.initial, tk.lower, tk.upper, Ts)
         fc = ctrl.force
         self.fc1 = SlidingModeForceController(P, Ts, fc.surface_gain, fc.switching_gain, fc.boundary_layer,
-                                              fc.rate_filter)
+                                              fc.rate_filter, fc.integral_gain)
         self.fc2 = SlidingModeForceController(P, Ts, fc.surface_gain, fc.switching_gain, fc.boundary_layer,
-                                              fc.rate_filter)
+                                              fc.rate_filter, fc.integral_gain)
         self.sup = Supervisor(sup)
         self.band = ctrl.shaping.band
         self.width = ctrl.shaping.width

@@ -31,6 +31,8 @@ class TorquePIDConfig(Strict):
     kd: float = Field(0.03, ge=0, description="K_d, s (paper 0.03)")
     ki: float = Field(180.0, ge=0, description="K_i, 1/s (paper 180)")
     derivative_filter: float = Field(0.01, ge=0, description="time constant of the derivative's low-pass, s")
+    feedforward: float = Field(0.0, ge=0, le=1, description="fraction of -tau_d_f added to the output "
+                               "(the static motor torque a contact torque needs); 0 = the paper's PID")
     reference_filter: bool = Field(True, description="pass tau_d_f through the observer's lag before the error, "
                                    "so the true contact torque (not the estimate) follows it")
 
@@ -74,6 +76,8 @@ class ForceControlConfig(Strict):
     switching_gain: float = Field(300.0, ge=0, description="K, N/s")
     boundary_layer: float = Field(1.0, gt=0, description="Phi, N")
     rate_filter: float = Field(0.002, ge=0, description="time constant of the dF_d/dt low-pass, s")
+    integral_gain: float = Field(0.0, ge=0, description="integral action on S, 1/s^2 (removes the steady "
+                                 "error the centre leak leaves; 0 = the plain sliding-mode law)")
 
 
 class ControllerConfig(Strict):

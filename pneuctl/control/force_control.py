@@ -29,7 +29,7 @@ _voltage = spool_voltage.py_func
 
 class SlidingModeForceController:
     def __init__(self, P: ModelParams, Ts: float, surface_gain: float, switching_gain: float,
-                 boundary_layer: float, rate_filter: float):
+                 boundary_layer: float, rate_filter: float, integral_gain: float = 0.0):
         self.P = P
         self.Ts = Ts
         self.lam = surface_gain
@@ -41,10 +41,14 @@ class SlidingModeForceController:
         self.dFd = 0.0
         self.S = 0.0
         self.x_spool = 0.0
+        self.ki = integral_gain
+        self.S_int = 0.0
+        self.S_int_max = 2.0 * boundary_layer / Ts  # bound: the integral alone never asks more than ~2 Phi per cycle
 
     def reset(self) -> None:
         self.Fd_prev = None
         self.dFd = 0.0
+        self.S_int = 0.0
 
     def update(self, F_d: float, p_b: float, p_r: float, x_p: float, dx_p: float) -> float:
         """Valve voltage for this cylinder to make its tension follow F_d."""
@@ -69,7 +73,11 @@ class SlidingModeForceController:
             sat = 1.0
         elif sat < -1.0:
             sat = -1.0
-        v = self.dFd - f - self.lam * S - self.K * sat
+        if self.ki > 0.0:
+            self.S_int += S * self.Ts
+            lim = self.S_int_max / self.ki if self.ki > 0 else 0.0
+            self.S_int = min(max(self.S_int, -lim), lim)
+        v = self.dFd - f - self.lam * S - self.K * sat - self.ki * self.S_int
         kf = self.k_flow
         if v >= 0.0:  # sigma = +1: fill the rod side, vent the bore side
             g = kf * (P.A2 * P.alpha_in * P.P_sup * _psi(min(p_r / P.P_sup, 1.0), P) / V_r

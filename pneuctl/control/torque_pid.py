@@ -27,10 +27,11 @@ import math
 
 class TorquePID:
     def __init__(self, kp: float, kd: float, ki: float, Ts: float, derivative_filter: float, limit: float,
-                 reference_gain: float = 0.0):
+                 reference_gain: float = 0.0, feedforward: float = 0.0):
         self.kp, self.kd, self.ki, self.Ts = kp, kd, ki, Ts
         self.a_ref = math.exp(-reference_gain * Ts) if reference_gain > 0 else 0.0
         self.filter_ref = reference_gain > 0
+        self.ff = feedforward
         self.ref = 0.0  # the reference the error is taken against (filtered tau_d_f)
         self._ref_next = 0.0
         self.limit = limit
@@ -83,5 +84,5 @@ class TorquePID:
                 self.integral = lim
             elif self.integral < -lim:
                 self.integral = -lim
-        self.output = -(self.kp * e + self.kd * self.de + self.ki * self.integral)
+        self.output = -(self.kp * e + self.kd * self.de + self.ki * self.integral + self.ff * tau_d_f)
         return self.output
