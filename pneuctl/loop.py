@@ -37,7 +37,7 @@ OVERRUN_LOG_INTERVAL = 1.0  # s: at most one overrun summary event per second
 @dataclass
 class LoopResult:
     cycles: int = 0  # cycles run
-    last_k: int = 0  # index of the last cycle (cycles + missed - 1)
+    last_k: int = 0  # the cycle index the loop stopped at (the first slot it did not run)
     missed: int = 0  # cycles skipped after overruns
     overruns: int = 0  # overrun events (each may skip several cycles)
     transitions: list[tuple[float, str, str, str]] = field(default_factory=list)
@@ -165,13 +165,12 @@ class ControlLoop:
                 try:
                     driver.write(cmd)
                 except DriverError as e:
-                    if wd is not None:
-                        wd.check(None, None, 0, f"write: {e}")
-                        if wd.new_fault:
-                            res.faults.append((t, wd.fault))
-                            self._event(t, "fault", cause=wd.fault)
-                    else:
+                    if wd is None:
                         raise
+                    if wd.trip(f"driver error: write: {e}"):
+                        res.faults.append((t, wd.fault))
+                        self._event(t, "fault", cause=wd.fault)
+                        cycle.enter_fault(k, wd.fault)
                 if writer is not None:
                     row = cycle.row(s, c1 - c0) + (clock.latency_ns, missed, 0 if wd is None or wd.fault is None else 1)
                     if has_truth:

@@ -82,8 +82,13 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeReport:
     elif "sched_fifo" in cfg.require:
         raise RealtimeError("loop.realtime: require lists sched_fifo but priority is 0")
     if cfg.cpus:
+        before = os.sched_getaffinity(0)
         try:
             os.sched_setaffinity(0, set(cfg.cpus))
+            got = os.sched_getaffinity(0)
+            if got != set(cfg.cpus):  # Linux quietly drops CPUs that do not exist
+                os.sched_setaffinity(0, before)
+                raise ValueError(f"only CPUs {sorted(got)} of them exist")
             rep.applied.append(f"CPU affinity {sorted(cfg.cpus)}")
         except (OSError, ValueError) as e:
             refused("affinity", f"CPU affinity {sorted(cfg.cpus)} refused ({_why(e)}; this machine has CPUs "

@@ -98,47 +98,51 @@ class _Signals:
 def run(cfg: Config, duration: float | None = None, record: str | Path | None = None,
         echo: Callable[[str], None] = print, config_file: str = "",
         before_cycle: Callable[[ControlLoop, int, float], None] | None = None) -> RunSummary:
-    """Run the loop in real time; raises RealtimeError / ConfigError before starting on bad set-up."""
+    """Run the loop in real time; RealtimeError / ConfigError before anything starts on bad set-up."""
     Ts = cfg.loop.period
     rt = cfg.loop.realtime
-    options = {"realtime": True} if cfg.driver == "sil" else {}
-    driver = hal.create_driver(cfg.driver, cfg, **options)
-    cycle = ControlCycle.from_config(cfg)
-    cycle.setpoints.q_d2 = cfg.setpoints.position
-    cycle.setpoints.tau_d_f = cfg.setpoints.torque
-    wd = Watchdog(cfg.watchdog, cfg.controller_model)
-    rec = Path(record) if record else None
+    # first, so that a refused requirement leaves nothing behind (no driver, no recording)
+    report = apply_realtime(rt)
+    res: LoopResult | None = None
+    loop: ControlLoop | None = None
     writer = None
-    if rec:
-        rec.mkdir(parents=True, exist_ok=True)
-    log = EventLog(rec / "events.jsonl" if rec else None, run_name=cfg.name or "")
-    if rec:
-        cfg_json = cfg.model_dump(mode="json")
-        (rec / "config.json").write_text(json.dumps(cfg_json, indent=2))
-        meta = {"kind": "run", "config_file": config_file, "config": cfg_json, "pneuctl_version": __version__,
-                "period": Ts, "state_names": STATE_NAMES, "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-                "driver": cfg.driver, "pid": os.getpid()}
-        batch = max(1, int(round(0.1 / Ts)))  # flushed at least every 100 ms
-        writer = TelemetryWriter(rec / FILE_NAME, channels_for(driver), meta, batch=batch)
-    clock = DriverPacedClock() if driver.paces_loop else RealtimeClock(Ts, rt.spin_time)
-    n = int(round(duration / Ts)) if duration else None
-    loop = ControlLoop(driver, cycle, writer, clock=clock, watchdog=wd, on_events=log.batch,
-                       keep_stats=min(STATS_CYCLES, n or STATS_CYCLES))
-    fault_at: list[float | None] = [None]
-
-    def hook(k: int, t: float) -> None:
-        if wd.fault is not None and cfg.watchdog.on_fault == "stop":
-            if fault_at[0] is None:
-                fault_at[0] = t
-            elif t - fault_at[0] >= cfg.watchdog.stop_delay:
-                loop.request_stop(f"fault: {wd.fault}")
-        if before_cycle is not None:
-            before_cycle(loop, k, t)
-
-    loop.before_cycle = hook
-    report = None
+    log = None
+    rec = Path(record) if record else None
+    driver = None
     try:
-        report = apply_realtime(rt)
+        options = {"realtime": True} if cfg.driver == "sil" else {}
+        driver = hal.create_driver(cfg.driver, cfg, **options)
+        cycle = ControlCycle.from_config(cfg)
+        cycle.setpoints.q_d2 = cfg.setpoints.position
+        cycle.setpoints.tau_d_f = cfg.setpoints.torque
+        wd = Watchdog(cfg.watchdog, cfg.controller_model)
+        if rec:
+            rec.mkdir(parents=True, exist_ok=True)
+        log = EventLog(rec / "events.jsonl" if rec else None, run_name=cfg.name or "")
+        if rec:
+            cfg_json = cfg.model_dump(mode="json")
+            (rec / "config.json").write_text(json.dumps(cfg_json, indent=2))
+            meta = {"kind": "run", "config_file": config_file, "config": cfg_json, "pneuctl_version": __version__,
+                    "period": Ts, "state_names": STATE_NAMES, "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                    "driver": cfg.driver, "pid": os.getpid()}
+            batch = max(1, int(round(0.1 / Ts)))  # flushed at least every 100 ms
+            writer = TelemetryWriter(rec / FILE_NAME, channels_for(driver), meta, batch=batch)
+        clock = DriverPacedClock() if driver.paces_loop else RealtimeClock(Ts, rt.spin_time)
+        n = int(round(duration / Ts)) if duration else None
+        loop = ControlLoop(driver, cycle, writer, clock=clock, watchdog=wd, on_events=log.batch,
+                           keep_stats=min(STATS_CYCLES, n or STATS_CYCLES))
+        fault_at: list[float | None] = [None]
+
+        def hook(k: int, t: float) -> None:
+            if wd.fault is not None and cfg.watchdog.on_fault == "stop":
+                if fault_at[0] is None:
+                    fault_at[0] = t
+                elif t - fault_at[0] >= cfg.watchdog.stop_delay:
+                    loop.request_stop(f"fault: {wd.fault}")
+            if before_cycle is not None:
+                before_cycle(loop, k, t)
+
+        loop.before_cycle = hook
         for w in report.warnings:
             log.log("realtime setting refused", level="warning", detail=w)
         log.log("start", driver=cfg.driver, period_ms=Ts * 1e3, duration_s=duration, record=str(rec) if rec else None,
@@ -149,20 +153,25 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
             res = loop.run(n)
     finally:
         try:
-            driver.close()
+            if driver is not None:
+                driver.close()
         finally:
             release_realtime()
             if writer is not None:
                 writer.close()
-    stats = {"latency": percentiles(loop.stats()["latency_ns"]), "compute": percentiles(loop.stats()["compute_ns"])}
-    summary = RunSummary(res, stats, rec, report.warnings if report else [], report.applied if report else [])
-    if rec:
-        (rec / "summary.json").write_text(json.dumps({
-            "stopped_by": res.stopped_by, "cycles": res.cycles, "missed": res.missed, "overruns": res.overruns,
-            "faults": res.faults, "wall_s": res.wall_s, "stats": stats,
-            "realtime_applied": summary.applied, "realtime_warnings": summary.warnings}, indent=2))
-    log.close()
-    return summary
+            stats = {}
+            if loop is not None:
+                r = res or loop.result  # after an exception: the loop's own record of the run
+                st = loop.stats()
+                stats = {"latency": percentiles(st["latency_ns"]), "compute": percentiles(st["compute_ns"])}
+                if rec:
+                    (rec / "summary.json").write_text(json.dumps({
+                        "stopped_by": r.stopped_by, "cycles": r.cycles, "missed": r.missed,
+                        "overruns": r.overruns, "faults": r.faults, "wall_s": r.wall_s, "stats": stats,
+                        "realtime_applied": report.applied, "realtime_warnings": report.warnings}, indent=2))
+            if log is not None:
+                log.close()
+    return RunSummary(res, stats, rec, report.warnings, report.applied)
 
 
 __all__ = ["ConfigError", "RealtimeError", "RunSummary", "run"]

@@ -72,6 +72,7 @@ class Watchdog:
         self.current = cause
         if cause is not None:
             self._clean = 0
+            self.reset_pending = False  # a reset is for a cause that is gone: it came back
             if self.fault is None:
                 self.fault = cause
                 self.fault_count += 1
@@ -113,6 +114,17 @@ class Watchdog:
         if st & SensorStatus.ENCODER_INVALID:
             return "encoder channel reported invalid"
         return None
+
+    def trip(self, cause: str) -> bool:
+        """Latch a fault found outside check() (a failed write); True if it is a new one."""
+        self.current = cause
+        self._clean = 0
+        self.reset_pending = False
+        if self.fault is None:
+            self.fault = cause
+            self.fault_count += 1
+            return True
+        return False
 
     def request_reset(self) -> tuple[bool, str]:
         """Ask to clear the latch: refused while a cause is present; otherwise it clears once

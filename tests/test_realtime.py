@@ -1,0 +1,305 @@
+"""Real-time pieces (pneuctl.realtime): the clock's deadline and skip arithmetic on a fake
+time source, overruns from an injected stall in a real-time SIL run (counted and skipped,
+no catch-up burst; asserted on the recorded cycle indices, never on wall time), the OS
+settings (refusals are warnings unless required) and GcFreeze."""
+
+from __future__ import annotations
+
+import gc
+import os
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import pneuctl.realtime as rt
+from pneuctl.config import load_config
+from pneuctl.realtime import GcFreeze, RealtimeClock, RealtimeConfig, RealtimeError, apply_realtime
+from pneuctl.run import run
+from pneuctl.telemetry import load
+
+REPO = Path(__file__).resolve().parent.parent
+SIL_YAML = REPO / "config" / "sil.yaml"
+TS_NS = 400_000
+
+
+# --- RealtimeClock on a fake monotonic clock -------------------------------------------------
+
+
+class FakeTime:
+    """time.monotonic_ns / time.sleep for pneuctl.realtime: sleep advances the clock exactly,
+    every monotonic_ns() call advances it by `tick` ns (so a spin loop makes progress)."""
+
+    def __init__(self, now: int = 10_000_000_000, tick: int = 0):
+        self.now = now
+        self.tick = tick
+        self.sleeps: list[float] = []
+
+    def monotonic_ns(self) -> int:
+        t = self.now
+        self.now += self.tick
+        return t
+
+    def sleep(self, s: float) -> None:
+        self.sleeps.append(s)
+        self.now += int(round(s * 1e9))
+
+
+@pytest.fixture
+def fake(monkeypatch):
+    ft = FakeTime()
+    monkeypatch.setattr(rt, "time", types.SimpleNamespace(monotonic_ns=ft.monotonic_ns, sleep=ft.sleep))
+    return ft
+
+
+def test_first_deadline_is_one_period_after_start(fake):
+    c = RealtimeClock(4e-4, spin_time=0.0)
+    c.start()
+    assert c.t0 == fake.now + TS_NS
+    assert c.deadline(0) == c.t0 and c.deadline(7) == c.t0 + 7 * TS_NS
+
+
+def test_on_time_cycles_wait_to_absolute_deadlines(fake):
+    c = RealtimeClock(4e-4, spin_time=0.0)
+    c.start()
+    for k in range(5):
+        fake.now += 123_000 + 10_000 * k  # compute time varies; the deadlines do not drift
+        assert c.wait(k) == k
+        assert fake.now == c.t0 + k * TS_NS
+        assert c.missed == 0 and c.latency_ns == 0 and c.lateness_ns == 0
+    assert c.total_missed == 0
+    # each cycle sleeps the period minus its compute time
+    assert fake.sleeps == pytest.approx([(TS_NS - 123_000 - 10_000 * k) / 1e9 for k in range(5)])
+
+
+def test_sleep_then_spin(fake):
+    fake.tick = 1_000
+    c = RealtimeClock(4e-4, spin_time=2e-4)
+    c.start()
+    start = fake.now
+    assert c.wait(0) == 0
+    # slept until spin_time before the deadline, then spun to it
+    assert fake.sleeps == pytest.approx([(c.t0 - start - 200_000) / 1e9])
+    assert 0 <= c.latency_ns < 1_000 and c.latency_ns == c.lateness_ns
+    # no sleep at all when the deadline is closer than spin_time
+    fake.now = c.deadline(1) - 150_000
+    assert c.wait(1) == 1 and len(fake.sleeps) == 1
+    assert 0 <= c.latency_ns < 1_000
+
+
+def test_late_by_less_than_a_period_is_not_an_overrun(fake):
+    c = RealtimeClock(4e-4, spin_time=0.0)
+    c.start()
+    c.wait(0)
+    fake.now = c.deadline(1) + 250_000  # cycle 0 ran long; the slot of cycle 1 is not gone yet
+    assert c.wait(1) == 1
+    assert c.missed == 0 and c.latency_ns == 250_000 and c.lateness_ns == 250_000
+    assert len(fake.sleeps) == 1  # it starts at once
+    assert c.wait(2) == 2 and fake.now == c.deadline(2) and c.latency_ns == 0  # back on the grid
+
+
+@pytest.mark.parametrize("late_periods,skip_to", [(1.0, 3), (1.5, 3), (3.5, 5), (50.2, 52), (1.999, 3)])
+def test_overrun_skips_to_the_first_future_deadline(fake, late_periods, skip_to):
+    """Asked for cycle 1 at deadline(1) + late_periods * Ts: every slot whose deadline is not in
+    the future is skipped; j = floor((now - t0) / Ts) + 1, missed = j - 1."""
+    c = RealtimeClock(4e-4, spin_time=0.0)
+    c.start()
+    c.wait(0)
+    late = int(round(late_periods * TS_NS))
+    fake.now = c.deadline(1) + late
+    k = c.wait(1)
+    assert k == skip_to
+    assert c.missed == skip_to - 1 and c.total_missed == skip_to - 1
+    assert fake.now == c.deadline(skip_to)  # waited for that deadline, not one period
+    assert c.latency_ns == 0
+    assert c.lateness_ns == c.deadline(skip_to) - c.deadline(1)  # what the watchdog judges
+    # the next cycle is on the grid again: one period later, no burst of catch-up cycles
+    assert c.wait(k + 1) == k + 1 and c.missed == 0 and fake.now == c.deadline(k + 1)
+    assert c.total_missed == skip_to - 1
+
+
+def test_total_missed_accumulates(fake):
+    c = RealtimeClock(4e-4, spin_time=0.0)
+    c.start()
+    k = c.wait(0)
+    total = 0
+    for stall in (2.5, 0.5, 7.2, 2.0):
+        fake.now += int(stall * TS_NS)
+        j = c.wait(k + 1)
+        total += c.missed
+        assert j - (k + 1) == c.missed
+        k = j
+    assert c.total_missed == total == 2 + 0 + 7 + 2
+
+
+# --- overruns from a stall in a real-time SIL run ----------------------------------------------
+
+
+def _rt_config(tmp_path: Path, extra: str) -> Path:
+    # no SCHED_FIFO / mlockall in the test process; lateness never stops the run (hold)
+    f = tmp_path / "rt.yaml"
+    f.write_text(f"extends: {SIL_YAML}\n"
+                 "loop: {realtime: {priority: 0, lock_memory: false}}\n" + extra)
+    return f
+
+
+def test_stall_is_counted_and_skipped(tmp_path):
+    stall = 0.02
+    cfg = load_config(_rt_config(tmp_path, "watchdog: {on_fault: hold}\n"
+                                 f"sil: {{faults: [{{at: 0.1, kind: stall, duration: {stall}}}]}}\n"))
+    Ts = cfg.loop.period
+    stalled_at: list[int] = []
+
+    def hook(loop, k, t):  # runs after read(): the cycle whose read stalled
+        if loop.driver.faults._stalled and not stalled_at:
+            stalled_at.append(k)
+
+    s = run(cfg, 0.3, tmp_path / "rec", before_cycle=hook, echo=lambda line: None)
+    res = s.result
+    assert res.stopped_by == "duration"
+    assert len(stalled_at) == 1
+    assert res.missed >= stall / Ts - 2
+    tel = load(tmp_path / "rec")
+    k = np.rint(tel["t"] / Ts).astype(np.int64)
+    ov = tel["overrun"].astype(np.int64)
+    assert np.allclose(tel["t"], k * Ts, rtol=0, atol=1e-9)
+    assert len(k) == res.cycles
+    # every row one cycle index; consecutive rows differ by 1 + the cycles skipped before the later one
+    assert k[0] == ov[0]
+    assert np.all(np.diff(k) == 1 + ov[1:])
+    assert len(np.unique(k)) == len(k)
+    assert ov.sum() == res.missed and np.count_nonzero(ov) == res.overruns
+    assert res.cycles + res.missed == k[-1] + 1
+    # the skip is recorded on the cycle after the stalled one
+    i = int(np.flatnonzero(k == stalled_at[0])[0])
+    assert ov[i + 1] >= stall / Ts - 2
+    assert k[i + 1] == stalled_at[0] + 1 + ov[i + 1]
+    # a 20 ms late cycle is beyond late_max (5 ms): the watchdog latched a lateness fault there
+    late = [c for t, c in res.faults if "late" in c]
+    assert late and tel["fault"][i + 1] == 1
+    assert tel["t"][np.flatnonzero(tel["fault"])[0]] <= tel["t"][i + 1]
+    assert s.stats["latency"]["n"] == res.cycles
+
+
+def test_stall_with_a_tolerant_watchdog_is_not_a_fault_by_itself(tmp_path):
+    """late_max above the stall: the skip is reported as overruns, the fault column stays 0
+    around it (other, host-made lateness could still latch; then only the skip is checked)."""
+    cfg = load_config(_rt_config(tmp_path, "watchdog: {on_fault: hold, late_max: 1.0, late_cycles: 1000000}\n"
+                                 "sil: {faults: [{at: 0.05, kind: stall, duration: 0.02}]}\n"))
+    s = run(cfg, 0.15, tmp_path / "rec", echo=lambda line: None)
+    assert s.result.missed >= 48 and s.result.faults == []
+    tel = load(tmp_path / "rec")
+    assert tel["overrun"].max() >= 48 and np.all(tel["fault"] == 0)
+
+
+# --- OS settings -------------------------------------------------------------------------------
+
+
+class FakeLibc:
+    def __init__(self, mlock: int = 0, prctl: int = 0):
+        self._mlock, self._prctl = mlock, prctl
+        self.calls: list[str] = []
+
+    def mlockall(self, flags):
+        self.calls.append("mlockall")
+        return self._mlock
+
+    def prctl(self, *a):
+        self.calls.append("prctl")
+        return self._prctl
+
+
+def _deny_fifo(monkeypatch):
+    def deny(*a, **kw):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", deny)
+
+
+def test_refused_settings_without_require_are_warnings(monkeypatch):
+    _deny_fifo(monkeypatch)
+    lib = FakeLibc(mlock=-1, prctl=-1)
+    monkeypatch.setattr(rt, "_lib", lambda: lib)
+    rep = apply_realtime(RealtimeConfig(priority=80, cpus=[9999], lock_memory=True))
+    assert rep.applied == []
+    assert len(rep.warnings) == 4
+    fifo, aff, mlock, slack = rep.warnings
+    assert "SCHED_FIFO priority 80 refused" in fifo and "Operation not permitted" in fifo and "ulimit -r" in fifo
+    assert "CPU affinity [9999] refused" in aff and "this machine has CPUs" in aff
+    assert "mlockall refused" in mlock and "ulimit -l" in mlock
+    assert "timer slack refused" in slack
+    assert all(w.endswith("running without it") and "\n" not in w for w in rep.warnings)
+
+
+@pytest.mark.parametrize("require", ["sched_fifo", "affinity", "lock_memory", "timer_slack"])
+def test_a_required_setting_that_is_refused_raises(monkeypatch, require):
+    _deny_fifo(monkeypatch)
+    monkeypatch.setattr(rt, "_lib", lambda: FakeLibc(mlock=-1, prctl=-1))
+    with pytest.raises(RealtimeError) as e:
+        apply_realtime(RealtimeConfig(priority=80, cpus=[9999], lock_memory=True, require=[require]))
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith("loop.realtime: ")
+    assert f"the config requires {require}" in msg and "loop.realtime.require" in msg
+
+
+def test_require_affinity_to_a_cpu_that_does_not_exist(monkeypatch):
+    monkeypatch.setattr(rt, "_lib", lambda: FakeLibc())
+    before = os.sched_getaffinity(0)
+    missing = max(before) + 64
+    with pytest.raises(RealtimeError, match=rf"CPU affinity \[{missing}\] refused .*requires affinity"):
+        apply_realtime(RealtimeConfig(priority=0, cpus=[missing], lock_memory=False, require=["affinity"]))
+    assert os.sched_getaffinity(0) == before
+
+
+def test_require_affinity_with_one_existing_and_one_missing_cpu():
+    """cpus: [0, <missing>] with require: [affinity] must not start on CPU 0 alone. In a
+    subprocess: a granted affinity would otherwise pin the test process."""
+    import subprocess
+    import sys
+
+    missing = max(os.sched_getaffinity(0)) + 64
+    code = ("import os\n"
+            "from pneuctl.realtime import RealtimeConfig, RealtimeError, apply_realtime\n"
+            "try:\n"
+            f"    r = apply_realtime(RealtimeConfig(priority=0, lock_memory=False, cpus=[0, {missing}], "
+            "require=['affinity']))\n"
+            "    print('STARTED', r.applied, sorted(os.sched_getaffinity(0)))\n"
+            "except RealtimeError as e:\n"
+            "    print('REFUSED', e)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=REPO)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.startswith("REFUSED"), p.stdout
+
+
+def test_require_sched_fifo_with_priority_zero():
+    with pytest.raises(RealtimeError, match="priority is 0"):
+        apply_realtime(RealtimeConfig(priority=0, lock_memory=False, require=["sched_fifo"]))
+
+
+def test_granted_settings_are_reported(monkeypatch):
+    calls = []
+    monkeypatch.setattr(os, "sched_setscheduler", lambda *a: calls.append(a))
+    lib = FakeLibc()
+    monkeypatch.setattr(rt, "_lib", lambda: lib)
+    rep = apply_realtime(RealtimeConfig(priority=42, lock_memory=True, timer_slack_ns=5,
+                                        require=["sched_fifo", "lock_memory", "timer_slack"]))
+    assert rep.warnings == []
+    assert rep.applied == ["SCHED_FIFO priority 42", "memory locked (mlockall)", "timer slack 5 ns"]
+    assert calls and calls[0][1] == os.SCHED_FIFO and calls[0][2].sched_priority == 42
+    assert lib.calls == ["mlockall", "prctl"]
+
+
+def test_release_realtime_ignores_refusal(monkeypatch):
+    _deny_fifo(monkeypatch)
+    rt.release_realtime()  # no exception
+
+
+def test_gc_freeze_restores_the_collector():
+    assert gc.isenabled()
+    with GcFreeze(True):
+        assert not gc.isenabled()
+        assert gc.get_freeze_count() > 0
+    assert gc.isenabled() and gc.get_freeze_count() == 0
+    with GcFreeze(False):
+        assert gc.isenabled()

@@ -1,0 +1,320 @@
+"""The loop's exit paths and what a run leaves behind: on every way out (end, exception in a
+control block, KeyboardInterrupt, request_stop) the last write to the driver is the safe
+command and the telemetry file holds every row run so far; the structlog event lines of a
+real-time run; export to CSV / MAT from a recording."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import hal
+from hal.contract import Driver, DriverError, SensorSample, ValveCommand
+from pneuctl.config import load_config
+from pneuctl.control.supervisor import STATE_NAMES, State
+from pneuctl.cycle import ControlCycle
+from pneuctl.events import EventLog, read_events
+from pneuctl.export import to_csv, to_mat
+from pneuctl.loop import ControlLoop, channels_for, safe_command
+from pneuctl.run import run
+from pneuctl.telemetry import FILE_NAME, TelemetryWriter, load
+from pneuctl.watchdog import Watchdog
+
+REPO = Path(__file__).resolve().parent.parent
+SIL_YAML = REPO / "config" / "sil.yaml"
+SAFE = (4.9, 5.1)
+
+
+class SpyDriver(Driver):
+    """The SIL plant behind a driver that records every command written to it."""
+
+    name = "spy"
+
+    def __init__(self, cfg, fail_write_at: int | None = None):
+        super().__init__()
+        self.inner = hal.create_driver("sil", cfg)
+        self.writes: list[tuple[float, float]] = []
+        self.reads = 0
+        self.fail_write_at = fail_write_at
+
+    def _on_configure(self) -> None:
+        self.inner.configure(self.safe_command)
+
+    def _on_activate(self) -> None:
+        self.inner.activate()
+
+    def _on_close(self) -> None:
+        self.inner.close()
+
+    def read(self) -> SensorSample:
+        self.reads += 1
+        return self.inner.read()
+
+    def write(self, cmd: ValveCommand) -> None:
+        self.writes.append((cmd.u1, cmd.u2))
+        if self.fail_write_at is not None and len(self.writes) - 1 == self.fail_write_at:
+            raise DriverError("write failed (injected)")
+        self.inner.write(cmd)
+
+    def truth(self):
+        return self.inner.truth()
+
+
+@pytest.fixture(scope="module")
+def cfg(tmp_path_factory):
+    f = tmp_path_factory.mktemp("cfg") / "spy.yaml"
+    f.write_text(f"extends: {SIL_YAML}\ncontroller: {{safe_voltage: [{SAFE[0]}, {SAFE[1]}]}}\n"
+                 "watchdog: {on_fault: hold}\n")
+    return load_config(f)
+
+
+def make_loop(cfg, path: Path, watchdog: bool = True, batch: int = 16, **driver_kw):
+    drv = SpyDriver(cfg, **driver_kw)
+    drv.configure(safe_command(cfg.controller.safe_voltage))
+    drv.activate()
+    cycle = ControlCycle.from_config(cfg)
+    writer = TelemetryWriter(path, channels_for(drv), {"kind": "test", "period": cfg.loop.period,
+                                                       "state_names": STATE_NAMES}, batch=batch)
+    wd = Watchdog(cfg.watchdog, cfg.controller_model) if watchdog else None
+    events: list[dict] = []
+    loop = ControlLoop(drv, cycle, writer, watchdog=wd, on_events=events.extend)
+    return drv, cycle, writer, loop, events
+
+
+def check_exit(drv: SpyDriver, writer: TelemetryWriter, path: Path, cycles: int) -> None:
+    assert drv.writes[0] == SAFE  # activate() writes the safe command before any read
+    assert drv.writes[-1] == SAFE  # and the loop's exit path wrote it last
+    assert drv.writes[-2] != SAFE  # the one before came from the controller
+    assert len(drv.writes) == 1 + cycles + 1
+    tel = load(path)  # readable while the writer is still open: every row run so far is in it
+    assert len(tel["t"]) == cycles == writer.rows and writer.n == 0
+    assert np.array_equal(np.rint(tel["t"] / 4e-4), np.arange(cycles))
+    assert list(zip(tel["u1"], tel["u2"])) == drv.writes[1:-1]  # the recorded command is the written one
+
+
+def test_normal_end(cfg, tmp_path):
+    p = tmp_path / FILE_NAME
+    drv, cycle, writer, loop, events = make_loop(cfg, p)
+    res = loop.run(101)  # not a multiple of the batch: the tail is flushed at the end
+    assert res.stopped_by == "duration" and res.cycles == 101 and res.error is None
+    check_exit(drv, writer, p, 101)
+    assert events[-1]["event"] == "stop" and events[-1]["reason"] == "duration" and events[-1]["cycles"] == 101
+    writer.close()
+    drv.close()
+    assert drv.writes[-1] == SAFE
+
+
+def test_exception_inside_a_control_block(cfg, tmp_path, monkeypatch):
+    p = tmp_path / FILE_NAME
+    drv, cycle, writer, loop, events = make_loop(cfg, p)
+    orig = cycle.alloc.allocate
+    calls = [0]
+
+    def allocate(tau):
+        calls[0] += 1
+        if calls[0] == 38:  # in cycle 37
+            raise ZeroDivisionError("injected in the allocation")
+        return orig(tau)
+
+    monkeypatch.setattr(cycle.alloc, "allocate", allocate)
+    with pytest.raises(ZeroDivisionError, match="injected"):
+        loop.run(1000)
+    res = loop.result
+    assert res.cycles == 37 and isinstance(res.error, ZeroDivisionError)
+    assert res.stopped_by == "error: ZeroDivisionError: injected in the allocation"
+    check_exit(drv, writer, p, 37)
+    assert events[-1]["event"] == "stop" and events[-1]["reason"].startswith("error: ZeroDivisionError")
+
+
+def test_keyboard_interrupt(cfg, tmp_path, monkeypatch):
+    p = tmp_path / FILE_NAME
+    drv, cycle, writer, loop, events = make_loop(cfg, p)
+    orig = cycle.fc2.update
+    calls = [0]
+
+    def update(*a):
+        calls[0] += 1
+        if calls[0] == 21:
+            raise KeyboardInterrupt
+        return orig(*a)
+
+    monkeypatch.setattr(cycle.fc2, "update", update)
+    with pytest.raises(KeyboardInterrupt):
+        loop.run(None)
+    assert loop.result.cycles == 20 and isinstance(loop.result.error, KeyboardInterrupt)
+    check_exit(drv, writer, p, 20)
+
+
+def test_request_stop(cfg, tmp_path):
+    p = tmp_path / FILE_NAME
+    drv, cycle, writer, loop, events = make_loop(cfg, p)
+
+    def hook(k, t):
+        if k == 40:
+            loop.request_stop("test stop")
+            loop.request_stop("a second request does not replace the first")
+
+    loop.before_cycle = hook
+    res = loop.run(None)
+    assert res.stopped_by == "test stop" and res.error is None
+    assert res.cycles == 41  # cycle 40 completes; the stop lands at the next boundary
+    check_exit(drv, writer, p, 41)
+
+
+def test_exit_while_faulted_and_without_watchdog(cfg, tmp_path, monkeypatch):
+    # without a watchdog a NaN command never reaches the valves either
+    p = tmp_path / FILE_NAME
+    drv, cycle, writer, loop, events = make_loop(cfg, p, watchdog=False)
+    orig = ControlCycle.step
+
+    def step(self, s, k):
+        cmd = orig(self, s, k)
+        if k == 10:
+            cmd.u1 = math.nan
+        return cmd
+
+    monkeypatch.setattr(ControlCycle, "step", step)
+    loop.run(30)
+    assert drv.writes[1 + 10] == SAFE
+    assert all(math.isfinite(u) for w in drv.writes for u in w)
+    assert drv.writes[-1] == SAFE
+
+
+def test_write_error_is_a_fault(cfg, tmp_path):
+    p = tmp_path / FILE_NAME
+    drv, cycle, writer, loop, events = make_loop(cfg, p, fail_write_at=1 + 30)  # the write of cycle 30
+    res = loop.run(60)
+    assert res.faults and res.faults[0][0] == pytest.approx(30 * 4e-4)
+    assert "write failed" in res.faults[0][1]
+    tel = load(p)
+    assert tel["fault"][30] == 1 and np.all(tel["fault"][30:] == 1)
+    # from the next cycle on the safe command goes out (and is recorded)
+    assert all(w == SAFE for w in drv.writes[1 + 31:])
+    assert np.all(tel["state"][31:] == State.FAULT)
+    assert drv.writes[-1] == SAFE
+
+
+# --- events of a real-time run (structlog JSON lines) -----------------------------------------
+
+
+@pytest.fixture(scope="module")
+def rt_run(tmp_path_factory):
+    """A short real-time SIL run with a fault, a refused and an accepted reset (in-process,
+    normal scheduling, lateness tolerant so only the injected fault latches)."""
+    d = tmp_path_factory.mktemp("rt")
+    f = d / "rt.yaml"
+    f.write_text(f"extends: {SIL_YAML}\n"
+                 "name: events-test\n"
+                 "loop: {realtime: {priority: 0, lock_memory: false}}\n"
+                 "supervisor: {realign_time: 0.05}\n"
+                 "watchdog: {on_fault: hold, late_max: 10.0, late_cycles: 10000000}\n"
+                 "sil: {faults: [{at: 0.1, kind: timeout, duration: 0.05}]}\n")
+    cfg = load_config(f)
+    Ts = cfg.loop.period
+    asked: list[int] = []
+
+    def hook(loop, k, t):
+        # plant time and k Ts both follow the wall clock here; the margins are tens of ms
+        if (t >= 0.125 and len(asked) == 0) or (t >= 0.2 and len(asked) == 1):
+            asked.append(k)
+            loop.request_reset()
+
+    rec = d / "rec"
+    s = run(cfg, 0.4, rec, before_cycle=hook, echo=lambda line: None, config_file=str(f))
+    return s, rec, asked, Ts
+
+
+def test_event_lines_parse_and_cover_the_run(rt_run):
+    s, rec, asked, Ts = rt_run
+    lines = (rec / "events.jsonl").read_text().splitlines()
+    events = [json.loads(line) for line in lines]  # every line is one JSON object
+    assert events == read_events(rec)
+    for e in events:
+        assert {"event", "level", "wall_time"} <= set(e)
+        assert e["wall_time"].endswith("Z")
+    names = [e["event"] for e in events]
+    assert names[0] == "start" and names[-1] == "stop"
+    for n in ("transition", "fault", "reset", "fault cleared"):
+        assert n in names, n
+    start = events[0]
+    assert start["driver"] == "sil" and start["period_ms"] == pytest.approx(0.4) and start["duration_s"] == 0.4
+    assert start["record"] == str(rec) and start["level"] == "info"
+    fault = next(e for e in events if e["event"] == "fault")
+    assert fault["cause"] == "sensor timeout" and fault["level"] == "warning"
+    assert 0.09 <= fault["t"] <= 0.15
+    resets = [e for e in events if e["event"] == "reset"]
+    assert [r["accepted"] for r in resets] == [False, True]
+    assert "cause is still present (sensor timeout)" in resets[0]["message"]
+    tr = [(e["from"], e["to"]) for e in events if e["event"] == "transition"]
+    assert tr[:3] == [("TRACKING", "FAULT"), ("FAULT", "REALIGN"), ("REALIGN", "TRACKING")]
+    stop = events[-1]
+    assert stop["reason"] == "duration" and stop["cycles"] == s.result.cycles and stop["missed"] == s.result.missed
+    # loop times are increasing along the file (start has none)
+    ts = [e["t"] for e in events if "t" in e]
+    assert ts == sorted(ts)
+
+
+def test_rt_run_recording_matches_the_events(rt_run):
+    s, rec, asked, Ts = rt_run
+    tel = load(rec)
+    k = np.rint(tel["t"] / Ts).astype(int)
+    fault = tel["fault"] == 1
+    assert fault.any()
+    i0 = int(np.flatnonzero(fault)[0])
+    i1 = int(np.flatnonzero(fault)[-1])
+    assert np.all(fault[i0:i1 + 1])
+    assert np.all(tel["u1"][i0:i1 + 1] == 5.0) and np.all(tel["u2"][i0:i1 + 1] == 5.0)
+    assert np.all(tel["state"][i0:i1 + 1] == State.FAULT)
+    assert k[i1 + 1] >= asked[1] and tel["state"][i1 + 1] == State.REALIGN
+    assert tel["state"][-1] == State.TRACKING
+    summary = json.loads((rec / "summary.json").read_text())
+    assert summary["faults"] == [[pytest.approx(tel["t"][i0]), "sensor timeout"]]
+    assert summary["realtime_applied"] == ["timer slack 1 ns"]
+    assert tel.meta["kind"] == "run" and tel.meta["config"]["name"] == "events-test"
+
+
+def test_event_log_levels_and_partial_last_line(tmp_path):
+    p = tmp_path / "events.jsonl"
+    log = EventLog(p, console=None)
+    log.log("start", driver="sil")
+    log.batch([{"t": 0.1, "event": "fault", "cause": "x"}, {"t": 0.2, "event": "overruns", "missed_cycles": 3},
+               {"t": 0.3, "event": "reset", "accepted": False}])
+    log.close()
+    with open(p, "a") as f:
+        f.write('{"t": 0.4, "event": "sto')  # a crash in the middle of a line
+    ev = read_events(tmp_path)
+    assert [(e["event"], e["level"]) for e in ev] == [("start", "info"), ("fault", "warning"),
+                                                      ("overruns", "warning"), ("reset", "info")]
+    assert ev[3]["accepted"] is False
+
+
+# --- export ------------------------------------------------------------------------------------
+
+
+def test_csv_and_mat_hold_the_telemetry(rt_run, tmp_path):
+    from scipy.io import loadmat
+
+    s, rec, asked, Ts = rt_run
+    tel = load(rec)
+    n = len(tel["t"])
+    assert to_csv(rec, tmp_path / "r.csv") == n
+    with open(tmp_path / "r.csv") as f:
+        rows = list(csv.reader(f))
+    header = rows[0]
+    assert [h.split(" [")[0] for h in header] == list(tel)
+    assert "u1 [V]" in header and "state" in header and "p11 [Pa]" in header
+    assert len(rows) == n + 1
+    data = np.array(rows[1:], dtype=float)
+    for j, name in enumerate(tel):
+        np.testing.assert_allclose(data[:, j], tel[name].astype(float), rtol=1e-8, atol=0, err_msg=name)
+    assert to_mat(rec, tmp_path / "r.mat") == n
+    m = loadmat(tmp_path / "r.mat")
+    for name in tel:
+        assert m[name].shape == (n, 1), name
+        assert np.array_equal(m[name][:, 0], tel[name]), name
+    assert json.loads(str(m["config_json"][0]))["name"] == "events-test"
