@@ -146,7 +146,7 @@ def _rt_config(tmp_path: Path, extra: str) -> Path:
 
 def test_stall_is_counted_and_skipped(tmp_path):
     stall = 0.02
-    cfg = load_config(_rt_config(tmp_path, "watchdog: {on_fault: hold}\n"
+    cfg = load_config(_rt_config(tmp_path, "watchdog: {on_fault: hold, late_max: 0.005}\n"
                                  f"sil: {{faults: [{{at: 0.1, kind: stall, duration: {stall}}}]}}\n"))
     Ts = cfg.loop.period
     stalled_at: list[int] = []
