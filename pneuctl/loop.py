@@ -9,9 +9,9 @@ Faults latch in the watchdog; from the cycle a fault is seen, the safe command g
 and reading and recording go on. On every exit path (end, stop request, exception,
 KeyboardInterrupt) the driver gets the safe command and the telemetry is flushed.
 
-Nothing is logged or formatted inside a cycle: events (transitions, faults, resets, overrun
-summaries) are queued and handed to `on_events` when the telemetry is flushed, i.e. in the
-slack after a cycle's write, at most every batch (100 ms at 2.5 kHz).
+Nothing is logged or formatted inside a cycle's computation: events (transitions, faults,
+resets, overrun summaries) are queued and handed to `on_events` every ~100 ms, after that
+cycle's write, in its slack before the next deadline.
 """
 
 from __future__ import annotations
@@ -111,8 +111,10 @@ class ControlLoop:
         last = SensorSample()
         n_limit = n_cycles if n_cycles is not None else 1 << 62
         t_wall = time.perf_counter()
-        overrun_pending = 0
-        overrun_logged_at = -1.0
+        self._overruns_pending = 0
+        self._overruns_logged_at = -OVERRUN_LOG_INTERVAL
+        # slack-time work (events to structlog) every ~100 ms, with or without a recording
+        hk_every = max(1, int(round(0.1 / Ts)))
         k = 0
         ran = 0
         clock.start()
@@ -130,7 +132,7 @@ class ControlLoop:
                 if missed:
                     res.missed += missed
                     res.overruns += 1
-                    overrun_pending += missed
+                    self._overruns_pending += missed
                 err = None
                 try:
                     s = driver.read()
@@ -176,10 +178,7 @@ class ControlLoop:
                     if has_truth:
                         g = driver.truth()
                         row += (g.tau_contact, 1 if g.contact else 0, g.q, g.dq, g.F_t1, g.F_t2)
-                    if writer.append(row):  # the batch just went to disk: slack-time work
-                        self._housekeeping(t, overrun_pending, overrun_logged_at)
-                        if overrun_pending and t - overrun_logged_at >= OVERRUN_LOG_INTERVAL:
-                            overrun_pending, overrun_logged_at = 0, t
+                    writer.append(row)  # a full batch goes to the file here, after this cycle's write
                 if transitions:
                     for tr in transitions:
                         res.transitions.append(tr)
@@ -192,6 +191,8 @@ class ControlLoop:
                     self.stat_latency[j] = clock.latency_ns
                     self.stat_compute[j] = c1 - c0
                 ran += 1
+                if ran % hk_every == 0:
+                    self._housekeeping(t)
                 if self.progress is not None and k % self.progress_every == 0:
                     self.progress(k)
                 k += 1
@@ -205,8 +206,8 @@ class ControlLoop:
             try:
                 driver.write(driver.safe_command)
             finally:
-                if overrun_pending:
-                    self._event(k * Ts, "overruns", missed_cycles=overrun_pending, total_missed=res.missed)
+                if self._overruns_pending:
+                    self._event(k * Ts, "overruns", missed_cycles=self._overruns_pending, total_missed=res.missed)
                 self._event(k * Ts, "stop", reason=res.stopped_by, cycles=ran, missed=res.missed)
                 if writer is not None:
                     writer.flush()
@@ -219,7 +220,10 @@ class ControlLoop:
         n = min(self.result.cycles, self.stats_n)
         return {"latency_ns": self.stat_latency[:n].copy(), "compute_ns": self.stat_compute[:n].copy()}
 
-    def _housekeeping(self, t: float, overrun_pending: int, logged_at: float) -> None:
-        if overrun_pending and t - logged_at >= OVERRUN_LOG_INTERVAL:
-            self._event(t, "overruns", missed_cycles=overrun_pending, total_missed=self.result.missed)
+    def _housekeeping(self, t: float) -> None:
+        """Slack-time work: a rate-limited overrun summary, then hand queued events on."""
+        if self._overruns_pending and t - self._overruns_logged_at >= OVERRUN_LOG_INTERVAL:
+            self._event(t, "overruns", missed_cycles=self._overruns_pending, total_missed=self.result.missed)
+            self._overruns_pending = 0
+            self._overruns_logged_at = t
         self._emit()

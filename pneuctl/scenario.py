@@ -39,6 +39,7 @@ from hal.model.params import Strict
 from pneuctl import commands
 from hal.sil.faults import FaultEvent
 from pneuctl.config import Config
+from pneuctl.control.supervisor import smooth_step
 
 
 class Segment(Strict):
@@ -180,15 +181,6 @@ def _paths(d: dict, prefix: tuple = ()) -> list[tuple]:
         if isinstance(v, dict):
             out += _paths(v, prefix + (k,))
     return out
-
-
-def smooth_step(x: float) -> float:
-    """0 -> 1 on [0, 1], zero velocity and acceleration at both ends (quintic)."""
-    if x <= 0.0:
-        return 0.0
-    if x >= 1.0:
-        return 1.0
-    return x * x * x * (10.0 + x * (-15.0 + 6.0 * x))
 
 
 class TrajectoryProfile:
