@@ -61,6 +61,7 @@ class ControlCycle:
         self.width = ctrl.shaping.width
         imp = ctrl.impedance
         self.setpoints = Setpoints(stiffness=imp.stiffness)
+        self.damping_ratio: float | None = None
         self.set_impedance(imp.stiffness, damping_ratio=imp.damping_ratio, damping=imp.damping)
         self.cmd = ValveCommand()
         self.u_min, self.u_max = P.u_min, P.u_max
@@ -85,13 +86,20 @@ class ControlCycle:
 
     def set_impedance(self, stiffness: float, damping_ratio: float | None = None,
                       damping: float | None = None) -> None:
-        """Change k_imp and d_imp (as N m s/rad or as a damping ratio on J_c) at the next cycle."""
+        """Change k_imp and d_imp (as N m s/rad or as a damping ratio on J_c) at the next cycle.
+
+        Damping given as a ratio stays a ratio: a later change of stiffness alone recomputes
+        d_imp so the ratio holds; damping given in N m s/rad stays that value.
+        """
         sp = self.setpoints
         sp.stiffness = stiffness
         if damping is not None:
+            self.damping_ratio = None
             sp.damping = damping
         elif damping_ratio is not None:
-            sp.damping = damping_from_ratio(damping_ratio, stiffness, self.P.J_c)
+            self.damping_ratio = damping_ratio
+        if self.damping_ratio is not None:
+            sp.damping = damping_from_ratio(self.damping_ratio, stiffness, self.P.J_c)
 
     @property
     def faulted(self) -> bool:

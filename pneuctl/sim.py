@@ -98,7 +98,8 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
     meta = {"kind": "sim", "scenario": sc.model_dump(mode="json"), "config": cfg.model_dump(mode="json"),
             "pneuctl_version": __version__, "period": Ts, "state_names": STATE_NAMES,
             "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
-    writer = TelemetryWriter(out / FILE_NAME, channels_for(driver), meta, batch=2500)
+    # 1000 rows = 0.4 s simulated, ~50 ms of wall time at the usual real-time factor of 8
+    writer = TelemetryWriter(out / FILE_NAME, channels_for(driver), meta, batch=1000)
     driver.configure(safe_command(cfg.controller.safe_voltage))
     driver.activate()
     loop = ControlLoop(driver, cycle, writer, before_cycle=before_cycle,

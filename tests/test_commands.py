@@ -80,3 +80,25 @@ def test_limit_is_named_in_the_message():
 def test_usage_is_offered_for_unknown_commands():
     with pytest.raises(CommandError, match="set torque NM"):
         parse("frobnicate", TAU_MAX)
+
+
+def test_stiffness_change_keeps_a_damping_ratio_and_an_absolute_damping():
+    """`set impedance --stiffness K` alone: a damping given as a ratio keeps that ratio on the
+    new stiffness (d = 2 zeta sqrt(k J_c)); a damping given in N m s/rad keeps its value."""
+    import math
+
+    from pneuctl.config import load_config
+    from pneuctl.cycle import ControlCycle
+    from pneuctl.sim import apply_command
+    from pathlib import Path
+
+    cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "sil.yaml")
+    cyc = ControlCycle.from_config(cfg)
+    J = cyc.P.J_c
+    apply_command(cyc, parse("set impedance --stiffness 0.25 --damping-ratio 0.7"), None, [None])
+    apply_command(cyc, parse("set impedance --stiffness 1.0"), None, [None])
+    assert cyc.setpoints.stiffness == 1.0
+    assert math.isclose(cyc.setpoints.damping / (2 * math.sqrt(1.0 * J)), 0.7, rel_tol=1e-12)
+    apply_command(cyc, parse("set impedance --damping 0.02"), None, [None])
+    apply_command(cyc, parse("set impedance --stiffness 0.5"), None, [None])
+    assert cyc.setpoints.stiffness == 0.5 and cyc.setpoints.damping == 0.02
