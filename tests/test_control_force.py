@@ -21,8 +21,9 @@ Ts = 4.0e-4
 def closed_loop(plant, F_d1, F_d2, T: float):
     P = plant.params
     fc = ForceControlConfig()
-    c1 = SlidingModeForceController(P, Ts, fc.surface_gain, fc.switching_gain, fc.boundary_layer, fc.rate_filter)
-    c2 = SlidingModeForceController(P, Ts, fc.surface_gain, fc.switching_gain, fc.boundary_layer, fc.rate_filter)
+    args = (fc.surface_gain, fc.switching_gain, fc.boundary_layer, fc.rate_filter, fc.integral_gain)
+    c1 = SlidingModeForceController(P, Ts, *args)
+    c2 = SlidingModeForceController(P, Ts, *args)
     F0 = plant.tensions()
     rows = []
     for k in range(int(round(T / Ts))):
@@ -57,9 +58,9 @@ def test_constant_tension_is_reached(locked_runs):
         steady = r[:, 0] > 1.0
         assert abs(F[-1] - F0[col]) > 5.0, (name, col)  # the tension really moved
         assert np.max(np.abs(F[steady] - target)) < 1.0, (name, col)
-        # no integral action and the closing paths' centre leak is not in the model: a small
-        # steady offset (-0.3 .. -0.4 N measured) remains, well inside the 1 N target
-        assert abs(np.mean(F[steady]) - target) < 0.5, (name, col)
+        # the closing paths' centre leak is not in the controller's model; the integral action
+        # of the default config removes the steady offset it leaves (-0.3 .. -0.4 N without it)
+        assert abs(np.mean(F[steady]) - target) < 0.05, (name, col)
 
 
 def test_slow_sine_is_followed(locked_runs):

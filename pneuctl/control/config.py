@@ -74,9 +74,10 @@ class AllocationConfig(Strict):
 class ForceControlConfig(Strict):
     surface_gain: float = Field(150.0, gt=0, description="lambda of the sliding surface, 1/s")
     switching_gain: float = Field(300.0, ge=0, description="K, N/s")
-    boundary_layer: float = Field(1.0, gt=0, description="Phi, N")
+    boundary_layer: float = Field(3.0, gt=0, description="Phi, N: wider than the force noise of the "
+                                  "pressure sensors (~0.1 N rms), so the valves do not chatter on it")
     rate_filter: float = Field(0.002, ge=0, description="time constant of the dF_d/dt low-pass, s")
-    integral_gain: float = Field(0.0, ge=0, description="integral action on S, 1/s^2 (removes the steady "
+    integral_gain: float = Field(2000.0, ge=0, description="integral action on S, 1/s^2 (removes the steady "
                                  "error the centre leak leaves; 0 = the plain sliding-mode law)")
 
 

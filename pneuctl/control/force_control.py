@@ -73,7 +73,9 @@ class SlidingModeForceController:
             sat = 1.0
         elif sat < -1.0:
             sat = -1.0
-        if self.ki > 0.0:
+        # integrate only while the valve is not saturated in the direction the error drives it
+        # (the valve at full opening cannot do more: integrating then only winds up)
+        if self.ki > 0.0 and not ((S < 0.0 and self.x_spool >= 1.0) or (S > 0.0 and self.x_spool <= -1.0)):
             self.S_int += S * self.Ts
             lim = self.S_int_max / self.ki if self.ki > 0 else 0.0
             self.S_int = min(max(self.S_int, -lim), lim)
