@@ -162,8 +162,9 @@ def test_contact_loss_targets(runs):
     assert m["travel_rad"] == pytest.approx(np.max(np.abs(q[i0:hold[-1] + 1] - q[i0])), rel=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="time_to_rest_s is ~0.55 s, not <= 0.13 s: the position reaches the "
-                   "rest band in ~0.13 s but residual +-1 mrad jitter keeps the speed criterion failing")
+@pytest.mark.xfail(strict=True, reason="time_to_rest_s is ~0.39 s, not <= 0.13 s: the impedance that catches "
+                   "the link (k 0.25, damping ratio 0.7 on J_c 3.1e-4) decays at 20 1/s, too slow for "
+                   "0.05 rad/s within 0.13 s (README, Results)")
 def test_contact_loss_time_to_rest(runs):
     assert runs["contact-loss"][1].metrics["time_to_rest_s"] <= 0.13
 
