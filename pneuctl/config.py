@@ -66,7 +66,7 @@ class Config(Strict):
 
     @model_validator(mode="after")
     def _controller_model(self):
-        self.controller_plant  # validate the overrides now, not at start-up of a run
+        _ = self.controller_plant  # validate the overrides now, not at start-up of a run
         return self
 
     @property

@@ -309,7 +309,9 @@ def test_exponent_without_dot_is_a_number(in_tmp):
 
 def test_config_is_immutable():
     cfg = load_config(SIL)
-    with pytest.raises(Exception):
+    import pydantic
+
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         cfg.loop.period = 1.0  # type: ignore[misc]
 
 
