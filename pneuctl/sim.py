@@ -12,6 +12,7 @@ import hal
 from pneuctl import __version__, commands, metrics
 from pneuctl.control.supervisor import STATE_NAMES, State
 from pneuctl.cycle import ControlCycle
+from pneuctl.events import EventLog
 from pneuctl.loop import ControlLoop, LoopResult, channels_for, safe_command
 from pneuctl.scenario import LoadedScenario, TorqueFunction, TrajectoryProfile
 from pneuctl.telemetry import FILE_NAME, TelemetryWriter, load
@@ -113,9 +114,10 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
         writer.close()
     events.extend(e for e in loop_events if e["event"] != "stop")
     events.sort(key=lambda e: e["t"])
-    with open(out / "events.jsonl", "w") as f:
-        for e in events:
-            f.write(json.dumps(e) + "\n")
+    (out / "events.jsonl").unlink(missing_ok=True)
+    log = EventLog(out / "events.jsonl", console=None)  # the same structlog JSON lines as pneuctl run
+    log.batch(events)
+    log.close()
     tel = load(out / FILE_NAME)
     m = compute_metrics(ls, tel, events)
     m["realtime_factor"] = T_run / res.wall_s if res.wall_s > 0 else float("inf")
