@@ -127,11 +127,12 @@ def _yaml_problem(e: yaml.MarkedYAMLError) -> str:
     return f"{e.problem} ({ctx})"
 
 
-def _merge(base: dict, over: dict) -> dict:
+def deep_merge(base: dict, over: dict) -> dict:
+    """`over` merged onto `base`: mappings merge key by key, everything else replaces."""
     out = dict(base)
     for k, v in over.items():
         if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
+            out[k] = deep_merge(out[k], v)
         else:
             out[k] = v
     return out
@@ -167,13 +168,13 @@ def _load(path: Path, stack: list[Path], files: list[str],
     merged_origins: dict[tuple, Origin] = {}
     for b in bases:
         bdata, borigins = _load(path.parent / b, stack + [real], files, via=fname)
-        merged = _merge(merged, bdata)
+        merged = deep_merge(merged, bdata)
         _drop_below(merged_origins, bdata)
         merged_origins.update(borigins)
     _drop_below(merged_origins, data)
     merged_origins.update(origins)
     merged_origins.pop(("extends",), None)
-    return _merge(merged, data), merged_origins
+    return deep_merge(merged, data), merged_origins
 
 
 def load_tree(path: str | os.PathLike) -> ConfigTree:

@@ -11,7 +11,7 @@ import os
 
 from pydantic import Field, field_validator, model_validator
 
-from hal.configfile import ConfigError, ConfigTree, load_tree, validate
+from hal.configfile import ConfigError, ConfigTree, deep_merge, load_tree, validate
 from hal.model.params import ModelParams, PlantConfig, Strict
 from hal.registry import KNOWN_DRIVERS
 from hal.sil.config import SilConfig
@@ -80,10 +80,8 @@ class Config(Strict):
         over = self.controller.model
         if not over:
             return self.plant
-        from hal.configfile import _merge
-
         try:
-            return PlantConfig.model_validate(_merge(self.plant.model_dump(), over))
+            return PlantConfig.model_validate(deep_merge(self.plant.model_dump(), over))
         except Exception as e:  # pydantic.ValidationError: report under controller.model
             errs = getattr(e, "errors", None)
             if errs is None:

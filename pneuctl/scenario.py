@@ -34,7 +34,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from hal.configfile import ConfigError, ConfigTree, _merge, display_path, load_tree, validate
+from hal.configfile import ConfigError, ConfigTree, deep_merge, display_path, load_tree, validate
 from hal.model.params import Strict
 from pneuctl import commands
 from hal.sil.faults import FaultEvent
@@ -144,13 +144,13 @@ def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedSce
     sc = validate(Scenario, tree)
     base = Path(path).parent / sc.config
     ctree = load_tree(base)
-    data = _merge(ctree.data, sc.overrides)
+    data = deep_merge(ctree.data, sc.overrides)
     if sc.faults:
         sil = dict(data.get("sil") or {})
         sil["faults"] = list(sil.get("faults") or []) + [f.model_dump() for f in sc.faults]
-        data = _merge(data, {"sil": sil})
+        data = deep_merge(data, {"sil": sil})
     if seed is not None or sc.seed is not None:
-        data = _merge(data, {"sil": {"seed": seed if seed is not None else sc.seed}})
+        data = deep_merge(data, {"sil": {"seed": seed if seed is not None else sc.seed}})
     for k in _paths(sc.overrides):
         ctree.origins[k] = (display_path(Path(path)), tree.origin(("overrides",) + k)[1]
                             if tree.origin(("overrides",) + k) else 0)

@@ -20,6 +20,7 @@ from typing import Any
 
 import pytest
 
+from hal.configfile import deep_merge
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil import Plant
 from hal.sil.config import SilConfig
@@ -27,24 +28,14 @@ from hal.sil.config import SilConfig
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 
-def _merge(base: dict, over: dict) -> dict:
-    out = dict(base)
-    for k, v in over.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = _merge(out[k], v)
-        else:
-            out[k] = v
-    return out
-
-
 def build_plant_config(**sections: dict[str, Any]) -> PlantConfig:
     """PlantConfig() with field overrides per section, e.g. link={"gravity": 0.0}; validated."""
-    return PlantConfig.model_validate(_merge(PlantConfig().model_dump(), sections))
+    return PlantConfig.model_validate(deep_merge(PlantConfig().model_dump(), sections))
 
 
 def build_sil_config(**fields: Any) -> SilConfig:
     """SilConfig() with field overrides (nested sections as dicts), validated."""
-    return SilConfig.model_validate(_merge(SilConfig().model_dump(), fields))
+    return SilConfig.model_validate(deep_merge(SilConfig().model_dump(), fields))
 
 
 @pytest.fixture(scope="session")
