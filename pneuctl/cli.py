@@ -28,15 +28,27 @@ def main() -> None:
 def check_config(file: str) -> None:
     """Validate FILE (with its `extends` chain) and summarise what it configures.
 
-    Prints `ok` and a summary, or one line per error and exits with status 2.
+    FILE is a config or a scenario (which is checked with its config). Prints `ok` and a
+    summary, or one line per error and exits with status 2.
     """
+    from hal.configfile import load_tree
     from pneuctl.config import load_tree_and_config, summary
+    from pneuctl.scenario import is_scenario, load_scenario
 
     try:
-        tree, cfg = load_tree_and_config(file)
+        if is_scenario(load_tree(file).data):
+            ls = load_scenario(file)
+            sc = ls.scenario
+            tree, cfg = ls.config_tree, ls.config
+            click.echo("ok")
+            click.echo(f"  scenario    {sc.name}: {sc.duration:g} s, seed {cfg.sil.seed}, {len(sc.environment)} "
+                       f"environment events, {len(sc.commands)} commands, {len(sc.faults)} faults, "
+                       f"metrics {sc.metrics.kind}")
+        else:
+            tree, cfg = load_tree_and_config(file)
+            click.echo("ok")
     except ConfigError as e:
         _fail(e.lines)
-    click.echo("ok")
     for line in summary(cfg, tree):
         click.echo("  " + line)
 
@@ -94,7 +106,8 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
         if e["event"] == "transition":
             click.echo(f"  {e['t']:8.4f} s  {e['from']} -> {e['to']}: {e['cause']}")
         else:
-            click.echo(f"  {e['t']:8.4f} s  {e['event']}")
+            detail = e.get("message") or e.get("cause") or e.get("command") or ""
+            click.echo(f"  {e['t']:8.4f} s  {e['event']}" + (f": {detail}" if detail else ""))
     click.echo(json.dumps(run.metrics, indent=2, default=float))
     if plot:
         from pneuctl.plots import plot_run

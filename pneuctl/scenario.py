@@ -138,6 +138,11 @@ class LoadedScenario:
     config_tree: ConfigTree
 
 
+def is_scenario(data: dict) -> bool:
+    """A scenario file names its base config and a duration; a config file names neither."""
+    return "config" in data and "duration" in data
+
+
 def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedScenario:
     """Load a scenario and its config (with overrides and seed applied); ConfigError on bad input."""
     tree = load_tree(path)

@@ -66,8 +66,11 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
     timeline: list[tuple[int, str, object]] = []
     for e in sc.environment:
         timeline.append((int(round(e.at / Ts)), "env", e))
+    command_text: dict[int, str] = {}
     for c in sc.commands:
-        timeline.append((int(round(c.at / Ts)), "cmd", commands.parse(c.command, tau_max)))
+        cmd = commands.parse(c.command, tau_max)
+        command_text[id(cmd)] = c.command
+        timeline.append((int(round(c.at / Ts)), "cmd", cmd))
     timeline.sort(key=lambda x: x[0])
     events: list[dict] = []
     loop_events: list[dict] = []
@@ -89,7 +92,7 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
                     events.append({"t": t, "event": "contact placed", "angle_rad": what.angle})
             else:
                 apply_command(cycle, what, torque, held, loop_ref[0])
-                events.append({"t": t, "event": "command", "command": repr(what)})
+                events.append({"t": t, "event": "command", "command": command_text[id(what)]})
             i += 1
         nxt[0] = i
         sp.q_d2 = traj(t) if held[0] is None else held[0]

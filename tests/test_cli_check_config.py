@@ -501,3 +501,25 @@ def test_subprocess_binary_file(tmp_path):
 def test_infinite_values_are_rejected(in_tmp, section, key):
     write(in_tmp, "x.yaml", _plant(section, f"{key}: .inf\n"))
     assert_fails(check("x.yaml"), [re.compile(rf"x\.yaml: plant\.{section}\.{key}: .*\binf\b.*")])
+
+
+@pytest.mark.parametrize("scenario", sorted((Path(__file__).resolve().parents[1] / "config" / "scenarios").glob("*.yaml")),
+                         ids=lambda p: p.stem)
+def test_check_config_accepts_every_shipped_scenario(scenario):
+    r = CliRunner().invoke(main, ["check-config", str(scenario)])
+    assert r.exit_code == 0, r.output
+    lines = r.output.splitlines()
+    assert lines[0] == "ok"
+    assert lines[1].strip().startswith(f"scenario    {scenario.stem}:")
+    assert any("driver      sil" in line for line in lines)
+
+
+def test_check_config_on_a_bad_scenario_names_the_scenario_field(tmp_path):
+    base = Path(__file__).resolve().parents[1] / "config" / "sil.yaml"
+    f = tmp_path / "s.yaml"
+    f.write_text(f"name: s\nconfig: {base}\nduration: 1.0\ncommands:\n  - {{at: 0.5, command: 'set torqe 1'}}\n")
+    r = CliRunner().invoke(main, ["check-config", str(f)])
+    assert r.exit_code == 2
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "commands.0.command" in lines[0] and "'torqe'" in lines[0], lines
+    assert "Traceback" not in r.stderr

@@ -59,7 +59,10 @@ def test_tank_balance_is_the_integral_of_recorded_powers(runs, name):
     T0, T_l, T_u, Ts = tank_config(tel)
     net = np.cumsum((tel["tank_power_in"] - tel["tank_power_out"]) * Ts)
     np.testing.assert_allclose(tel["tank_energy"] - T0, net, rtol=0, atol=1e-14)
-    assert np.max(tel["tank_power_out"]) > 0.0  # the torque controller did draw energy
+    if tel["pid_enabled"].any():
+        assert np.max(tel["tank_power_out"]) > 0.0  # the torque controller did draw energy
+    else:  # no torque control (e.g. fault-reset): Gamma = 0, nothing may be drawn
+        assert np.all(tel["Gamma"] == 0.0) and np.all(tel["tank_power_out"] == 0.0)
     assert np.all(tel["tank_power_in"] >= 0.0) and np.all(tel["tank_power_out"] >= 0.0)
 
 
@@ -87,9 +90,11 @@ def test_recorded_powers_follow_the_energy_form(runs, name):
     np.testing.assert_allclose(tel["tank_power_out"][cut], np.maximum(p[cut], 0.0), rtol=1e-9, atol=1e-18)
     assert np.all(np.isclose(T[cut], T_l, rtol=1e-9))
     assert np.all(np.isclose(T[full & ~cut], T_u, rtol=1e-12))
-    # the formula is exercised in both directions, not only on zeros
-    assert np.count_nonzero(ok & gamma & (beta > 0)) > 100
-    assert np.count_nonzero(ok & (p > 0)) > 100
+    # the formula is exercised in both directions, not only on zeros (where the torque
+    # controller ran at all)
+    if tel["pid_enabled"].any():
+        assert np.count_nonzero(ok & gamma & (beta > 0)) > 100
+        assert np.count_nonzero(ok & (p > 0)) > 100
 
 
 def test_contact_loss_exercises_the_lower_bound(runs):
