@@ -135,7 +135,7 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None) ->
     except ConfigError as e:
         _fail(e.lines)
     try:
-        summary = run(cfg, duration, record_dir, echo=click.echo, config_file=config_file)
+        summary = run(cfg, duration, record_dir, config_file=config_file)
     except (RealtimeError, ConfigError) as e:
         _fail([str(e)] if isinstance(e, RealtimeError) else e.lines)
     except Exception as e:

@@ -96,7 +96,7 @@ class _Signals:
 
 
 def run(cfg: Config, duration: float | None = None, record: str | Path | None = None,
-        echo: Callable[[str], None] = print, config_file: str = "",
+        config_file: str = "",
         before_cycle: Callable[[ControlLoop, int, float], None] | None = None) -> RunSummary:
     """Run the loop in real time; RealtimeError / ConfigError before anything starts on bad set-up."""
     Ts = cfg.loop.period

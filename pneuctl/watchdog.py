@@ -90,7 +90,7 @@ class Watchdog:
             return "sensor timeout"
         if st & SensorStatus.DRIVER_ERROR:
             return "driver reported an error in the sample"
-        if self._last_seq is not None and s.seq == self._last_seq or st & SensorStatus.STALE:
+        if (self._last_seq is not None and s.seq == self._last_seq) or st & SensorStatus.STALE:
             self._stale += 1
             if self._stale >= self.cfg.stale_cycles:
                 return f"stale sensor data: sequence number {s.seq} repeated {self._stale} times"

@@ -99,7 +99,7 @@ def main() -> None:
     cfg = load_config(args.config)
     Ts = cfg.loop.period
     print(f"1) real-time SIL loop, {args.seconds:g} s at {1 / Ts:.0f} Hz ({args.config}) ...", flush=True)
-    summary = run(cfg, args.seconds, None, echo=lambda s: None)
+    summary = run(cfg, args.seconds, None)
     r = summary.result
     lat, comp = summary.stats["latency"], summary.stats["compute"]
     print(f"   real-time settings: {', '.join(summary.applied) or 'none'}"

@@ -155,7 +155,7 @@ def test_stall_is_counted_and_skipped(tmp_path):
         if loop.driver.faults._stalled and not stalled_at:
             stalled_at.append(k)
 
-    s = run(cfg, 0.3, tmp_path / "rec", before_cycle=hook, echo=lambda line: None)
+    s = run(cfg, 0.3, tmp_path / "rec", before_cycle=hook)
     res = s.result
     assert res.stopped_by == "duration"
     assert len(stalled_at) == 1
@@ -187,7 +187,7 @@ def test_stall_with_a_tolerant_watchdog_is_not_a_fault_by_itself(tmp_path):
     around it (other, host-made lateness could still latch; then only the skip is checked)."""
     cfg = load_config(_rt_config(tmp_path, "watchdog: {on_fault: hold, late_max: 1.0, late_cycles: 1000000}\n"
                                  "sil: {faults: [{at: 0.05, kind: stall, duration: 0.02}]}\n"))
-    s = run(cfg, 0.15, tmp_path / "rec", echo=lambda line: None)
+    s = run(cfg, 0.15, tmp_path / "rec")
     assert s.result.missed >= 48 and s.result.faults == []
     tel = load(tmp_path / "rec")
     assert tel["overrun"].max() >= 48 and np.all(tel["fault"] == 0)

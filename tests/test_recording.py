@@ -225,7 +225,7 @@ def rt_run(tmp_path_factory):
             loop.request_reset()
 
     rec = d / "rec"
-    s = run(cfg, 0.4, rec, before_cycle=hook, echo=lambda line: None, config_file=str(f))
+    s = run(cfg, 0.4, rec, before_cycle=hook, config_file=str(f))
     return s, rec, asked, Ts
 
 
