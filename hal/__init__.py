@@ -3,8 +3,7 @@
 `hal` never imports `pneuctl`; drivers know nothing about control.
 """
 
-from hal.contract import (Driver, DriverError, GroundTruth, LifecycleState, SensorSample, SensorStatus,
-                          ValveCommand)
+from hal.contract import Driver, DriverError, GroundTruth, LifecycleState, SensorSample, SensorStatus, ValveCommand
 from hal.registry import available as available_drivers
 from hal.registry import create as create_driver
 

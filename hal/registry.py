@@ -5,8 +5,8 @@ from __future__ import annotations
 import importlib
 from typing import Any, Callable
 
-from hal.contract import Driver
 from hal.configfile import ConfigError
+from hal.contract import Driver
 
 # name -> module that registers it; imported on first use so that a missing optional
 # backend (nidaqmx, ...) only matters to the configs that ask for it

@@ -33,7 +33,7 @@ def check_config(file: str) -> None:
     """
     from hal.configfile import load_tree
     from pneuctl.config import load_tree_and_config, summary
-    from pneuctl.scenario import is_scenario, load_scenario
+    from pneuctl.experiments.scenario import is_scenario, load_scenario
 
     try:
         if is_scenario(load_tree(file).data):
@@ -61,7 +61,7 @@ def check_config(file: str) -> None:
 def demo(config_file: str, duration: float) -> None:
     """Open-loop SIL demo: valve steps drive the joint into a contact, then the contact is removed."""
     from pneuctl.config import load_config
-    from pneuctl.demo import run_demo
+    from pneuctl.experiments.demo import run_demo
 
     try:
         cfg = load_config(config_file)
@@ -83,8 +83,8 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
     """Run SCENARIO in SIL (lockstep, faster than real time); write telemetry, metrics, figures."""
     import json
 
-    from pneuctl.scenario import load_scenario
-    from pneuctl.sim import run_scenario
+    from pneuctl.experiments.scenario import load_scenario
+    from pneuctl.experiments.sim import run_scenario
 
     try:
         ls = load_scenario(scenario, seed=seed)
@@ -110,7 +110,7 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
             click.echo(f"  {e['t']:8.4f} s  {e['event']}" + (f": {detail}" if detail else ""))
     click.echo(json.dumps(run.metrics, indent=2, default=float))
     if plot:
-        from pneuctl.plots import plot_run
+        from pneuctl.experiments.plots import plot_run
 
         for path in plot_run(out_dir):
             click.echo(f"figure: {path}")
@@ -127,8 +127,8 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
 def run_cmd(config_file: str, duration: float | None, record_dir: str | None) -> None:
     """Run the control loop in real time until Ctrl-C, SIGTERM, the duration or a fault."""
     from pneuctl.config import load_config
-    from pneuctl.realtime import RealtimeError
-    from pneuctl.run import run
+    from pneuctl.runtime.realtime import RealtimeError
+    from pneuctl.runtime.run import run
 
     try:
         cfg = load_config(config_file)
@@ -156,7 +156,7 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None) ->
               help="write a MATLAB .mat file (load('file.mat') in MATLAB)")
 def export_cmd(recording: str, csv_file: str | None, mat_file: str | None) -> None:
     """Convert a recording (directory or telemetry file) to CSV and/or MATLAB .mat."""
-    from pneuctl.export import to_csv, to_mat
+    from pneuctl.recording.export import to_csv, to_mat
 
     if not csv_file and not mat_file:
         _fail(["export: give --csv FILE and/or --mat FILE"])
@@ -173,7 +173,7 @@ def export_cmd(recording: str, csv_file: str | None, mat_file: str | None) -> No
 @click.argument("recording", type=click.Path(exists=True, file_okay=False))
 def plot_cmd(recording: str) -> None:
     """Write paper-style figures (PNG) of a recording into its directory."""
-    from pneuctl.plots import plot_run
+    from pneuctl.experiments.plots import plot_run
 
     try:
         for p in plot_run(recording):

@@ -16,8 +16,8 @@ from hal.model.params import ModelParams, PlantConfig, Strict
 from hal.registry import KNOWN_DRIVERS
 from hal.sil.config import SilConfig
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
-from pneuctl.realtime import RealtimeConfig
-from pneuctl.watchdog import WatchdogConfig
+from pneuctl.runtime.realtime import RealtimeConfig
+from pneuctl.runtime.watchdog import WatchdogConfig
 
 __all__ = ["Config", "ConfigError", "LoopConfig", "load_config"]
 

@@ -25,11 +25,11 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hal.contract import SensorSample  # noqa: E402
+from pneuctl.control.cycle import ControlCycle  # noqa: E402
 from pneuctl.control.impedance import impedance_torque  # noqa: E402
-from pneuctl.cycle import ControlCycle  # noqa: E402
-from pneuctl.scenario import load_scenario  # noqa: E402
-from pneuctl.sim import run_scenario  # noqa: E402
-from pneuctl.telemetry import load  # noqa: E402
+from pneuctl.experiments.scenario import load_scenario  # noqa: E402
+from pneuctl.experiments.sim import run_scenario  # noqa: E402
+from pneuctl.recording.telemetry import load  # noqa: E402
 
 
 def pct(sorted_v: list[int], p: float) -> float:

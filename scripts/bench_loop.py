@@ -5,7 +5,7 @@
    watchdog, recording off) for --seconds; wake-up latency after each absolute deadline,
    compute time per cycle, overruns, faults.
 2. Reference, same period and priority: `cyclictest` (rt-tests) when installed, otherwise
-   the project's own minimal sleep-then-spin loop (pneuctl.realtime.RealtimeClock) with no
+   the project's own minimal sleep-then-spin loop (pneuctl.runtime.clock.RealtimeClock) with no
    work in it.
 
 Prints the distributions and, as its last line, `loop p99 / reference p99: X`.
@@ -29,8 +29,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pneuctl.config import load_config  # noqa: E402
-from pneuctl.realtime import GcFreeze, RealtimeClock, apply_realtime, release_realtime  # noqa: E402
-from pneuctl.run import percentiles, run  # noqa: E402
+from pneuctl.runtime.clock import RealtimeClock  # noqa: E402
+from pneuctl.runtime.realtime import GcFreeze, apply_realtime, release_realtime  # noqa: E402
+from pneuctl.runtime.run import percentiles, run  # noqa: E402
 
 
 def fmt(name: str, p: dict | None) -> str:

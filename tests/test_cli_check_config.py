@@ -18,11 +18,11 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
+from hal.model.params import ValveConfig
 from hal.registry import KNOWN_DRIVERS
+from hal.sil.config import SilConfig
 from pneuctl.cli import main
 from pneuctl.config import Config
-from hal.model.params import ValveConfig
-from hal.sil.config import SilConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINT = ROOT / "config" / "joint.yaml"
@@ -185,7 +185,8 @@ CASES = {
         {"bad.yaml": "driver: sil\nplant: *nothere\n"}, "bad.yaml",
         [re.compile(r"bad\.yaml: line 2, column \d+: YAML syntax error: .*alias 'nothere'.*")]),
     "not-utf8": ({"bin.yaml": None}, "bin.yaml", ["bin.yaml: not a UTF-8 text file (byte 0)"]),
-    "key-not-text": ({"k.yaml": "driver: sil\n1: 2\n"}, "k.yaml", ["k.yaml: line 2: top level: keys must be text (got 1)"]),
+    "key-not-text": ({"k.yaml": "driver: sil\n1: 2\n"}, "k.yaml",
+                     ["k.yaml: line 2: top level: keys must be text (got 1)"]),
     # wrong types
     "string-for-number": (
         {"t.yaml": "driver: sil\nplant:\n  valve:\n    area_max: abc\n"}, "t.yaml",
@@ -213,7 +214,8 @@ CASES = {
     "gt-0": (
         {"r.yaml": "driver: sil\nplant:\n  valve:\n    area_max: -2.0e-6\n"}, "r.yaml",
         ["r.yaml: plant.valve.area_max: must be > 0 (got -2e-06)"]),
-    "le": ({"r.yaml": "driver: sil\nloop:\n  period: 0.5\n"}, "r.yaml", ["r.yaml: loop.period: must be <= 0.1 (got 0.5)"]),
+    "le": ({"r.yaml": "driver: sil\nloop:\n  period: 0.5\n"}, "r.yaml",
+           ["r.yaml: loop.period: must be <= 0.1 (got 0.5)"]),
     "lt": (
         {"r.yaml": "driver: sil\nplant:\n  gas:\n    kappa: 2.5\n"}, "r.yaml",
         ["r.yaml: plant.gas.kappa: must be < 2 (got 2.5)"]),
@@ -256,7 +258,8 @@ CASES = {
                        ["l.yaml: top level must be a mapping of sections (got list)"]),
     "top-level-scalar": ({"l.yaml": "driver sil\n"}, "l.yaml",
                          ["l.yaml: top level must be a mapping of sections (got str)"]),
-    "unknown-driver": ({"v.yaml": "driver: can2\n"}, "v.yaml", [f"v.yaml: driver: must be one of {DRIVERS} (got 'can2')"]),
+    "unknown-driver": ({"v.yaml": "driver: can2\n"}, "v.yaml",
+                       [f"v.yaml: driver: must be one of {DRIVERS} (got 'can2')"]),
     "empty-file": ({"e.yaml": "# nothing yet\n"}, "e.yaml", ["e.yaml: driver: required but not given"]),
 }
 
@@ -503,7 +506,8 @@ def test_infinite_values_are_rejected(in_tmp, section, key):
     assert_fails(check("x.yaml"), [re.compile(rf"x\.yaml: plant\.{section}\.{key}: .*\binf\b.*")])
 
 
-@pytest.mark.parametrize("scenario", sorted((Path(__file__).resolve().parents[1] / "config" / "scenarios").glob("*.yaml")),
+@pytest.mark.parametrize("scenario",
+                         sorted((Path(__file__).resolve().parents[1] / "config" / "scenarios").glob("*.yaml")),
                          ids=lambda p: p.stem)
 def test_check_config_accepts_every_shipped_scenario(scenario):
     r = CliRunner().invoke(main, ["check-config", str(scenario)])

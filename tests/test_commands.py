@@ -86,11 +86,11 @@ def test_stiffness_change_keeps_a_damping_ratio_and_an_absolute_damping():
     """`set impedance --stiffness K` alone: a damping given as a ratio keeps that ratio on the
     new stiffness (d = 2 zeta sqrt(k J_c)); a damping given in N m s/rad keeps its value."""
     import math
+    from pathlib import Path
 
     from pneuctl.config import load_config
-    from pneuctl.cycle import ControlCycle
-    from pneuctl.sim import apply_command
-    from pathlib import Path
+    from pneuctl.control.cycle import ControlCycle
+    from pneuctl.experiments.sim import apply_command
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "sil.yaml")
     cyc = ControlCycle.from_config(cfg)

@@ -78,7 +78,7 @@ def test_slow_sine_is_followed(locked_runs):
 
 
 def test_voltages_in_range_and_joint_locked(locked_runs):
-    for F0, r in locked_runs.values():
+    for _F0, r in locked_runs.values():
         u = r[:, 5:7]
         assert np.all(np.isfinite(u))
         assert np.all((u >= 0.0) & (u <= 10.0))

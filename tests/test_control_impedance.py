@@ -9,8 +9,8 @@ import pytest
 
 from hal.model import joint
 from pneuctl.config import load_config
+from pneuctl.control.cycle import ControlCycle
 from pneuctl.control.impedance import damping_from_ratio, impedance_torque
-from pneuctl.cycle import ControlCycle
 
 
 @pytest.mark.parametrize("k", [0.25, 0.5, 2.0])

@@ -55,21 +55,21 @@ def fuzz():
 
 
 def test_energy_never_below_lower_bound(fuzz):
-    for T0, dq, gw, d, r in fuzz:
+    for _T0, _dq, _gw, _d, r in fuzz:
         assert np.all(r[:, 1] >= T_L)
     # the fuzz does drive the tank down to the bound
     assert sum(np.any(r[:, 1] <= T_L * (1 + 1e-9)) for *_, r in fuzz) > 30
 
 
 def test_energy_never_above_upper_bound(fuzz):
-    for T0, dq, gw, d, r in fuzz:
+    for _T0, _dq, _gw, _d, r in fuzz:
         assert np.all(r[:, 1] <= T_U * (1 + 1e-15))
     assert sum(np.any(r[:, 1] >= T_U * (1 - 1e-12)) for *_, r in fuzz) > 30
 
 
 def test_balance_is_exact(fuzz):
     """T(k) - T(0) = sum((power_in - power_out) Ts): nothing enters or leaves unrecorded."""
-    for T0, dq, gw, d, r in fuzz:
+    for T0, _dq, _gw, _d, r in fuzz:
         net = np.cumsum((r[:, 3] - r[:, 4]) * Ts)
         np.testing.assert_allclose(r[:, 1] - T0, net, rtol=0, atol=1e-15)
 
@@ -78,7 +78,7 @@ def test_drawn_energy_is_the_applied_work(fuzz):
     """power_out = q' Gamma_applied when injecting, 0 when absorbing; the applied torque is
     the wanted one, or the same torque scaled down (same sign, smaller) when the tank is short."""
     scaled = 0
-    for T0, dq, gw, d, r in fuzz:
+    for _T0, dq, gw, _d, r in fuzz:
         applied, p_out = r[:, 2], r[:, 4]
         inj = dq * applied >= 0.0
         np.testing.assert_allclose(p_out[inj], (dq * applied)[inj], rtol=1e-12, atol=1e-18)
@@ -97,7 +97,7 @@ def test_drawn_energy_is_the_applied_work(fuzz):
 
 def test_controller_port_is_passive(fuzz):
     """Work done by Gamma on the link <= T(0) - T(k) + the impedance damping's dissipation."""
-    for T0, dq, gw, d, r in fuzz:
+    for T0, dq, _gw, d, r in fuzz:
         work = np.cumsum(dq * r[:, 2] * Ts)
         budget = T0 - r[:, 1] + np.cumsum(d * dq * dq * Ts)
         assert np.all(work <= budget + 1e-15)

@@ -264,7 +264,7 @@ def test_driver_lifecycle(driver):
     assert (s.p11, s.p21) == (pytest.approx(2e5, abs=5e3), pytest.approx(2e5, abs=5e3))
     driver.write(ValveCommand(10.0, 0.0))  # pull tendon 1, release tendon 2
     F1_0 = driver.truth().F_t1
-    for k in range(25):
+    for _k in range(25):
         s = driver.read()
     assert s.seq == 26 and s.t == pytest.approx(25 * 4e-4, rel=1e-9)
     tr = driver.truth()

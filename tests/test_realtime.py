@@ -1,4 +1,5 @@
-"""Real-time pieces (pneuctl.realtime): the clock's deadline and skip arithmetic on a fake
+"""Real-time pieces (pneuctl.runtime.clock, pneuctl.runtime.realtime): the clock's deadline and skip
+arithmetic on a fake
 time source, overruns from an injected stall in a real-time SIL run (counted and skipped,
 no catch-up burst; asserted on the recorded cycle indices, never on wall time), the OS
 settings (refusals are warnings unless required) and GcFreeze."""
@@ -13,11 +14,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import pneuctl.realtime as rt
+import pneuctl.runtime.clock as clock_mod
+import pneuctl.runtime.realtime as rt
 from pneuctl.config import load_config
-from pneuctl.realtime import GcFreeze, RealtimeClock, RealtimeConfig, RealtimeError, apply_realtime
-from pneuctl.run import run
-from pneuctl.telemetry import load
+from pneuctl.recording.telemetry import load
+from pneuctl.runtime.clock import RealtimeClock
+from pneuctl.runtime.realtime import GcFreeze, RealtimeConfig, RealtimeError, apply_realtime
+from pneuctl.runtime.run import run
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"
@@ -28,7 +31,7 @@ TS_NS = 400_000
 
 
 class FakeTime:
-    """time.monotonic_ns / time.sleep for pneuctl.realtime: sleep advances the clock exactly,
+    """time.monotonic_ns / time.sleep for pneuctl.runtime.realtime: sleep advances the clock exactly,
     every monotonic_ns() call advances it by `tick` ns (so a spin loop makes progress)."""
 
     def __init__(self, now: int = 10_000_000_000, tick: int = 0):
@@ -49,7 +52,7 @@ class FakeTime:
 @pytest.fixture
 def fake(monkeypatch):
     ft = FakeTime()
-    monkeypatch.setattr(rt, "time", types.SimpleNamespace(monotonic_ns=ft.monotonic_ns, sleep=ft.sleep))
+    monkeypatch.setattr(clock_mod, "time", types.SimpleNamespace(monotonic_ns=ft.monotonic_ns, sleep=ft.sleep))
     return ft
 
 
@@ -260,7 +263,7 @@ def test_require_affinity_with_one_existing_and_one_missing_cpu():
 
     missing = max(os.sched_getaffinity(0)) + 64
     code = ("import os\n"
-            "from pneuctl.realtime import RealtimeConfig, RealtimeError, apply_realtime\n"
+            "from pneuctl.runtime.realtime import RealtimeConfig, RealtimeError, apply_realtime\n"
             "try:\n"
             f"    r = apply_realtime(RealtimeConfig(priority=0, lock_memory=False, cpus=[0, {missing}], "
             "require=['affinity']))\n"

@@ -16,14 +16,14 @@ import pytest
 import hal
 from hal.contract import Driver, DriverError, SensorSample, ValveCommand
 from pneuctl.config import load_config
+from pneuctl.control.cycle import ControlCycle
 from pneuctl.control.supervisor import STATE_NAMES, State
-from pneuctl.cycle import ControlCycle
-from pneuctl.events import EventLog, read_events
-from pneuctl.export import to_csv, to_mat
-from pneuctl.loop import ControlLoop, channels_for, safe_command
-from pneuctl.run import run
-from pneuctl.telemetry import FILE_NAME, TelemetryWriter, load
-from pneuctl.watchdog import Watchdog
+from pneuctl.recording.events import EventLog, read_events
+from pneuctl.recording.export import to_csv, to_mat
+from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter, load
+from pneuctl.runtime.loop import ControlLoop, channels_for, safe_command
+from pneuctl.runtime.run import run
+from pneuctl.runtime.watchdog import Watchdog
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"

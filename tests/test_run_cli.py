@@ -22,8 +22,8 @@ from click.testing import CliRunner
 
 from pneuctl.cli import main
 from pneuctl.control.supervisor import STATE_NAMES, State
-from pneuctl.events import read_events
-from pneuctl.telemetry import FILE_NAME, load, read_header
+from pneuctl.recording.events import read_events
+from pneuctl.recording.telemetry import FILE_NAME, load, read_header
 
 REPO = Path(__file__).resolve().parent.parent
 PNEUCTL = str(Path(sys.executable).with_name("pneuctl"))

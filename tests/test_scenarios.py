@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from pneuctl.control.supervisor import State
-from pneuctl.scenario import load_scenario
-from pneuctl.sim import run_scenario
-from pneuctl.telemetry import load
+from pneuctl.experiments.scenario import load_scenario
+from pneuctl.experiments.sim import run_scenario
+from pneuctl.recording.telemetry import load
 
 REPO = Path(__file__).resolve().parent.parent
 SCENARIOS = sorted((REPO / "config" / "scenarios").glob("*.yaml"))
@@ -111,7 +111,7 @@ def test_contact_loss_exercises_the_lower_bound(runs):
 
 def test_raising_the_desired_contact_torque_raises_the_true_one(runs):
     ls, run, tel = runs["torque-step"]
-    t, des, true = tel["t"], tel["tau_d_f"], tel["tau_contact"]
+    t, _des, true = tel["t"], tel["tau_d_f"], tel["tau_contact"]
     steps = [(s.at, s.value) for s in ls.scenario.torque.steps]
     prev = ls.scenario.torque.offset
     n_up = n_down = 0

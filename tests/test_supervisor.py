@@ -15,9 +15,9 @@ import yaml
 
 from pneuctl.control.config import SupervisorConfig
 from pneuctl.control.supervisor import State, Supervisor, smooth_step
-from pneuctl.scenario import load_scenario
-from pneuctl.sim import run_scenario
-from pneuctl.telemetry import load
+from pneuctl.experiments.scenario import load_scenario
+from pneuctl.experiments.sim import run_scenario
+from pneuctl.recording.telemetry import load
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"

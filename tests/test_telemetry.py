@@ -13,8 +13,16 @@ from click.testing import CliRunner
 import pneuctl
 from pneuctl.cli import main
 from pneuctl.control.supervisor import STATE_NAMES
-from pneuctl.telemetry import (CONTROL_CHANNELS, FILE_NAME, MAGIC, SIL_CHANNELS, TelemetryWriter, dtype_of, load,
-                               read_header)
+from pneuctl.recording.telemetry import (
+    CONTROL_CHANNELS,
+    FILE_NAME,
+    MAGIC,
+    SIL_CHANNELS,
+    TelemetryWriter,
+    dtype_of,
+    load,
+    read_header,
+)
 
 REPO = Path(__file__).resolve().parent.parent
 CHANNELS = CONTROL_CHANNELS + SIL_CHANNELS
@@ -24,7 +32,7 @@ Ts = 4.0e-4
 def random_rows(n: int, seed: int = 3) -> list[tuple]:
     rng = np.random.default_rng(seed)
     rows = []
-    for k in range(n):
+    for _k in range(n):
         row = []
         for c in CHANNELS:
             if c.dtype == "i1":

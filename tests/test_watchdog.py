@@ -1,4 +1,4 @@
-"""The watchdog (pneuctl.watchdog): every cause, latching, reset refused while the cause is
+"""The watchdog (pneuctl.runtime.watchdog): every cause, latching, reset refused while the cause is
 present, clearing after clear_cycles clean cycles; and each fault injected in SIL through a
 scenario (lockstep, the same loop core as `pneuctl run`, so the cycle numbers are exact):
 safe voltages and FAULT from the cycle of the fault on, latched, a refused reset, a reset
@@ -16,12 +16,12 @@ import pytest
 from hal.contract import SensorSample, SensorStatus, ValveCommand
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil.driver import SilDriver
+from pneuctl.control.cycle import ControlCycle
 from pneuctl.control.supervisor import State
-from pneuctl.cycle import ControlCycle
-from pneuctl.scenario import load_scenario
-from pneuctl.sim import run_scenario
-from pneuctl.telemetry import load
-from pneuctl.watchdog import Watchdog, WatchdogConfig
+from pneuctl.experiments.scenario import load_scenario
+from pneuctl.experiments.sim import run_scenario
+from pneuctl.recording.telemetry import load
+from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"
@@ -252,7 +252,8 @@ SAFE = (5.0, 5.0)  # the default controller.safe_voltage (a non-default one: tes
 FAULTS = {
     "pressure_spike": ([{"at": AT, "kind": "spike", "channel": "p11", "value": 8.0e5, "duration": DUR}], "p11 ="),
     "pressure_drop": ([{"at": AT, "kind": "drop", "channel": "p22", "duration": DUR}], "p22 = 0.000 bar"),
-    "encoder_drop": ([{"at": AT, "kind": "drop", "channel": "x1", "duration": DUR}], "encoder channel reported invalid"),
+    "encoder_drop": ([{"at": AT, "kind": "drop", "channel": "x1", "duration": DUR}],
+                     "encoder channel reported invalid"),
     "encoder_outside_stroke": ([{"at": AT, "kind": "spike", "channel": "x2", "value": 0.05, "duration": DUR}],
                                "outside the stroke"),
     "stale": ([{"at": AT, "kind": "stale", "duration": DUR}], "stale sensor data"),

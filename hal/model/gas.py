@@ -6,7 +6,6 @@ import numpy as np
 
 from hal.model.jit import jit
 
-
 PSI_POLY_DEGREE = 12
 
 

@@ -33,7 +33,8 @@ class SensorConfig(Strict):
     @model_validator(mode="after")
     def _range(self):
         if self.pressure_max <= self.pressure_min:
-            raise ValueError(f"pressure_max must be above pressure_min (got {self.pressure_max} <= {self.pressure_min})")
+            raise ValueError(f"pressure_max must be above pressure_min "
+                             f"(got {self.pressure_max} <= {self.pressure_min})")
         return self
 
 

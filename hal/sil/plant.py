@@ -20,9 +20,33 @@ import numpy as np
 from hal.configfile import ConfigError, load_tree, validate
 from hal.contract import DriverError, GroundTruth, SensorSample
 from hal.model import cylinder, joint
-from hal.model.dynamics import (ENV_CONTACT, ENV_DC, ENV_KC, ENV_LOCKED, ENV_QC, ENV_TAU, M11, N_ENV,
-                                N_STATE, P11, P12, P21, P22, P_BOUND_FACTOR, Q, DQ, STATE_NAMES, VS1, VS2,
-                                XS1, XS2, check_state, env_torque, new_scratch, rk4)
+from hal.model.dynamics import (
+    DQ,
+    ENV_CONTACT,
+    ENV_DC,
+    ENV_KC,
+    ENV_LOCKED,
+    ENV_QC,
+    ENV_TAU,
+    M11,
+    N_ENV,
+    N_STATE,
+    P11,
+    P12,
+    P21,
+    P22,
+    P_BOUND_FACTOR,
+    STATE_NAMES,
+    VS1,
+    VS2,
+    XS1,
+    XS2,
+    Q,
+    check_state,
+    env_torque,
+    new_scratch,
+    rk4,
+)
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil.config import SilConfig
 from hal.sil.sensors import SensorModel

@@ -18,16 +18,16 @@ from __future__ import annotations
 
 import math
 import time
-
-import numpy as np
 from dataclasses import dataclass, field
 from typing import Callable
 
+import numpy as np
+
 from hal.contract import Driver, DriverError, SensorSample, SensorStatus, ValveCommand
-from pneuctl.cycle import ControlCycle
-from pneuctl.realtime import LockstepClock
-from pneuctl.telemetry import CONTROL_CHANNELS, LOOP_CHANNELS, SIL_CHANNELS, TelemetryWriter
-from pneuctl.watchdog import Watchdog
+from pneuctl.control.cycle import ControlCycle
+from pneuctl.recording.telemetry import CONTROL_CHANNELS, LOOP_CHANNELS, SIL_CHANNELS, TelemetryWriter
+from pneuctl.runtime.clock import LockstepClock
+from pneuctl.runtime.watchdog import Watchdog
 
 __all__ = ["ControlLoop", "LockstepClock", "LoopResult", "channels_for", "safe_command"]
 

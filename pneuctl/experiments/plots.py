@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pneuctl.telemetry import load
+from pneuctl.recording.telemetry import load
 
 
 def _mpl():

@@ -9,14 +9,15 @@ from pathlib import Path
 from typing import Callable
 
 import hal
-from pneuctl import __version__, commands, metrics
+from pneuctl import __version__, commands
+from pneuctl.control.cycle import ControlCycle
 from pneuctl.control.supervisor import STATE_NAMES, State
-from pneuctl.cycle import ControlCycle
-from pneuctl.events import EventLog
-from pneuctl.loop import ControlLoop, LoopResult, channels_for, safe_command
-from pneuctl.scenario import LoadedScenario, TorqueFunction, TrajectoryProfile
-from pneuctl.telemetry import FILE_NAME, TelemetryWriter, load
-from pneuctl.watchdog import Watchdog
+from pneuctl.experiments import metrics
+from pneuctl.experiments.scenario import LoadedScenario, TorqueFunction, TrajectoryProfile
+from pneuctl.recording.events import EventLog
+from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter, load
+from pneuctl.runtime.loop import ControlLoop, LoopResult, channels_for, safe_command
+from pneuctl.runtime.watchdog import Watchdog
 
 
 @dataclass

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pneuctl.telemetry import load
+from pneuctl.recording.telemetry import load
 
 
 def to_csv(recording: str | Path, out: str | Path) -> int:

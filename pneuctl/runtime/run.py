@@ -1,6 +1,6 @@
 """`pneuctl run`: the control loop in real time against the driver of the config.
 
-The same loop core as `pneuctl sim` (pneuctl.loop.ControlLoop), with the real-time clock,
+The same loop core as `pneuctl sim` (pneuctl.runtime.loop.ControlLoop), with the real-time clock,
 the OS real-time settings, the watchdog, signal handling and a crash-safe recording:
 
     DIR/telemetry     rows appended every 100 ms (loadable after kill -9)
@@ -25,14 +25,14 @@ import hal
 from hal.configfile import ConfigError
 from pneuctl import __version__
 from pneuctl.config import Config
+from pneuctl.control.cycle import ControlCycle
 from pneuctl.control.supervisor import STATE_NAMES
-from pneuctl.cycle import ControlCycle
-from pneuctl.events import EventLog
-from pneuctl.loop import ControlLoop, LoopResult, channels_for, safe_command
-from pneuctl.realtime import (DriverPacedClock, GcFreeze, RealtimeClock, RealtimeError, apply_realtime,
-                              release_realtime)
-from pneuctl.telemetry import FILE_NAME, TelemetryWriter
-from pneuctl.watchdog import Watchdog
+from pneuctl.recording.events import EventLog
+from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter
+from pneuctl.runtime.clock import DriverPacedClock, RealtimeClock
+from pneuctl.runtime.loop import ControlLoop, LoopResult, channels_for, safe_command
+from pneuctl.runtime.realtime import GcFreeze, RealtimeError, apply_realtime, release_realtime
+from pneuctl.runtime.watchdog import Watchdog
 
 STATS_CYCLES = 1 << 21  # ~14 min at 2.5 kHz kept for the summary's percentiles
 

@@ -36,8 +36,8 @@ from pydantic import Field, model_validator
 
 from hal.configfile import ConfigError, ConfigTree, deep_merge, display_path, load_tree, validate
 from hal.model.params import Strict
-from pneuctl import commands
 from hal.sil.faults import FaultEvent
+from pneuctl import commands
 from pneuctl.config import Config
 from pneuctl.control.supervisor import smooth_step
 
@@ -54,7 +54,8 @@ class Segment(Strict):
     def _one_kind(self):
         kinds = [k for k in ("hold", "move_to", "move_to_deg", "repeat") if getattr(self, k) is not None]
         if len(kinds) != 1:
-            raise ValueError(f"a segment is one of hold, move_to, move_to_deg, repeat (got {', '.join(kinds) or 'none'})")
+            raise ValueError(f"a segment is one of hold, move_to, move_to_deg, repeat "
+                             f"(got {', '.join(kinds) or 'none'})")
         if kinds[0] in ("move_to", "move_to_deg") and self.duration is None:
             raise ValueError(f"{kinds[0]} needs a duration")
         if kinds[0] == "repeat" and not self.segments:

@@ -1,0 +1,1 @@
+"""Scripted SIL experiments: scenarios, `pneuctl sim`, metrics, figures, the open-loop demo."""

@@ -1,0 +1,1 @@
+"""The real-time runtime: loop, clocks and OS real-time settings, watchdog, session, command port, `pneuctl run`."""
