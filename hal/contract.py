@@ -1,30 +1,48 @@
-"""The driver contract that every I/O backend (sil, can, daqmx) implements.
+"""The driver contract (v2) that every I/O backend (sil, can, daqmx, a lab's own) implements.
 
-Modelled on ros2_control's hardware components: an explicit lifecycle
+Modelled on ros2_control's hardware components (an explicit lifecycle; `read(time, period)`
+and `write(time, period)`; an `on_error` transition), python-can's `BusABC` (every blocking
+call bounded by a timeout; the bus reports its state) and LinuxCNC/hostmot2's watchdog
+(`has_bitten` must be cleared explicitly before outputs come back):
 
     UNCONFIGURED --configure()--> INACTIVE --activate()--> ACTIVE
     ACTIVE --deactivate()--> INACTIVE --close()--> CLOSED
 
-and a strict per-cycle `read()` -> (the loop computes) -> `write()` while ACTIVE. The loop
-owns time and ordering; a driver only moves data. `read()` and `write()` are the hot path:
-they are called directly (no wrapper checks) and must not allocate; `read()` returns the
-driver's own SensorSample, updated in place, valid until the next `read()`.
+Per cycle, while ACTIVE: `read(cycle)` -> (the loop computes) -> `write(cmd, cycle)`. The loop
+owns time and ordering; a driver only moves data. `cycle` tells the driver which cycle this
+is and its deadline, so a driver never blocks past `cycle.deadline_ns` plus its own
+configured receive timeout: no driver can hang the loop. `read` and `write` are the hot
+path: called directly, no wrapper checks, no allocation. `read` returns the driver's own
+`SensorSample`, updated in place and valid until the next `read`; it is read-only to the
+caller, who copies what it keeps (`SensorSample.copy_into`).
 
-A driver with a hardware sample clock (NI-DAQ hardware-timed single point) sets
-`paces_loop = True`: its `read()` blocks until the next sample, and the loop then does not
-sleep. Otherwise the loop's own clock paces the cycle.
+Errors: `TransientDriverError` (one late frame, a full TX queue) is counted and latches a
+fault only by the watchdog's configured policy; any other `DriverError` (bus-off, device
+gone, hardware watchdog expired) latches at once. The loop calls `on_error(exc)` after
+either. A fault the hardware itself holds (an expired hardware watchdog) is cleared only by
+`clear_fault()`, which the loop calls when a reset is accepted; it may refuse. A programming
+error (a lifecycle method in the wrong state) is a `LifecycleError`, a RuntimeError: it
+fails loudly instead of latching as a sensor fault.
+
+What a driver can do is declared in `capabilities` (valid after `configure`), never guessed
+by the runtime: whether its read paces the loop and at what hardware period, the timebase of
+its sample times, whether its outputs reach the safe command without the host, and whether
+it knows the ground truth (SIL).
+
+A driver is found by name through `hal.registry` (a `DriverSpec` per driver: its class, its
+config section and that section's schema); see docs/drivers.md for how to write one.
 """
 
 from __future__ import annotations
 
 import enum
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, fields
-from typing import Any, ClassVar
+from dataclasses import dataclass, field, fields
+from typing import Any, ClassVar, Literal
 
 
 class SensorStatus(enum.IntFlag):
-    """Validity of a sensor sample; OK when no bit is set."""
+    """Validity of a whole sample; OK when no bit is set."""
 
     OK = 0
     STALE = 1  # the driver had no new data; values repeat the last sample
@@ -34,24 +52,59 @@ class SensorStatus(enum.IntFlag):
     DRIVER_ERROR = 16  # the backend reported an error this cycle
 
 
+class Channel(enum.IntFlag):
+    """Per-channel validity bits of `SensorSample.valid` (set = the channel's value is good)."""
+
+    P11 = 1
+    P12 = 2
+    P21 = 4
+    P22 = 8
+    X1 = 16
+    X2 = 32
+
+
+ALL_VALID = int(Channel.P11 | Channel.P12 | Channel.P21 | Channel.P22 | Channel.X1 | Channel.X2)
+CHANNEL_NAMES = ("p11", "p12", "p21", "p22", "x1", "x2")
+CHANNEL_BIT = {name: int(bit) for name, bit in zip(CHANNEL_NAMES, Channel)}
+
+
 @dataclass(slots=True)
 class SensorSample:
-    """One reading of all sensors. SI units; pressures absolute."""
+    """One reading of all sensors. SI units; pressures absolute; times in integer ns."""
 
-    seq: int = 0  # increments by one per new sample; a repeat means stale data
-    t: float = 0.0  # driver timestamp, s (simulated time in SIL, sample clock on hardware)
+    index: int = 0  # unwrapped hardware sample index: +1 per new sample; a repeat means stale data
+    t_ns: int = 0  # acquisition time on the driver's timebase (Capabilities.timebase)
+    host_ns: int = 0  # host receive time, time.monotonic_ns() (simulated ns in lockstep SIL)
+    lost: int = 0  # samples the driver knows it lost since activate (cumulative)
     p11: float = 0.0  # cylinder 1, bore side, Pa abs
     p12: float = 0.0  # cylinder 1, rod side, Pa abs
     p21: float = 0.0  # cylinder 2, bore side, Pa abs
     p22: float = 0.0  # cylinder 2, rod side, Pa abs
     x1: float = 0.0  # piston 1 position x_p1, m
     x2: float = 0.0  # piston 2 position x_p2, m
-    status: int = SensorStatus.OK
+    valid: int = ALL_VALID  # Channel bits of the channels whose value is good
+    status: int = SensorStatus.OK  # SensorStatus bits of the whole sample
 
-    def copy(self) -> "SensorSample":
-        return SensorSample(*(getattr(self, f.name) for f in fields(self)))
+    def copy_into(self, dst: SensorSample) -> SensorSample:
+        """Copy every field into `dst` (written out: this runs every cycle)."""
+        dst.index = self.index
+        dst.t_ns = self.t_ns
+        dst.host_ns = self.host_ns
+        dst.lost = self.lost
+        dst.p11 = self.p11
+        dst.p12 = self.p12
+        dst.p21 = self.p21
+        dst.p22 = self.p22
+        dst.x1 = self.x1
+        dst.x2 = self.x2
+        dst.valid = self.valid
+        dst.status = self.status
+        return dst
 
-    def as_tuple(self) -> tuple:
+    def copy(self) -> SensorSample:
+        return self.copy_into(SensorSample())
+
+    def as_tuple(self) -> tuple[int | float, ...]:
         return tuple(getattr(self, f.name) for f in fields(self))
 
 
@@ -64,8 +117,26 @@ class ValveCommand:
 
 
 @dataclass(slots=True)
+class CycleInfo:
+    """Which cycle a `read`/`write` belongs to, filled in by the loop's clock.
+
+    `deadline_ns` is when cycle `index` was due to start and `start_ns` when it did, on the
+    loop's clock (monotonic ns in real time; simulated ns, index * period_ns, in lockstep). A
+    driver's blocking calls end by `deadline_ns` plus its own receive timeout. `missed`
+    cycles were skipped just before this one (an overrun): a simulated plant advances
+    through them.
+    """
+
+    index: int = 0
+    deadline_ns: int = 0
+    start_ns: int = 0
+    period_ns: int = 0
+    missed: int = 0
+
+
+@dataclass(slots=True)
 class GroundTruth:
-    """What only a simulation knows, for telemetry and tests (None on hardware drivers)."""
+    """What only a simulation knows, for telemetry and tests (Capabilities.ground_truth)."""
 
     t: float = 0.0
     q: float = 0.0
@@ -80,6 +151,32 @@ class GroundTruth:
                          # (the model, like the paper, keeps tendons rigid and taut)
 
 
+Timebase = Literal["host", "simulated", "device"]
+
+
+@dataclass(frozen=True, slots=True)
+class Capabilities:
+    """What a driver can do, declared by the driver (valid once it is configured)."""
+
+    paces_loop: bool = False  # read() blocks on a hardware sample clock; the loop does not sleep
+    period: float | None = None  # the hardware's actual sample period, s (e.g. as DAQmx coerced it);
+                                 # a run refuses to start when it differs from loop.period
+    timebase: Timebase = "host"  # what SensorSample.t_ns counts: host monotonic ns, simulated ns,
+                                 # or a device clock (only differences are meaningful)
+    hardware_safe_state: bool = False  # outputs reach the safe command without the host
+    safe_state_timeout: float | None = None  # s after the last write, when hardware_safe_state
+    ground_truth: bool = False  # truth() knows the simulated plant's true state
+
+
+@dataclass
+class ConfigCheck:
+    """What `Driver.check_config` found: errors as (dotted path in the section, message), and
+    summary lines for `pneuctl check-config`."""
+
+    errors: list[tuple[str, str]] = field(default_factory=list)
+    summary: list[str] = field(default_factory=list)
+
+
 class LifecycleState(enum.Enum):
     UNCONFIGURED = "unconfigured"
     INACTIVE = "inactive"
@@ -88,22 +185,39 @@ class LifecycleState(enum.Enum):
 
 
 class DriverError(Exception):
-    """A backend failure (device missing, bus down, I/O error); the loop treats it as a fault."""
+    """A backend failure (device missing, bus off, I/O error): the loop latches a fault."""
 
 
-class LifecycleError(DriverError):
-    """A lifecycle method called in the wrong state."""
+class TransientDriverError(DriverError):
+    """A failure of one cycle (a late or lost frame, a full TX queue): counted and logged;
+    latches a fault only by the watchdog's policy. The loop holds the last command."""
+
+
+class LifecycleError(RuntimeError):
+    """A lifecycle method called in the wrong state: a programming error, never a sensor fault."""
 
 
 class Driver(ABC):
-    """Base of every driver. Subclasses implement the `_on_*` hooks, `read` and `write`."""
+    """Base of every driver. Subclasses implement `from_config`, the `_on_*` hooks, `read` and
+    `write`, and declare `capabilities`."""
 
     name: ClassVar[str] = ""
-    paces_loop: ClassVar[bool] = False
 
     def __init__(self) -> None:
         self.lifecycle = LifecycleState.UNCONFIGURED
         self.safe_command = ValveCommand()
+
+    @classmethod
+    @abstractmethod
+    def from_config(cls, config: Any) -> Driver:
+        """Build the driver from the validated root config (`.loop.period`, `.plant`, and the
+        driver's own section as an attribute named after `DriverSpec.section`)."""
+
+    @classmethod
+    def check_config(cls, section: Any, period: float) -> ConfigCheck:
+        """Checks of the driver's config section beyond its schema (e.g. a bus-load budget),
+        and lines for the summary of `pneuctl check-config`. Must not touch hardware."""
+        return ConfigCheck()
 
     # --- lifecycle -------------------------------------------------------------------
     def _require(self, *states: LifecycleState) -> None:
@@ -112,11 +226,22 @@ class Driver(ABC):
                                  f"(needs {' or '.join(s.value for s in states)})")
 
     def configure(self, safe_command: ValveCommand | None = None) -> None:
-        """Open the device and check it matches the config; arm the hardware safe state if any."""
+        """Open the device and check it matches the config; arm the hardware safe state if any.
+
+        A configure that fails releases whatever it had opened (`_on_close`) before the error
+        propagates, so a bus or a DAQmx task never leaks; the driver stays UNCONFIGURED.
+        """
         self._require(LifecycleState.UNCONFIGURED)
         if safe_command is not None:
             self.safe_command = safe_command
-        self._on_configure()
+        try:
+            self._on_configure()
+        except BaseException:
+            try:
+                self._on_close()
+            finally:
+                self.lifecycle = LifecycleState.UNCONFIGURED
+            raise
         self.lifecycle = LifecycleState.INACTIVE
 
     def activate(self) -> None:
@@ -124,13 +249,13 @@ class Driver(ABC):
         self._require(LifecycleState.INACTIVE)
         self._on_activate()
         self.lifecycle = LifecycleState.ACTIVE
-        self.write(self.safe_command)
+        self.write(self.safe_command, CycleInfo())
 
     def deactivate(self) -> None:
         """Command the safe state and stop I/O. Safe to call in any state."""
         if self.lifecycle is LifecycleState.ACTIVE:
             try:
-                self.write(self.safe_command)
+                self.write(self.safe_command, CycleInfo())
             finally:
                 self.lifecycle = LifecycleState.INACTIVE
                 self._on_deactivate()
@@ -142,14 +267,15 @@ class Driver(ABC):
         try:
             self.deactivate()
         finally:
+            # UNCONFIGURED: never configured, or a failed configure that already cleaned up
             if self.lifecycle is not LifecycleState.UNCONFIGURED:
                 self._on_close()
             self.lifecycle = LifecycleState.CLOSED
 
-    def __enter__(self) -> "Driver":
+    def __enter__(self) -> Driver:
         return self
 
-    def __exit__(self, *exc: Any) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def _on_configure(self) -> None:
@@ -164,20 +290,38 @@ class Driver(ABC):
     def _on_close(self) -> None:
         pass
 
+    def _on_error(self, exc: DriverError) -> None:
+        pass
+
     # --- per cycle (hot path) -------------------------------------------------------------
     @abstractmethod
-    def read(self) -> SensorSample:
-        """The newest sensor sample (the driver's own object, updated in place)."""
+    def read(self, cycle: CycleInfo) -> SensorSample:
+        """The newest sensor sample (the driver's own object, updated in place; read-only to
+        the caller). Blocks at most until cycle.deadline_ns plus the driver's receive timeout."""
 
     @abstractmethod
-    def write(self, cmd: ValveCommand) -> None:
-        """Send valve voltages; they hold until the next write."""
+    def write(self, cmd: ValveCommand, cycle: CycleInfo) -> None:
+        """Send valve voltages; they hold until the next write (or the hardware safe state)."""
+
+    # --- faults and state the driver holds ----------------------------------------------------
+    @property
+    def capabilities(self) -> Capabilities:
+        return Capabilities()
+
+    def on_error(self, exc: DriverError) -> None:
+        """The loop caught `exc` from read or write; the driver may react (e.g. stop sending)."""
+        self._on_error(exc)
+
+    def clear_fault(self) -> tuple[bool, str]:
+        """Called when a reset is accepted: (True, "") when the hardware allows outputs again,
+        (False, reason) to refuse the reset (e.g. a hardware watchdog still expired)."""
+        return True, ""
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        """A small mapping of counters and states (error frames, bus state, lost samples),
+        recorded in the event log in the loop's slack time when it changes."""
+        return {}
 
     def truth(self) -> GroundTruth | None:
-        """Ground truth of a simulated plant at the last read; None for hardware."""
-        return None
-
-    @property
-    def period(self) -> float | None:
-        """The hardware sample period for a driver that paces the loop, else None."""
+        """Ground truth at the last read when capabilities.ground_truth; None otherwise."""
         return None

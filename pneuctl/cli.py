@@ -60,6 +60,7 @@ def check_config(file: str) -> None:
               help="simulated seconds")
 def demo(config_file: str, duration: float) -> None:
     """Open-loop SIL demo: valve steps drive the joint into a contact, then the contact is removed."""
+    from hal import registry
     from pneuctl.config import load_config
     from pneuctl.experiments.demo import run_demo
 
@@ -67,8 +68,8 @@ def demo(config_file: str, duration: float) -> None:
         cfg = load_config(config_file)
     except ConfigError as e:
         _fail(e.lines)
-    if cfg.driver != "sil":
-        _fail([f"{config_file}: driver: the demo needs driver: sil (got {cfg.driver!r})"])
+    if not registry.spec(cfg.driver).simulated:
+        _fail([f"{config_file}: driver: the demo needs a simulated plant, e.g. driver: sil (got {cfg.driver!r})"])
     run_demo(cfg, duration, click.echo)
 
 
@@ -105,8 +106,13 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
     for e in run.events:
         if e["event"] == "transition":
             click.echo(f"  {e['t']:8.4f} s  {e['from']} -> {e['to']}: {e['cause']}")
+        elif e["event"] == "command":
+            click.echo(f"  {e['t']:8.4f} s  command {e['command']!r}: {e['message']}")
+        elif e["event"] == "diagnostics":
+            detail = ", ".join(f"{k}={v}" for k, v in e.items() if k not in ("t", "event"))
+            click.echo(f"  {e['t']:8.4f} s  driver diagnostics: {detail}")
         else:
-            detail = e.get("message") or e.get("cause") or e.get("command") or ""
+            detail = e.get("message") or e.get("cause") or ""
             click.echo(f"  {e['t']:8.4f} s  {e['event']}" + (f": {detail}" if detail else ""))
     click.echo(json.dumps(run.metrics, indent=2, default=float))
     if plot:

@@ -1,25 +1,31 @@
 """The root config schema and `load_config`: one validated, typed object per run.
 
-Sections owned by `hal` (the physical `plant`, the `sil` plant settings, later `can` and
-`daqmx`) are defined there; this module composes them with the runtime's own sections.
+Sections owned by `hal` (the physical `plant`, and each driver's own section: `sil`, later
+`can`, `daqmx`, or a lab's driver from an installed package) are defined there; this module
+composes them with the runtime's own sections. A driver's section and its schema come from
+its `hal.registry.DriverSpec`, so adding a driver edits no file here: `config_model()` adds
+the sections of every registered driver, and after validation the selected driver's
+`check_config` hook adds its own checks (e.g. sil's RK4 step against the loop period) and
+summary lines.
 """
 
 from __future__ import annotations
 
 import math
 import os
+from functools import lru_cache
 
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, create_model, field_validator, model_validator
 
+from hal import registry
 from hal.configfile import ConfigError, ConfigTree, deep_merge, load_tree, validate
 from hal.model.params import ModelParams, PlantConfig, Strict
-from hal.registry import KNOWN_DRIVERS
 from hal.sil.config import SilConfig
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.runtime.realtime import RealtimeConfig
 from pneuctl.runtime.watchdog import WatchdogConfig
 
-__all__ = ["Config", "ConfigError", "LoopConfig", "load_config"]
+__all__ = ["Config", "ConfigError", "LoopConfig", "config_model", "load_config"]
 
 
 class LoopConfig(Strict):
@@ -37,7 +43,7 @@ class Config(Strict):
 
     name: str | None = Field(None, description="a name for this rig or run, shown in logs")
     description: str | None = None
-    driver: str = Field(description="I/O backend: " + ", ".join(sorted(KNOWN_DRIVERS)))
+    driver: str = Field(description="I/O backend: a registered driver (hal.registry), e.g. sil")
     loop: LoopConfig = LoopConfig()
     plant: PlantConfig = PlantConfig()
     sil: SilConfig | None = None
@@ -49,20 +55,26 @@ class Config(Strict):
     @field_validator("driver")
     @classmethod
     def _known_driver(cls, v: str) -> str:
-        if v not in KNOWN_DRIVERS:
-            raise ValueError(f"must be one of {', '.join(sorted(KNOWN_DRIVERS))} (got {v!r})")
+        names = registry.available()
+        if v not in names:
+            raise ValueError(f"must be one of {', '.join(names)} (got {v!r})")
         return v
 
     @model_validator(mode="after")
-    def _sil_section(self):
-        if self.driver == "sil":
-            if self.sil is None:
-                object.__setattr__(self, "sil", SilConfig())
-            n = self.loop.period / self.sil.step
-            if abs(n - round(n)) > 1e-6 * n:
-                raise ValueError(f"sil.step must divide loop.period into whole sub-steps "
-                                 f"(got {self.sil.step} into {self.loop.period}: {n:.3f})")
+    def _driver_section(self):
+        # the selected driver's section defaults to its schema's defaults when not given
+        spec = registry.specs()[self.driver]
+        if spec.section and getattr(self, spec.section, None) is None:
+            model = spec.load_model()
+            if model is not None:
+                object.__setattr__(self, spec.section, model())
         return self
+
+    @property
+    def driver_section(self):
+        """The validated config section of the selected driver (None if it has none)."""
+        spec = registry.specs()[self.driver]
+        return getattr(self, spec.section, None) if spec.section else None
 
     @model_validator(mode="after")
     def _controller_model(self):
@@ -95,9 +107,43 @@ class Config(Strict):
         return ModelParams.from_config(self.controller_plant)
 
 
+@lru_cache(maxsize=1)
+def config_model() -> type[Config]:
+    """Config with a section for every registered driver that has one (plug-ins included)."""
+    extra = {}
+    for spec in registry.specs().values():
+        if spec.section and spec.section not in Config.model_fields:
+            model = spec.load_model()
+            if model is not None:
+                extra[spec.section] = (model | None, None)
+    return create_model("Config", __base__=Config, **extra) if extra else Config
+
+
+def check_driver(cfg: Config, tree: ConfigTree) -> list[str]:
+    """The selected driver's own checks of its section; one error line each (file blamed as
+    for validation errors). Returns the driver's summary lines."""
+    spec = registry.specs()[cfg.driver]
+    chk = registry.check_config(cfg.driver, cfg.driver_section, cfg.loop.period)
+    lines = []
+    for path, msg in chk.errors:
+        loc = ((spec.section,) if spec.section else ()) + tuple(path.split(".") if path else ())
+        origin = tree.origin(loc)
+        lines.append(f"{origin[0] if origin else tree.file}: {'.'.join(loc) or 'driver'}: {msg}")
+    if lines:
+        raise ConfigError(lines)
+    return chk.summary
+
+
+def validate_config(tree: ConfigTree) -> Config:
+    """Validate a merged tree into the root config, including the driver's own checks."""
+    cfg = validate(config_model(), tree)
+    check_driver(cfg, tree)
+    return cfg
+
+
 def load_tree_and_config(path: str | os.PathLike) -> tuple[ConfigTree, Config]:
     tree = load_tree(path)
-    return tree, validate(Config, tree)
+    return tree, validate_config(tree)
 
 
 def load_config(path: str | os.PathLike) -> Config:
@@ -131,11 +177,5 @@ def summary(cfg: Config, tree: ConfigTree) -> list[str]:
         f"gas         supply {P.P_sup / 1e5:.3f} bar abs ({(P.P_sup - P.P_atm) / 1e5:.2f} bar gauge), "
         f"T {P.T:g} K, alpha {pl.gas.alpha:g} / in {pl.gas.alpha_in:g} / out {pl.gas.alpha_out:g}",
     ]
-    if cfg.driver == "sil" and cfg.sil is not None:
-        s = cfg.sil
-        c = s.contact
-        contact = (f"contact at {math.degrees(c.q_c):.2f} deg (k {c.stiffness:g}, d {c.damping:g})"
-                   if c.enabled else "no contact at start")
-        lines.append(f"sil         RK4 step {s.step * 1e6:g} us ({round(Ts / s.step)} per cycle), seed "
-                     f"{s.seed}, {contact}")
+    lines += check_driver(cfg, tree)
     return lines

@@ -31,6 +31,7 @@ SKIP = {"compute_ns", "wake_latency_ns"}  # machine timing, not results
 
 
 def read_rows(path: Path) -> dict[str, np.ndarray]:
+    """The rows of control cycles (a recording's last row may be the exit path's, state STOPPED)."""
     with open(path, "rb") as f:
         head = f.read(16)
         n = int.from_bytes(head[8:16], "little")
@@ -38,6 +39,9 @@ def read_rows(path: Path) -> dict[str, np.ndarray]:
     dtype = np.dtype([(c["name"], c["dtype"]) for c in meta["channels"]])
     size = path.stat().st_size - 16 - n
     rows = np.fromfile(path, dtype=dtype, count=size // dtype.itemsize, offset=16 + n)
+    stopped = [int(k) for k, v in meta.get("state_names", {}).items() if v == "STOPPED"]
+    if stopped:
+        rows = rows[rows["state"] != stopped[0]]
     return {name: rows[name] for name in dtype.names}
 
 

@@ -19,7 +19,7 @@ import pytest
 from click.testing import CliRunner
 
 from hal.model.params import ValveConfig
-from hal.registry import KNOWN_DRIVERS
+from hal.registry import available as available_drivers
 from hal.sil.config import SilConfig
 from pneuctl.cli import main
 from pneuctl.config import Config
@@ -27,7 +27,7 @@ from pneuctl.config import Config
 ROOT = Path(__file__).resolve().parents[1]
 JOINT = ROOT / "config" / "joint.yaml"
 SIL = ROOT / "config" / "sil.yaml"
-DRIVERS = ", ".join(sorted(KNOWN_DRIVERS))
+DRIVERS = ", ".join(available_drivers())
 
 # the message lists the keys the schema accepts there, sorted
 TOP_KEYS = ", ".join(sorted(Config.model_fields))
@@ -335,7 +335,7 @@ def test_supply_not_above_atmosphere(in_tmp, p_supply):
 def test_sil_step_must_divide_loop_period(in_tmp):
     write(in_tmp, "x.yaml", "driver: sil\nloop:\n  period: 4.0e-4\nsil:\n  step: 3.0e-5\n")
     (line,) = assert_fails(check("x.yaml"), [re.compile(r"x\.yaml: .*")])
-    assert "sil.step must divide loop.period" in line
+    assert line.startswith("x.yaml: sil.step: must divide loop.period into whole sub-steps")
     assert "3e-05" in line and "0.0004" in line
 
 
@@ -349,7 +349,7 @@ def test_sil_step_that_divides_loop_period_passes(in_tmp):
 def test_unknown_driver_lists_the_allowed_drivers(in_tmp):
     write(in_tmp, "x.yaml", "driver: daqmxx\n")
     (line,) = assert_fails(check("x.yaml"), [re.compile(r"x\.yaml: driver: .*")])
-    for name in KNOWN_DRIVERS:
+    for name in available_drivers():
         assert name in line
     assert "'daqmxx'" in line
 

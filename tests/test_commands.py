@@ -84,21 +84,33 @@ def test_usage_is_offered_for_unknown_commands():
 
 def test_stiffness_change_keeps_a_damping_ratio_and_an_absolute_damping():
     """`set impedance --stiffness K` alone: a damping given as a ratio keeps that ratio on the
-    new stiffness (d = 2 zeta sqrt(k J_c)); a damping given in N m s/rad keeps its value."""
+    new stiffness (d = 2 zeta sqrt(k J_c)); a damping given in N m s/rad keeps its value.
+    Applied through the loop's command port, one command per cycle."""
     import math
     from pathlib import Path
 
     from pneuctl.config import load_config
-    from pneuctl.control.cycle import ControlCycle
-    from pneuctl.experiments.sim import apply_command
+    from pneuctl.runtime.session import Session
 
     cfg = load_config(Path(__file__).resolve().parents[1] / "config" / "sil.yaml")
-    cyc = ControlCycle.from_config(cfg)
-    J = cyc.P.J_c
-    apply_command(cyc, parse("set impedance --stiffness 0.25 --damping-ratio 0.7"), None, [None])
-    apply_command(cyc, parse("set impedance --stiffness 1.0"), None, [None])
-    assert cyc.setpoints.stiffness == 1.0
-    assert math.isclose(cyc.setpoints.damping / (2 * math.sqrt(1.0 * J)), 0.7, rel_tol=1e-12)
-    apply_command(cyc, parse("set impedance --damping 0.02"), None, [None])
-    apply_command(cyc, parse("set impedance --stiffness 0.5"), None, [None])
-    assert cyc.setpoints.stiffness == 0.5 and cyc.setpoints.damping == 0.02
+    script = ["set impedance --stiffness 0.25 --damping-ratio 0.7", "set impedance --stiffness 1.0",
+              "set impedance --damping 0.02", "set impedance --stiffness 0.5"]
+    seen = []
+    with Session.open(cfg, realtime=False) as session:
+        loop = session.loop
+        sp = session.cycle.setpoints
+
+        def hook(k, t):
+            seen.append((sp.stiffness, sp.damping))  # what the commands of cycle k-1 left
+            if k < len(script):
+                loop.submit(parse(script[k]), script[k], source="test")
+
+        loop.before_cycle = hook
+        session.run(len(script) + 1)
+        J = session.cycle.P.J_c
+    (k1, d1), (k2, d2), (k3, d3), (k4, d4) = seen[1:]
+    assert k2 == 1.0 and math.isclose(d2 / (2 * math.sqrt(1.0 * J)), 0.7, rel_tol=1e-12)
+    assert math.isclose(d1 / (2 * math.sqrt(0.25 * J)), 0.7, rel_tol=1e-12)
+    assert (k3, d3) == (1.0, 0.02) and (k4, d4) == (0.5, 0.02)
+    replies = list(loop.port.replies)
+    assert [r.ok for r in replies] == [True] * 4 and [r.cycle for r in replies] == [0, 1, 2, 3]

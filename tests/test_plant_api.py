@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 import hal
-from hal.contract import LifecycleError, LifecycleState, SensorStatus, ValveCommand
+from hal.contract import ALL_VALID, CycleInfo, LifecycleError, LifecycleState, SensorStatus, ValveCommand
 from hal.model.dynamics import rk4
 from hal.sil import Plant, PlantDivergedError
 from pneuctl.config import load_config
@@ -105,11 +105,12 @@ def test_sensors_consistent_with_state(make_plant):
     plant.advance(7.0, 4.0, 0.02)  # somewhere off the initial state, moving
     P = plant.params
     lsb = 1.0e6 / (2 ** 16 - 1)  # 0..10 bar abs over 16 bits: 15.3 Pa
-    seq0 = plant.sensors().seq
+    seq0 = plant.sensors().index
     for i in range(50):
         plant.advance(7.0, 4.0, 4e-4)
         s = plant.sensors()
-        assert s.seq == seq0 + i + 1 and s.t == plant.t and s.status == SensorStatus.OK
+        assert s.index == seq0 + i + 1 and s.t_ns == round(plant.t * 1e9) and s.status == SensorStatus.OK
+        assert s.valid == ALL_VALID
         # 1000 Pa noise std: 6 sigma plus one quantisation step bounds every one of 200 samples
         # (P(|z| > 6) ~ 2e-9 each)
         for meas, true in zip((s.p11, s.p12, s.p21, s.p22), pressures(plant)):
@@ -157,9 +158,10 @@ def test_other_seed_changes_only_the_noise(make_plant):
     sa, sb = np.array(drive(a)), np.array(drive(b))
     # the true state does not depend on the sensor noise at all (open loop)
     assert a.x.tolist() == b.x.tolist()
-    # columns: seq, t, p11, p12, p21, p22, x1, x2, status
-    assert np.array_equal(sa[:, [0, 1, 6, 7, 8]], sb[:, [0, 1, 6, 7, 8]])  # encoders have no noise
-    d = (sa[:, 2:6] - sb[:, 2:6]).ravel()
+    # columns: index, t_ns, host_ns, lost, p11, p12, p21, p22, x1, x2, valid, status
+    quiet = [0, 1, 2, 3, 8, 9, 10, 11]
+    assert np.array_equal(sa[:, quiet], sb[:, quiet])  # encoders have no noise
+    d = (sa[:, 4:8] - sb[:, 4:8]).ravel()
     assert np.count_nonzero(d) > 0.99 * d.size
     # difference of two independent N(0, 1000 Pa) draws: std 1000 sqrt(2) Pa; 1600 samples
     # estimate it to ~1.8 % (1 sigma), so +-10 % is 5.6 sigma. Quantisation adds 15 Pa/sqrt(6)
@@ -253,28 +255,31 @@ def test_driver_lifecycle(driver):
         driver.configure()
     # read()/write() are the hot path and unchecked by contract (hal/contract.py), so a write
     # before activate is accepted -- but activate() must then override it with the safe command
-    driver.write(ValveCommand(10.0, 0.0))
+    driver.write(ValveCommand(10.0, 0.0), CycleInfo())
     driver.activate()
     assert driver.lifecycle is LifecycleState.ACTIVE
     assert driver.command == safe
 
-    # the first read is the initial state, at t = 0; every further read is one loop period later
-    s = driver.read()
-    assert (s.seq, s.t) == (1, 0.0)
+    # the first read is the initial state, at t = 0; the plant then advances to each read's
+    # cycle index times the loop period
+    s = driver.read(CycleInfo(index=0))
+    assert (s.index, s.t_ns, s.lost) == (1, 0, 0)
     assert (s.p11, s.p21) == (pytest.approx(2e5, abs=5e3), pytest.approx(2e5, abs=5e3))
-    driver.write(ValveCommand(10.0, 0.0))  # pull tendon 1, release tendon 2
+    driver.write(ValveCommand(10.0, 0.0), CycleInfo(index=0))  # pull tendon 1, release tendon 2
     F1_0 = driver.truth().F_t1
-    for _k in range(25):
-        s = driver.read()
-    assert s.seq == 26 and s.t == pytest.approx(25 * 4e-4, rel=1e-9)
+    for k in range(1, 26):
+        s = driver.read(CycleInfo(index=k, start_ns=k * 400_000))
+    assert s.index == 26 and s.t_ns == 25 * 400_000 and s.host_ns == 25 * 400_000
     tr = driver.truth()
-    assert tr.t == s.t
+    assert tr.t * 1e9 == pytest.approx(s.t_ns, abs=1e-3)
     assert tr.F_t1 > F1_0 + 5.0 and tr.F_t2 < 10.0 and tr.tau_m > 0.1  # the write took effect
     assert tr.dq > 0
-    assert s is driver.read()  # the driver's own sample object, updated in place
+    assert s is driver.read(CycleInfo(index=25))  # the driver's own sample object, updated in place
 
-    s = driver.read(elapsed=1.2e-3)  # a late cycle: the plant runs for the time that passed
-    assert s.t == pytest.approx(26 * 4e-4 + 1.2e-3, rel=1e-9)
+    # two missed cycles (an overrun): the valves held for three periods, two samples lost
+    s = driver.read(CycleInfo(index=28, missed=2))
+    assert s.t_ns == 28 * 400_000 and s.lost == 2
+    assert driver.diagnostics() == {"lost_samples": 2}
 
     driver.close()
     assert driver.lifecycle is LifecycleState.CLOSED
@@ -288,8 +293,8 @@ def test_driver_truth_is_plain_data(driver):
     # telemetry serialises GroundTruth: it must hold plain Python numbers and bools
     driver.configure()
     driver.activate()
-    driver.read()
-    driver.read()
+    driver.read(CycleInfo(index=0))
+    driver.read(CycleInfo(index=1))
     tr = driver.truth()
     assert type(tr.slack) is bool and type(tr.contact) is bool
     row = json.loads(json.dumps(dataclasses.asdict(tr)))
@@ -303,8 +308,8 @@ def test_driver_is_deterministic(repo_root):
         d.activate()
         out = []
         for k in range(100):
-            out.append(d.read().as_tuple())
-            d.write(ValveCommand(5.0 + 0.03 * k, 5.0 - 0.02 * k))
+            out.append(d.read(CycleInfo(index=k)).as_tuple())
+            d.write(ValveCommand(5.0 + 0.03 * k, 5.0 - 0.02 * k), CycleInfo(index=k))
         d.close()
         return out
 

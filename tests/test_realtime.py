@@ -163,7 +163,7 @@ def test_stall_is_counted_and_skipped(tmp_path):
     assert res.stopped_by == "duration"
     assert len(stalled_at) == 1
     assert res.missed >= stall / Ts - 2
-    tel = load(tmp_path / "rec")
+    tel = load(tmp_path / "rec").cycles()
     k = np.rint(tel["t"] / Ts).astype(np.int64)
     ov = tel["overrun"].astype(np.int64)
     assert np.allclose(tel["t"], k * Ts, rtol=0, atol=1e-9)
@@ -192,7 +192,7 @@ def test_stall_with_a_tolerant_watchdog_is_not_a_fault_by_itself(tmp_path):
                                  "sil: {faults: [{at: 0.05, kind: stall, duration: 0.02}]}\n"))
     s = run(cfg, 0.15, tmp_path / "rec")
     assert s.result.missed >= 48 and s.result.faults == []
-    tel = load(tmp_path / "rec")
+    tel = load(tmp_path / "rec").cycles()
     assert tel["overrun"].max() >= 48 and np.all(tel["fault"] == 0)
 
 

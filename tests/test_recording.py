@@ -1,7 +1,8 @@
 """The loop's exit paths and what a run leaves behind: on every way out (end, exception in a
 control block, KeyboardInterrupt, request_stop) the last write to the driver is the safe
-command and the telemetry file holds every row run so far; the structlog event lines of a
-real-time run; export to CSV / MAT from a recording."""
+command, the telemetry file holds every row run so far and a last row (state STOPPED) that
+records that safe command; the structlog event lines of a real-time run; export to CSV / MAT
+from a recording."""
 
 from __future__ import annotations
 
@@ -14,14 +15,17 @@ import numpy as np
 import pytest
 
 import hal
-from hal.contract import Driver, DriverError, SensorSample, ValveCommand
+from hal.contract import CycleInfo, Driver, DriverError, SensorSample, ValveCommand
+from pneuctl import commands
 from pneuctl.config import load_config
-from pneuctl.control.cycle import ControlCycle
+from pneuctl.control.cycle import ControlCycle, safe_command_of
 from pneuctl.control.supervisor import STATE_NAMES, State
+from pneuctl.recording.direct import DirectRecorder
 from pneuctl.recording.events import EventLog, read_events
 from pneuctl.recording.export import to_csv, to_mat
 from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter, load
-from pneuctl.runtime.loop import ControlLoop, channels_for, safe_command
+from pneuctl.runtime.channels import channels
+from pneuctl.runtime.loop import ControlLoop
 from pneuctl.runtime.run import run
 from pneuctl.runtime.watchdog import Watchdog
 
@@ -51,15 +55,23 @@ class SpyDriver(Driver):
     def _on_close(self) -> None:
         self.inner.close()
 
-    def read(self) -> SensorSample:
-        self.reads += 1
-        return self.inner.read()
+    @classmethod
+    def from_config(cls, config):
+        return cls(config)
 
-    def write(self, cmd: ValveCommand) -> None:
+    @property
+    def capabilities(self):
+        return self.inner.capabilities
+
+    def read(self, cycle: CycleInfo) -> SensorSample:
+        self.reads += 1
+        return self.inner.read(cycle)
+
+    def write(self, cmd: ValveCommand, cycle: CycleInfo) -> None:
         self.writes.append((cmd.u1, cmd.u2))
         if self.fail_write_at is not None and len(self.writes) - 1 == self.fail_write_at:
             raise DriverError("write failed (injected)")
-        self.inner.write(cmd)
+        self.inner.write(cmd, cycle)
 
     def truth(self):
         return self.inner.truth()
@@ -68,22 +80,22 @@ class SpyDriver(Driver):
 @pytest.fixture(scope="module")
 def cfg(tmp_path_factory):
     f = tmp_path_factory.mktemp("cfg") / "spy.yaml"
-    f.write_text(f"extends: {SIL_YAML}\ncontroller: {{safe_voltage: [{SAFE[0]}, {SAFE[1]}]}}\n"
+    f.write_text(f"extends: {SIL_YAML}\n"
+                 f"plant: {{valve: {{safe_voltage: [{SAFE[0]}, {SAFE[1]}], safe_off_centre: true}}}}\n"
                  "watchdog: {on_fault: hold}\n")
     return load_config(f)
 
 
-def make_loop(cfg, path: Path, watchdog: bool = True, batch: int = 16, **driver_kw):
+def make_loop(cfg, path: Path, batch: int = 16, **driver_kw):
     drv = SpyDriver(cfg, **driver_kw)
-    drv.configure(safe_command(cfg.controller.safe_voltage))
+    drv.configure(safe_command_of(cfg.plant))
     drv.activate()
     cycle = ControlCycle.from_config(cfg)
-    writer = TelemetryWriter(path, channels_for(drv), {"kind": "test", "period": cfg.loop.period,
-                                                       "state_names": STATE_NAMES}, batch=batch)
-    wd = Watchdog(cfg.watchdog, cfg.controller_model) if watchdog else None
-    events: list[dict] = []
-    loop = ControlLoop(drv, cycle, writer, watchdog=wd, on_events=events.extend)
-    return drv, cycle, writer, loop, events
+    writer = TelemetryWriter(path, channels(True), {"kind": "test", "period": cfg.loop.period,
+                                                    "state_names": STATE_NAMES}, batch=batch)
+    wd = Watchdog(cfg.watchdog, cfg.controller_model)
+    loop = ControlLoop(drv, cycle, wd, recorder=DirectRecorder(writer, None), keep_events=True)
+    return drv, cycle, writer, loop, loop.events
 
 
 def check_exit(drv: SpyDriver, writer: TelemetryWriter, path: Path, cycles: int) -> None:
@@ -92,9 +104,12 @@ def check_exit(drv: SpyDriver, writer: TelemetryWriter, path: Path, cycles: int)
     assert drv.writes[-2] != SAFE  # the one before came from the controller
     assert len(drv.writes) == 1 + cycles + 1
     tel = load(path)  # readable while the writer is still open: every row run so far is in it
-    assert len(tel["t"]) == cycles == writer.rows and writer.n == 0
-    assert np.array_equal(np.rint(tel["t"] / 4e-4), np.arange(cycles))
-    assert list(zip(tel["u1"], tel["u2"])) == drv.writes[1:-1]  # the recorded command is the written one
+    assert len(tel["t"]) == cycles + 1 == writer.rows and writer.n == 0
+    assert np.array_equal(np.rint(tel["t"] / 4e-4), np.arange(cycles + 1))
+    # the recorded command is the written one, the exit path's safe command included
+    assert list(zip(tel["u1"], tel["u2"])) == drv.writes[1:]
+    assert tel["state"][-1] == State.STOPPED and np.all(tel["state"][:-1] != State.STOPPED)
+    assert len(tel.cycles()["t"]) == cycles
 
 
 def test_normal_end(cfg, tmp_path):
@@ -166,10 +181,9 @@ def test_request_stop(cfg, tmp_path):
     check_exit(drv, writer, p, 41)
 
 
-def test_exit_while_faulted_and_without_watchdog(cfg, tmp_path, monkeypatch):
-    # without a watchdog a NaN command never reaches the valves either
+def test_a_nan_command_never_reaches_the_valves(cfg, tmp_path, monkeypatch):
     p = tmp_path / FILE_NAME
-    drv, cycle, writer, loop, events = make_loop(cfg, p, watchdog=False)
+    drv, cycle, writer, loop, events = make_loop(cfg, p)
     orig = ControlCycle.step
 
     def step(self, s, k):
@@ -179,10 +193,12 @@ def test_exit_while_faulted_and_without_watchdog(cfg, tmp_path, monkeypatch):
         return cmd
 
     monkeypatch.setattr(ControlCycle, "step", step)
-    loop.run(30)
+    res = loop.run(30)
     assert drv.writes[1 + 10] == SAFE
     assert all(math.isfinite(u) for w in drv.writes for u in w)
     assert drv.writes[-1] == SAFE
+    assert len(res.faults) == 1 and res.faults[0][0] == pytest.approx(10 * 4e-4)
+    assert res.faults[0][1].startswith("non-finite valve command u1=nan")
 
 
 def test_write_error_is_a_fault(cfg, tmp_path):
@@ -191,9 +207,11 @@ def test_write_error_is_a_fault(cfg, tmp_path):
     res = loop.run(60)
     assert res.faults and res.faults[0][0] == pytest.approx(30 * 4e-4)
     assert "write failed" in res.faults[0][1]
-    tel = load(p)
-    assert tel["fault"][30] == 1 and np.all(tel["fault"][30:] == 1)
-    # from the next cycle on the safe command goes out (and is recorded)
+    tel = load(p).cycles()
+    assert tel["fault"][30] == 1 and np.all(tel["fault"][30:] == 1) and not tel["fault"][:30].any()
+    # the failed write is recorded as what was attempted; from the next cycle on the safe
+    # command goes out (and is recorded)
+    assert (tel["u1"][30], tel["u2"][30]) == drv.writes[1 + 30] != SAFE
     assert all(w == SAFE for w in drv.writes[1 + 31:])
     assert np.all(tel["state"][31:] == State.FAULT)
     assert drv.writes[-1] == SAFE
@@ -222,7 +240,7 @@ def rt_run(tmp_path_factory):
         # plant time and k Ts both follow the wall clock here; the margins are tens of ms
         if (t >= 0.125 and len(asked) == 0) or (t >= 0.2 and len(asked) == 1):
             asked.append(k)
-            loop.request_reset()
+            loop.submit(commands.Reset(), "reset", source="test")
 
     rec = d / "rec"
     s = run(cfg, 0.4, rec, before_cycle=hook, config_file=str(f))
@@ -239,7 +257,7 @@ def test_event_lines_parse_and_cover_the_run(rt_run):
         assert e["wall_time"].endswith("Z")
     names = [e["event"] for e in events]
     assert names[0] == "start" and names[-1] == "stop"
-    for n in ("transition", "fault", "reset", "fault cleared"):
+    for n in ("transition", "fault", "command", "fault cleared"):
         assert n in names, n
     start = events[0]
     assert start["driver"] == "sil" and start["period_ms"] == pytest.approx(0.4) and start["duration_s"] == 0.4
@@ -247,8 +265,9 @@ def test_event_lines_parse_and_cover_the_run(rt_run):
     fault = next(e for e in events if e["event"] == "fault")
     assert fault["cause"] == "sensor timeout" and fault["level"] == "warning"
     assert 0.09 <= fault["t"] <= 0.15
-    resets = [e for e in events if e["event"] == "reset"]
-    assert [r["accepted"] for r in resets] == [False, True]
+    resets = [e for e in events if e["event"] == "command"]
+    assert [(r["command"], r["source"], r["accepted"]) for r in resets] == [("reset", "test", False),
+                                                                          ("reset", "test", True)]
     assert "cause is still present (sensor timeout)" in resets[0]["message"]
     tr = [(e["from"], e["to"]) for e in events if e["event"] == "transition"]
     assert tr[:3] == [("TRACKING", "FAULT"), ("FAULT", "REALIGN"), ("REALIGN", "TRACKING")]
@@ -261,7 +280,7 @@ def test_event_lines_parse_and_cover_the_run(rt_run):
 
 def test_rt_run_recording_matches_the_events(rt_run):
     s, rec, asked, Ts = rt_run
-    tel = load(rec)
+    tel = load(rec).cycles()
     k = np.rint(tel["t"] / Ts).astype(int)
     fault = tel["fault"] == 1
     assert fault.any()

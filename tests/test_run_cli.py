@@ -47,15 +47,27 @@ def check_exit(rc: int, summary: dict, out: str = "") -> None:
     assert rc == 0 or (rc == 3 and summary["faults"] and host_lateness_only(summary)), (rc, summary, out)
 
 
-def check_rows(tel, summary: dict) -> np.ndarray:
-    """Whole rows, one per cycle run, at k Ts; the gaps are exactly the skipped cycles."""
+def check_rows(tel, summary: dict, final: bool = True) -> np.ndarray:
+    """Whole rows, one per cycle run, at k Ts; the gaps are exactly the skipped cycles. After an
+    orderly end (`final`) the last row records what the exit path wrote: the safe command,
+    state STOPPED, at the first cycle slot not run."""
+    if final:
+        assert tel["state"][-1] == State.STOPPED, tel["state"][-3:]
+        assert (tel["u1"][-1], tel["u2"][-1]) == (5.0, 5.0)
+        if summary:
+            assert round(tel["t"][-1] / Ts) >= summary["cycles"] + summary["missed"]
+    else:
+        assert not np.any(tel["state"] == State.STOPPED)
+    tel = tel.cycles()
     k = np.rint(tel["t"] / Ts).astype(np.int64)
     ov = tel["overrun"].astype(np.int64)
     assert len(k) > 0
     np.testing.assert_allclose(tel["t"], k * Ts, rtol=0, atol=1e-9)
     assert k[0] == ov[0]
     assert np.all(np.diff(k) == 1 + ov[1:])  # no repeated cycle, no burst: each gap is the recorded skip
-    assert np.array_equal(tel["seq"], np.arange(1, len(k) + 1))  # one new sample per cycle, none lost
+    # the sample index follows the cycle index, like a sample clock; the missed ones are lost
+    assert np.array_equal(tel["sample_index"], k + 1)
+    assert np.array_equal(tel["lost"], np.cumsum(ov))
     assert set(np.unique(tel["state"])) <= set(STATE_NAMES)
     assert set(np.unique(tel["fault"])) <= {0, 1}
     assert np.all(np.isfinite(tel["u1"])) and np.all(np.isfinite(tel["u2"]))
@@ -213,7 +225,7 @@ def test_sigterm_stops_cleanly(tmp_path):
     check_exit(rc, summary, out)
     assert re.search(r"^stopped by +SIGTERM$", out, re.M), out
     tel = load(rec)
-    check_rows(tel, summary)
+    check_rows(tel, summary)  # the last row: the safe voltages the exit path wrote after SIGTERM
     assert summary["cycles"] >= 500
     ev = read_events(rec)
     assert ev[0]["event"] == "start" and ev[-1]["event"] == "stop" and ev[-1]["reason"] == "SIGTERM"
@@ -237,11 +249,11 @@ def test_kill_9_leaves_a_loadable_recording(tmp_path):
         summary = json.loads((rec / "summary.json").read_text())
         assert rc == 3 and host_lateness_only(summary), log.read_text()
     tel = load(rec)
-    k = check_rows(tel, summary)
+    k = check_rows(tel, summary, final=rc != -signal.SIGKILL)
     assert len(k) >= 750
     meta, offset = read_header(rec / FILE_NAME)
     itemsize = sum(np.dtype(c["dtype"]).itemsize for c in meta["channels"])
-    assert len(k) == ((rec / FILE_NAME).stat().st_size - offset) // itemsize  # at most a partial row dropped
+    assert len(tel["t"]) == ((rec / FILE_NAME).stat().st_size - offset) // itemsize  # at most a partial row dropped
     ev = read_events(rec)
     assert ev and ev[0]["event"] == "start"
     assert (rec / "config.json").exists()
@@ -264,6 +276,7 @@ def test_fault_stops_the_run_after_stop_delay(tmp_path):
     t_f, cause = summary["faults"][0]
     tel = load(rec)
     check_rows(tel, summary)
+    tel = tel.cycles()
     i0 = int(np.flatnonzero(tel["fault"])[0])
     assert tel["t"][i0] == pytest.approx(t_f)
     assert np.all(tel["fault"][i0:] == 1) and np.all(tel["state"][i0:] == State.FAULT)

@@ -26,7 +26,7 @@ def runs(tmp_path_factory):
         d = tmp_path_factory.mktemp(f.stem)
         ls = load_scenario(f)
         run = run_scenario(ls, d)
-        out[f.stem] = (ls, run, load(d))
+        out[f.stem] = (ls, run, load(d).cycles())
     return out
 
 
@@ -225,7 +225,7 @@ def test_every_run_completes(runs, name):
     n = int(round(ls.scenario.duration / ls.config.loop.period))
     assert run.result.cycles == n and run.result.error is None
     assert len(tel["t"]) == n
-    assert np.all(np.diff(tel["seq"]) == 1)
+    assert np.all(np.diff(tel["sample_index"]) == 1) and np.all(tel["lost"] == 0)
     for k, v in tel.items():
         if v.dtype.kind == "f":
             assert np.all(np.isfinite(v)), k
@@ -239,7 +239,7 @@ def test_same_seed_is_bit_identical(runs, tmp_path):
     name = "torque-sine-2hz"
     ls0, _, tel0 = runs[name]
     run_scenario(load_scenario(REPO / "config" / "scenarios" / f"{name}.yaml"), tmp_path)
-    tel1 = load(tmp_path)
+    tel1 = load(tmp_path).cycles()
     assert set(tel1) == set(tel0)
     for k in tel0:
         if k == "compute_ns":
@@ -254,7 +254,7 @@ def test_different_seed_changes_the_run(runs, tmp_path):
     ls = load_scenario(REPO / "config" / "scenarios" / f"{name}.yaml", seed=2)
     assert ls.config.sil.seed == 2
     run_scenario(ls, tmp_path, duration=1.6)
-    tel1 = load(tmp_path)
+    tel1 = load(tmp_path).cycles()
     n = len(tel1["t"])
     assert tel1.meta["config"]["sil"]["seed"] == 2
     assert np.array_equal(tel1["t"], tel0["t"][:n])

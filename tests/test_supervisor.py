@@ -158,7 +158,7 @@ def contact_loss(tmp_path_factory):
     out = tmp_path_factory.mktemp("contact-loss")
     ls = load_scenario(REPO / "config" / "scenarios" / "contact-loss.yaml")
     run = run_scenario(ls, out)
-    return ls, run, load(out)
+    return ls, run, load(out).cycles()
 
 
 @pytest.fixture(scope="module")
@@ -173,7 +173,7 @@ def free_tracking(tmp_path_factory):
             {"move_to": 1.2, "duration": 0.3}, {"hold": 0.3}, {"move_to": -1.0, "duration": 0.4}]},
         "torque": {"offset": 0.3}})
     run = run_scenario(load_scenario(f), d / "out")
-    return run, load(d / "out")
+    return run, load(d / "out").cycles()
 
 
 @pytest.fixture(scope="module")
@@ -191,7 +191,7 @@ def two_contacts(tmp_path_factory):
         "environment": [{"at": 0.0, "contact_angle_deg": -0.57}, {"at": 3.0, "remove_contact": True},
                         {"at": 5.3, "contact_angle_deg": -0.57}]})
     run = run_scenario(load_scenario(f), d / "out")
-    return run, load(d / "out")
+    return run, load(d / "out").cycles()
 
 
 def test_no_false_contact_during_fast_free_tracking(free_tracking):

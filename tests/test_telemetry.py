@@ -12,20 +12,12 @@ from click.testing import CliRunner
 
 import pneuctl
 from pneuctl.cli import main
-from pneuctl.control.supervisor import STATE_NAMES
-from pneuctl.recording.telemetry import (
-    CONTROL_CHANNELS,
-    FILE_NAME,
-    MAGIC,
-    SIL_CHANNELS,
-    TelemetryWriter,
-    dtype_of,
-    load,
-    read_header,
-)
+from pneuctl.control.supervisor import STATE_NAMES, State
+from pneuctl.recording.telemetry import FILE_NAME, MAGIC, TelemetryWriter, dtype_of, load, read_header
+from pneuctl.runtime.channels import channels
 
 REPO = Path(__file__).resolve().parent.parent
-CHANNELS = CONTROL_CHANNELS + SIL_CHANNELS
+CHANNELS = channels(ground_truth=True)
 Ts = 4.0e-4
 
 
@@ -37,6 +29,10 @@ def random_rows(n: int, seed: int = 3) -> list[tuple]:
         for c in CHANNELS:
             if c.dtype == "i1":
                 row.append(int(rng.integers(-128, 128)))
+            elif c.dtype == "u1":
+                row.append(int(rng.integers(0, 256)))
+            elif c.dtype == "i4":
+                row.append(int(rng.integers(-2 ** 31, 2 ** 31)))
             elif c.dtype == "i8":
                 row.append(int(rng.integers(-2 ** 62, 2 ** 62)))
             else:
@@ -152,6 +148,9 @@ def test_sim_writes_recording_metrics_events_and_figures(sim_run):
     assert r.exit_code == 0, r.output
     assert "real-time factor:" in r.stdout
     tel = load(out)
+    assert len(tel["t"]) == int(round(4.2 / Ts)) + 1  # and the exit path's row
+    assert tel["state"][-1] == State.STOPPED
+    tel = tel.cycles()
     assert len(tel["t"]) == int(round(4.2 / Ts))
     assert tel.meta["kind"] == "sim" and tel.meta["scenario"]["name"] == "contact-loss"
     assert tel.meta["config"]["controller"]["impedance"]["stiffness"] == 0.25  # the scenario's overrides
@@ -160,7 +159,7 @@ def test_sim_writes_recording_metrics_events_and_figures(sim_run):
     assert m["scenario"] == "contact-loss" and m["cycles"] == len(tel["t"])
     assert m["tank_balance_error_J"] < 1e-14
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
-    assert events[0]["event"] == "contact placed"
+    assert events[0]["event"] == "contact placed" and events[-1]["event"] == "stop"
     assert any(e["event"] == "transition" and e["to"] == "CONTACT" for e in events)
     assert [e["t"] for e in events] == sorted(e["t"] for e in events)
     pngs = sorted(p.name for p in out.glob("*.png"))

@@ -33,7 +33,7 @@ MS = 1_000_000  # ns
 
 
 def good(seq: int, **kw) -> SensorSample:
-    s = SensorSample(seq=seq, t=seq * 4e-4, p11=2.0e5, p12=2.4e5, p21=2.0e5, p22=2.4e5, x1=-0.001, x2=0.001)
+    s = SensorSample(index=seq, t_ns=seq * 400_000, p11=2.0e5, p12=2.4e5, p21=2.0e5, p22=2.4e5, x1=-0.001, x2=0.001)
     for k, v in kw.items():
         setattr(s, k, v)
     return s
@@ -247,7 +247,7 @@ K_AT, K_END = 250, 350
 T_REFUSED, T_RESET = 0.12, 0.144  # resets: one while the cause is present, one after it has gone
 CLEAR = 25
 REALIGN_TIME = 0.05
-SAFE = (5.0, 5.0)  # the default controller.safe_voltage (a non-default one: test_configured_safe_voltage)
+SAFE = (5.0, 5.0)  # the default plant.valve.safe_voltage (a non-default one: test_configured_safe_voltage)
 
 FAULTS = {
     "pressure_spike": ([{"at": AT, "kind": "spike", "channel": "p11", "value": 8.0e5, "duration": DUR}], "p11 ="),
@@ -268,7 +268,7 @@ def _scenario(path: Path, name: str, faults: list, commands: list, safe=SAFE, du
     sc = {"name": name, "config": str(SIL_YAML), "duration": duration,
           "overrides": {"supervisor": {"realign_time": REALIGN_TIME},
                         "watchdog": {"on_fault": "hold", "clear_cycles": CLEAR},
-                        "controller": {"safe_voltage": list(safe)}},
+                        "plant": {"valve": {"safe_voltage": list(safe), "safe_off_centre": safe != SAFE}}},
           "faults": faults, "commands": commands}
     path.write_text(json.dumps(sc))  # JSON is YAML
     return path
@@ -283,8 +283,8 @@ def _run(kind: str, out: Path, commands: list, monkeypatch: pytest.MonkeyPatch):
     if kind == "nan_sample":
         orig = SilDriver.read
 
-        def read(self, elapsed=None):
-            s = orig(self, elapsed)
+        def read(self, cycle):
+            s = orig(self, cycle)
             if _in_window(self.plant.t):
                 s.x1 = math.nan
             return s
@@ -303,7 +303,7 @@ def _run(kind: str, out: Path, commands: list, monkeypatch: pytest.MonkeyPatch):
     f = _scenario(out.parent / f"{out.name}.yaml", kind, faults, commands)
     ls = load_scenario(f)
     run = run_scenario(ls, out)
-    return run, load(out)
+    return run, load(out).cycles()
 
 
 @pytest.fixture(scope="module")
@@ -345,16 +345,22 @@ def test_fault_commands_the_safe_voltages_from_its_cycle(fault_runs, kind):
     assert np.all(tel["state"][held] == State.FAULT)
     assert np.all(tel["u1"][held] == SAFE[0]) and np.all(tel["u2"][held] == SAFE[1])
     assert np.all(tel["pid_enabled"][held] == 0)
-    # one fault, with the expected cause, at the time of the first faulted row
-    assert len(run.result.faults) == 1
+    # one fault, with the expected cause, at the time of the first faulted row (a NaN command
+    # latches again at the first reset: see test_a_nan_command_relatches_when_the_controller_runs)
+    assert len(run.result.faults) == (2 if kind == "nan_command" else 1)
     t_fault, cause = run.result.faults[0]
     assert FAULTS[kind][1] in cause
     assert t_fault == pytest.approx(tel["t"][i0])
     ev = [e for e in run.events if e["event"] == "fault"]
-    assert len(ev) == 1 and ev[0]["cause"] == cause
+    assert len(ev) == len(run.result.faults) and ev[0]["cause"] == cause
 
 
-@pytest.mark.parametrize("kind", list(FAULTS))
+# causes the watchdog sees in the sample: a NaN *command* cannot be seen while the controller is
+# off in FAULT (its own test below)
+SAMPLE_FAULTS = [k for k in FAULTS if k != "nan_command"]
+
+
+@pytest.mark.parametrize("kind", SAMPLE_FAULTS)
 def test_fault_latches_and_reset_refused_while_present(fault_runs, kind):
     run, tel = fault_runs(kind)
     k = _k(tel)
@@ -363,15 +369,15 @@ def test_fault_latches_and_reset_refused_while_present(fault_runs, kind):
     assert latched.sum() > 5
     assert np.all(tel["fault"][latched] == 1) and np.all(tel["state"][latched] == State.FAULT)
     assert np.all(tel["u1"][latched] == SAFE[0]) and np.all(tel["u2"][latched] == SAFE[1])
-    resets = [e for e in run.events if e["event"] == "reset"]
-    assert len(resets) == 2
+    resets = [e for e in run.events if e["event"] == "command"]
+    assert len(resets) == 2 and all(r["command"] == "reset" and r["source"] == "scenario" for r in resets)
     refused, accepted = resets
     assert refused["t"] == pytest.approx(T_REFUSED) and refused["accepted"] is False
     assert "cause is still present" in refused["message"]
     assert accepted["t"] == pytest.approx(T_RESET) and accepted["accepted"] is True
 
 
-@pytest.mark.parametrize("kind", list(FAULTS))
+@pytest.mark.parametrize("kind", SAMPLE_FAULTS)
 def test_reset_clears_after_clear_cycles_then_realign_and_tracking(fault_runs, kind):
     run, tel = fault_runs(kind)
     k = _k(tel)
@@ -383,9 +389,9 @@ def test_reset_clears_after_clear_cycles_then_realign_and_tracking(fault_runs, k
     assert k[i] == k_clear
     assert np.all(fault[i:] == 0)
     assert state[i] == State.REALIGN
-    # the cycle that clears still wrote the safe command (computed in FAULT); the next ones do not
-    assert (tel["u1"][i], tel["u2"][i]) == SAFE
-    after = slice(i + 1, None)
+    # the sample is judged before the step: the cycle that clears already runs the controller
+    assert np.all(tel["state"][:i][k[:i] >= i0] == State.FAULT)
+    after = slice(i, None)
     not_safe = (tel["u1"][after] != SAFE[0]) | (tel["u2"][after] != SAFE[1])
     assert not_safe[0] and not_safe.mean() > 0.9
     # REALIGN for realign_time, then TRACKING
@@ -400,6 +406,27 @@ def test_reset_clears_after_clear_cycles_then_realign_and_tracking(fault_runs, k
     assert len(cleared) == 1 and cleared[0]["t"] == pytest.approx(k_clear * Ts)
 
 
+def test_a_nan_command_relatches_when_the_controller_runs(fault_runs):
+    """In FAULT the controller does not run, so a reset cannot know whether it would still
+    produce NaN: the reset is accepted, the controller runs again in that cycle, makes NaN
+    again and the fault latches again in the same cycle; the NaN never reaches the valves.
+    After the injection window the second reset clears for good."""
+    run, tel = fault_runs("nan_command")
+    k = _k(tel)
+    k_refused, k_reset = int(round(T_REFUSED / Ts)), int(round(T_RESET / Ts))
+    assert [(round(t / Ts), "non-finite" in c) for t, c in run.result.faults] == [(K_AT, True), (k_refused, True)]
+    assert np.all(np.isfinite(tel["u1"])) and np.all(np.isfinite(tel["u2"]))
+    window = (k >= K_AT) & (k < k_reset)
+    assert np.all(tel["fault"][window] == 1) and np.all(tel["state"][window] == State.FAULT)
+    assert np.all(tel["u1"][window] == SAFE[0]) and np.all(tel["u2"][window] == SAFE[1])
+    cmds = [(round(e["t"] / Ts), e["accepted"], e["message"]) for e in run.events if e["event"] == "command"]
+    assert cmds == [(k_refused, True, "reset: fault cleared"), (k_reset, True, "reset: fault cleared")]
+    tr = [(e["from"], e["to"]) for e in run.events if e["event"] == "transition"]
+    assert tr == [("TRACKING", "FAULT"), ("FAULT", "REALIGN"), ("REALIGN", "FAULT"), ("FAULT", "REALIGN"),
+                  ("REALIGN", "TRACKING")]
+    assert tel["fault"][k == k_reset] == 0 and tel["state"][k == k_reset] == State.REALIGN
+
+
 @pytest.mark.parametrize("kind", ["pressure_spike", "stale", "driver_error"])
 def test_without_a_reset_after_the_cause_the_fault_stays(tmp_path, monkeypatch, kind):
     """Only the refused reset: it must leave nothing pending, the fault stays to the end."""
@@ -407,17 +434,20 @@ def test_without_a_reset_after_the_cause_the_fault_stays(tmp_path, monkeypatch, 
     i0 = int(np.flatnonzero(tel["fault"])[0])
     assert np.all(tel["fault"][i0:] == 1) and np.all(tel["state"][i0:] == State.FAULT)
     assert np.all(tel["u1"][i0:] == SAFE[0]) and np.all(tel["u2"][i0:] == SAFE[1])
-    assert [e["accepted"] for e in run.events if e["event"] == "reset"] == [False]
+    assert [e["accepted"] for e in run.events if e["event"] == "command"] == [False]
 
 
 def test_configured_safe_voltage(tmp_path):
-    """A non-default controller.safe_voltage is what the valves get (and not the 5 V centre)."""
+    """A non-default plant.valve.safe_voltage is what the valves get (and not the 5 V centre),
+    in FAULT and on the exit path alike."""
     safe = (4.9, 5.1)
     f = _scenario(tmp_path / "sc.yaml", "timeout-safe", FAULTS["timeout"][0], [], safe=safe, duration=0.13)
     ls = load_scenario(f)
-    assert ls.config.controller.safe_voltage == list(safe)
+    assert ls.config.plant.valve.safe_command == safe
     run = run_scenario(ls, tmp_path / "run")
-    tel = load(tmp_path / "run")
+    whole = load(tmp_path / "run")
+    assert whole["state"][-1] == State.STOPPED and (whole["u1"][-1], whole["u2"][-1]) == safe
+    tel = whole.cycles()
     i0 = int(np.flatnonzero(tel["fault"])[0])
     assert i0 == K_AT
     assert np.all(tel["u1"][i0:] == safe[0]) and np.all(tel["u2"][i0:] == safe[1])

@@ -4,6 +4,8 @@
 name: fault-reset
 config: ../sil.yaml
 duration: 4.0
+overrides:
+  watchdog: {on_fault: hold}   # stay in FAULT until a reset (the default stops the run)
 seed: 1
 trajectory:
   start: 0.0

@@ -14,6 +14,7 @@ from typing import NamedTuple
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 G_STANDARD = 9.80665
+SAFE_CENTRE_TOLERANCE = 0.05  # V: a safe voltage this close to the valve centre counts as closed
 
 
 class Strict(BaseModel):
@@ -67,12 +68,33 @@ class ValveConfig(Strict):
     spool_damping: float = Field(0.7, gt=0, description="spool damping ratio")
     flow_linear_above: float = Field(0.999, gt=0.5283, lt=1.0,
                                      description="pressure ratio above which the flow function is linearised to 0 at 1")
+    safe_voltage: list[float] | None = Field(None, min_length=2, max_length=2,
+                                             description="[u1, u2] of the safe state, V, written on every fault and "
+                                             "exit path and armed in hardware where it can be; default: both at "
+                                             "u_center (closed valves)")
+    safe_off_centre: bool = Field(False, description="allow a safe_voltage away from the closed centre (the "
+                                  "valves then move the joint in the safe state); off unless you mean it")
 
     @model_validator(mode="after")
     def _voltage_order(self):
         if not (self.u_min < self.u_center < self.u_max):
             raise ValueError(f"need u_min < u_center < u_max (got {self.u_min}, {self.u_center}, {self.u_max})")
+        for i, u in enumerate(self.safe_voltage or ()):
+            if not self.u_min <= u <= self.u_max:
+                raise ValueError(f"safe_voltage[{i}] must lie in the valve's range [u_min, u_max] = "
+                                 f"[{self.u_min:g}, {self.u_max:g}] V (got {u:g})")
+            if abs(u - self.u_center) > SAFE_CENTRE_TOLERANCE and not self.safe_off_centre:
+                raise ValueError(f"safe_voltage[{i}] must be the closed centre u_center = {self.u_center:g} V "
+                                 f"within {SAFE_CENTRE_TOLERANCE:g} V (got {u:g}); an open valve in the safe state "
+                                 f"moves the joint: set safe_off_centre: true only if that is what you want")
         return self
+
+    @property
+    def safe_command(self) -> tuple[float, float]:
+        """The one safe command (u1, u2), V, of every fault and exit path."""
+        if self.safe_voltage is None:
+            return (self.u_center, self.u_center)
+        return (float(self.safe_voltage[0]), float(self.safe_voltage[1]))
 
 
 class LinkConfig(Strict):

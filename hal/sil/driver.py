@@ -1,72 +1,107 @@
 """The `sil` driver: the simulated plant behind the same contract as the hardware drivers.
 
-Each `read()` first lets the plant run, with the last written voltages held, for the time
-since the previous read, then samples the sensors. In lockstep (`pneuctl sim`, tests) that
-time is exactly one loop period, so a run is deterministic and faster than real time. A
-real-time loop passes the time that actually elapsed (`elapsed=`), so a late cycle has the
-physical consequence it would have on the rig.
+Each `read(cycle)` first lets the plant run, with the last written voltages held, through
+the loop periods since the previous read, then samples the sensors. The plant advances by
+cycle *index* (index difference x period), not by wall time: in lockstep (`pneuctl sim`,
+tests) that is one period per cycle, so a run is deterministic and faster than real time;
+in real time a cycle the loop missed after an overrun is a period the valves held their
+voltages, as on the rig, and the samples of the missed cycles count as lost (the sample
+index advances by them, as a hardware sample clock's would). The plant's
+time therefore always equals the loop's k Ts, and each advance is a whole number of RK4
+steps.
 """
 
 from __future__ import annotations
 
-import time
+import math
 from typing import Any
 
-from hal.contract import Driver, GroundTruth, SensorSample, ValveCommand
+from hal.contract import Capabilities, ConfigCheck, CycleInfo, Driver, GroundTruth, SensorSample, ValveCommand
 from hal.model.params import ModelParams
-from hal.registry import register
 from hal.sil.config import SilConfig
 from hal.sil.faults import FaultInjector
 from hal.sil.plant import Plant
 
+_CAPABILITIES = Capabilities(paces_loop=False, period=None, timebase="simulated", hardware_safe_state=False,
+                             ground_truth=True)
 
-@register("sil")
+
 class SilDriver(Driver):
-    paces_loop = False
+    name = "sil"
 
-    def __init__(self, plant: Plant, period: float, realtime: bool = False):
+    def __init__(self, plant: Plant, period: float):
         super().__init__()
         self.plant = plant
         self.loop_period = period
-        self.realtime = realtime
-        self._t_read = 0
         self.faults = FaultInjector(plant.sil.faults) if plant.sil.faults else None
         self._sample = SensorSample()
         self._truth = GroundTruth()
         self._u1 = self._u2 = 5.0
-        self._first = True
+        self._last_index: int | None = None
+        self._index = 0
+        self._lost = 0
 
     @classmethod
-    def from_config(cls, config: Any, realtime: bool = False) -> "SilDriver":
+    def from_config(cls, config: Any) -> SilDriver:
         sil = getattr(config, "sil", None) or SilConfig()
-        return cls(Plant(ModelParams.from_config(config.plant), sil), config.loop.period, realtime)
+        return cls(Plant(ModelParams.from_config(config.plant), sil), config.loop.period)
+
+    @classmethod
+    def check_config(cls, section: Any, period: float) -> ConfigCheck:
+        sil = section or SilConfig()
+        out = ConfigCheck()
+        n = period / sil.step
+        if abs(n - round(n)) > 1e-6 * n:
+            out.errors.append(("step", f"must divide loop.period into whole sub-steps (got {sil.step} into "
+                                       f"{period}: {n:.3f})"))
+        c = sil.contact
+        contact = (f"contact at {math.degrees(c.q_c):.2f} deg (k {c.stiffness:g}, d {c.damping:g})"
+                   if c.enabled else "no contact at start")
+        out.summary.append(f"sil         RK4 step {sil.step * 1e6:g} us ({round(n)} per cycle), seed {sil.seed}, "
+                           f"{contact}" + (f", {len(sil.faults)} injected faults" if sil.faults else ""))
+        return out
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return _CAPABILITIES
+
+    def _on_configure(self) -> None:
+        self.plant.truth(self._truth)  # first calls of the model's Python functions: not in cycle 0
 
     def _on_activate(self) -> None:
-        self._first = True
+        self._last_index = None
+        self._lost = 0
 
-    def read(self, elapsed: float | None = None) -> SensorSample:
-        """Advance the plant (one period in lockstep; the wall time since the last read in
-        real time, or `elapsed` seconds when given), then sample the sensors."""
-        if self.realtime:
-            now = time.monotonic_ns()
-            if elapsed is None and not self._first:
-                elapsed = (now - self._t_read) / 1e9
-            self._t_read = now
-        if self._first:
-            self._first = False  # the first sample is the initial state
+    def read(self, cycle: CycleInfo) -> SensorSample:
+        """Advance the plant to cycle.index x period (the first read samples the initial
+        state), then sample the sensors."""
+        last = self._last_index
+        self._last_index = cycle.index
+        if last is None:
+            self._index = 1
         else:
-            self.plant.advance(self._u1, self._u2, self.loop_period if elapsed is None else elapsed)
+            n = cycle.index - last
+            if n > 0:
+                self.plant.advance(self._u1, self._u2, n * self.loop_period)
+                self._lost += n - 1
+                self._index += n  # like a sample clock: the samples nobody read still count
         s = self.plant.measure(self._sample)
+        s.index = self._index
+        s.host_ns = cycle.start_ns  # the sample exists as soon as the cycle starts
+        s.lost = self._lost
         if self.faults is not None:
             self.faults.apply(s, self.plant.t)
         return s
 
-    def write(self, cmd: ValveCommand) -> None:
+    def write(self, cmd: ValveCommand, cycle: CycleInfo) -> None:
         self._u1 = cmd.u1
         self._u2 = cmd.u2
 
     def truth(self) -> GroundTruth:
         return self.plant.truth(self._truth)
+
+    def diagnostics(self) -> dict[str, int | float | str]:
+        return {"lost_samples": self._lost}
 
     @property
     def command(self) -> ValveCommand:

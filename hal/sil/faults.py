@@ -5,9 +5,10 @@ omitted = until the end):
     drop          the channel reads 0 and its status bit says invalid (open wire)
     freeze        the channel holds the value it had when the fault started (stuck sensor)
     spike         `value` is added to the channel (pressure spike, encoder glitch)
-    stale         the driver returns the previous sample again, sequence number included
+    stale         the driver returns the previous sample again, sample index included
     timeout       the sample arrives flagged as timed out
-    driver_error  read() raises DriverError
+    driver_error  read() raises DriverError (a fault: it latches)
+    transient_error  read() raises TransientDriverError (counted; latches by the watchdog's policy)
     stall         read() blocks for `duration` seconds of wall-clock time, once (a hung I/O call)
 """
 
@@ -18,7 +19,7 @@ from typing import Literal
 
 from pydantic import Field, model_validator
 
-from hal.contract import DriverError, SensorSample, SensorStatus
+from hal.contract import CHANNEL_BIT, DriverError, SensorSample, SensorStatus, TransientDriverError
 from hal.model.params import Strict
 
 Channel = Literal["p11", "p12", "p21", "p22", "x1", "x2"]
@@ -29,7 +30,7 @@ _BIT = {"p11": SensorStatus.PRESSURE_INVALID, "p12": SensorStatus.PRESSURE_INVAL
 
 class FaultEvent(Strict):
     at: float = Field(ge=0, description="start, s of simulated time")
-    kind: Literal["drop", "freeze", "spike", "stale", "timeout", "driver_error", "stall"]
+    kind: Literal["drop", "freeze", "spike", "stale", "timeout", "driver_error", "transient_error", "stall"]
     channel: Channel | None = Field(None, description="sensor channel for drop, freeze, spike")
     duration: float | None = Field(None, ge=0, description="s; 0 = one sample; omitted = to the end "
                                    "(stall: how long read() blocks, wall clock)")
@@ -76,19 +77,21 @@ class FaultInjector:
                     time.sleep(e.duration)
             elif k == "driver_error":
                 raise DriverError(f"injected driver error at t = {t:.4f} s")
+            elif k == "transient_error":
+                raise TransientDriverError(f"injected transient driver error at t = {t:.4f} s")
             elif k == "stale":
-                for f in ("seq", "t", "p11", "p12", "p21", "p22", "x1", "x2", "status"):
-                    setattr(s, f, getattr(self.prev, f))
+                self.prev.copy_into(s)
             elif k == "timeout":
                 s.status |= SensorStatus.TIMEOUT
             elif k == "drop":
                 setattr(s, e.channel, 0.0)
                 s.status |= _BIT[e.channel]
+                s.valid &= ~CHANNEL_BIT[e.channel]
             elif k == "freeze":
                 if i not in self._frozen:
                     self._frozen[i] = getattr(s, e.channel)
                 setattr(s, e.channel, self._frozen[i])
             elif k == "spike":
                 setattr(s, e.channel, getattr(s, e.channel) + e.value)
-        self.prev = s.copy()
+        s.copy_into(self.prev)  # kept for `stale`; no allocation per cycle
         return s

@@ -251,11 +251,12 @@ class Plant:
 
     # --- outputs ----------------------------------------------------------------------------
     def measure(self, out: SensorSample) -> SensorSample:
-        """Fill `out` with the sample the sensors give now (next sequence number)."""
+        """Fill `out` with the sample the sensors give now (next sample index; t_ns is the
+        simulated time in ns)."""
         p11, p12, p21, p22 = self.x[P11:P22 + 1].tolist()
         rq = self.params.r * float(self.x[Q])  # q r = -x_p1 = x_p2, inlined: this runs every cycle
         self._seq += 1
-        return self.sensor_model.measure(self.t, self._seq, p11, p12, p21, p22, -rq, rq, out)
+        return self.sensor_model.measure(round(self.t * 1e9), self._seq, p11, p12, p21, p22, -rq, rq, out)
 
     def sensors(self) -> SensorSample:
         """The sensor sample a driver would read now (a new object)."""

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hal.contract import SensorSample, SensorStatus
+from hal.contract import ALL_VALID, SensorSample, SensorStatus
 from hal.sil.config import SensorConfig
 
 _BLOCK = 4096  # noise is drawn in blocks: one generator call per 4096 samples, not per sample
@@ -22,8 +22,10 @@ class SensorModel:
         self.cfg = cfg
         self.rng = np.random.Generator(np.random.PCG64(seed))
         self.p_lsb = (cfg.pressure_max - cfg.pressure_min) / (2 ** cfg.pressure_bits - 1)
-        self._noise = np.empty((0, 6))
+        self._noise: list = []
         self._i = _BLOCK
+        self._next_noise()  # the first block now, not inside the first cycle (~2 ms)
+        self._i = 0
 
     def _next_noise(self):
         if self._i >= len(self._noise):
@@ -36,7 +38,7 @@ class SensorModel:
         self._i += 1
         return row
 
-    def measure(self, t: float, seq: int, p11: float, p12: float, p21: float, p22: float,
+    def measure(self, t_ns: int, index: int, p11: float, p12: float, p21: float, p22: float,
                 x1: float, x2: float, out: SensorSample) -> SensorSample:
         n = self._next_noise()
         c = self.cfg
@@ -52,7 +54,8 @@ class SensorModel:
         out.p22 = lo + round((min(max(v, lo), hi) - lo) / lsb) * lsb
         out.x1 = round((x1 + n[4]) / res) * res
         out.x2 = round((x2 + n[5]) / res) * res
-        out.seq = seq
-        out.t = t
+        out.index = index
+        out.t_ns = t_ns
+        out.valid = ALL_VALID
         out.status = SensorStatus.OK
         return out

@@ -90,10 +90,16 @@ class ControllerConfig(Strict):
     shaping: ShapingConfig = ShapingConfig()
     allocation: AllocationConfig = AllocationConfig()
     force: ForceControlConfig = ForceControlConfig()
-    safe_voltage: list[float] = Field([5.0, 5.0], min_length=2, max_length=2,
-                                      description="valve voltages of the safe state, V")
     model: dict = Field({}, description="the controller's own copy of the physical parameters: "
                         "keys of `plant:` that differ from the plant (to study model mismatch)")
+
+    @model_validator(mode="before")
+    @classmethod
+    def _moved(cls, data):
+        if isinstance(data, dict) and "safe_voltage" in data:
+            raise ValueError("safe_voltage moved to plant.valve.safe_voltage: one safe command, owned by the "
+                             "valves' config, for every fault and exit path")
+        return data
 
 
 class SupervisorConfig(Strict):

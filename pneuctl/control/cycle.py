@@ -5,9 +5,13 @@
     -> sliding-mode force control per cylinder -> u1, u2
 
 Pure: the cycle never reads a clock or does I/O; time is k * Ts from the loop. The values
-of the last cycle stay on the object for telemetry (`row()`), in `CONTROL_CHANNELS` order.
-Set points that an operator or a scenario changes (q_d2, tau_d_f, stiffness, damping) are
-plain attributes of `setpoints`, read once per cycle, so a change lands at a cycle boundary.
+of the last cycle stay on the object as named attributes, which the telemetry channels
+(pneuctl.runtime.channels) read by name. Set points that an operator or a scenario changes
+(q_d2, tau_d_f, stiffness, damping) are plain attributes of `setpoints`, read once per
+cycle, so a change lands at a cycle boundary.
+
+The safe command is the one of the valves' config (`plant.valve.safe_voltage`), the same
+object the driver writes on its exit paths: FAULT and exit never disagree on what is safe.
 """
 
 from __future__ import annotations
@@ -38,7 +42,8 @@ class Setpoints:
 
 
 class ControlCycle:
-    def __init__(self, P: ModelParams, ctrl: ControllerConfig, sup: SupervisorConfig, Ts: float):
+    def __init__(self, P: ModelParams, ctrl: ControllerConfig, sup: SupervisorConfig, Ts: float,
+                 safe: ValveCommand | None = None):
         self.P = P
         self.Ts = Ts
         self.cfg = ctrl
@@ -63,10 +68,10 @@ class ControlCycle:
         self.setpoints = Setpoints(stiffness=imp.stiffness)
         self.damping_ratio: float | None = None
         self.set_impedance(imp.stiffness, damping_ratio=imp.damping_ratio, damping=imp.damping)
-        self.cmd = ValveCommand()
+        self.safe = safe if safe is not None else ValveCommand(P.u_center, P.u_center)
+        self.cmd = ValveCommand(self.safe.u1, self.safe.u2)  # until the first step: what activate wrote
         self.u_min, self.u_max = P.u_min, P.u_max
         self._started = False
-        self.safe = ValveCommand(*ctrl.safe_voltage)
         # outputs of the last cycle (telemetry)
         self.t = 0.0
         self.g_hat = 0.0
@@ -80,9 +85,11 @@ class ControlCycle:
         self.F_d1 = self.F_d2 = 0.0
 
     @classmethod
-    def from_config(cls, cfg) -> "ControlCycle":
-        """The chain for a validated root Config, with the controller's own model copy."""
-        return cls(cfg.controller_model, cfg.controller, cfg.supervisor, cfg.loop.period)
+    def from_config(cls, cfg) -> ControlCycle:
+        """The chain for a validated root Config, with the controller's own model copy and the
+        real valves' safe command."""
+        return cls(cfg.controller_model, cfg.controller, cfg.supervisor, cfg.loop.period,
+                   safe_command_of(cfg.plant))
 
     def set_impedance(self, stiffness: float, damping_ratio: float | None = None,
                       damping: float | None = None) -> None:
@@ -126,7 +133,7 @@ class ControlCycle:
         sp = self.setpoints
         est = self.est
         if self.sup.state is State.FAULT:
-            return self._fault_step(s)
+            return self.fault_step(s, k)
         est.update(s.p11, s.p12, s.p21, s.p22, s.x1, s.x2)
         q, dq = est.q, est.dq
         if not self._started:
@@ -162,28 +169,36 @@ class ControlCycle:
         self.F_d1, self.F_d2 = F_d1, F_d2
         return cmd
 
-    def _fault_step(self, s: SensorSample) -> ValveCommand:
+    def fault_step(self, s: SensorSample, k: int) -> ValveCommand:
         """In FAULT only the measurement side runs (for the recording); the valves get the safe state."""
+        self.t = k * self.Ts
         est = self.est
         try:
             est.update(s.p11, s.p12, s.p21, s.p22, s.x1, s.x2)
         except (ValueError, ZeroDivisionError, OverflowError):
             pass  # a broken sample must not end the recording of the fault
+        self._outputs_off()
+        return self.cmd
+
+    def final_step(self, k: int) -> ValveCommand:
+        """The exit path wrote the safe command: record that as the state STOPPED."""
+        self.t = k * self.Ts
+        self.sup.state = State.STOPPED
+        self._outputs_off()
+        return self.cmd
+
+    def _outputs_off(self) -> None:
         self.tau_trq = self.Gamma = self.tau_d = 0.0
         self.F_d1 = self.F_d2 = 0.0
         self.rho = 1.0
         self.cmd.u1, self.cmd.u2 = self.safe.u1, self.safe.u2
-        return self.cmd
 
     @property
     def state(self) -> State:
         return self.sup.state
 
-    def row(self, s: SensorSample, compute_ns: int) -> tuple:
-        """This cycle's values in CONTROL_CHANNELS order."""
-        est, sp, tank = self.est, self.setpoints, self.tank
-        return (self.t, int(self.sup.state), est.q, est.dq, self.q_d, sp.q_d2, est.tau_m, self.tau_ext_hat,
-                sp.tau_d_f, self.tau_imp, self.tau_trq, self.Gamma, self.tau_d, self.rho, tank.T,
-                tank.power_in, tank.power_out, sp.damping, sp.stiffness, 1 if self.pid.enabled else 0,
-                self.F_d1, self.F_d2, est.F_t1, est.F_t2, self.cmd.u1, self.cmd.u2,
-                s.p11, s.p12, s.p21, s.p22, s.x1, s.x2, s.seq, compute_ns)
+
+def safe_command_of(plant) -> ValveCommand:
+    """The one safe command of a PlantConfig: `valve.safe_voltage`, by default the closed centre."""
+    u1, u2 = plant.valve.safe_command
+    return ValveCommand(u1, u2)

@@ -24,6 +24,7 @@ class State(enum.IntEnum):
     HOLD = 2
     REALIGN = 3
     FAULT = 9
+    STOPPED = 10  # the last row of a recording: what the exit path wrote (the safe command)
 
 
 STATE_NAMES = {s.value: s.name for s in State}

@@ -7,8 +7,9 @@ import time
 from typing import Callable
 
 import hal
-from hal.contract import ValveCommand
+from hal.contract import CycleInfo, ValveCommand
 from pneuctl.config import Config
+from pneuctl.control.cycle import safe_command_of
 
 
 def _program(t: float) -> tuple[float, float, str]:
@@ -21,7 +22,7 @@ def _program(t: float) -> tuple[float, float, str]:
 
 
 def run_demo(cfg: Config, duration: float, echo: Callable[[str], None]) -> None:
-    driver = hal.create_driver("sil", cfg)
+    driver = hal.create_driver(cfg.driver, cfg)
     plant = driver.plant
     contact = cfg.sil.contact.q_c
     Ts = cfg.loop.period
@@ -32,18 +33,20 @@ def run_demo(cfg: Config, duration: float, echo: Callable[[str], None]) -> None:
     plant.set_contact(contact)
     cmd = ValveCommand()
     phase = ""
-    driver.configure()
+    driver.configure(safe_command_of(cfg.plant))
     driver.activate()
     n = int(round(duration / Ts))
+    info = CycleInfo(period_ns=round(Ts * 1e9))
     t0 = time.perf_counter()
     try:
         for k in range(n):
-            s = driver.read()
+            info.index = k
+            s = driver.read(info)
             t = k * Ts
             if t >= 0.7 and plant.contact is not None:
                 plant.remove_contact()
             cmd.u1, cmd.u2, what = _program(t)
-            driver.write(cmd)
+            driver.write(cmd, info)
             if what != phase:
                 echo(f"-- {t:.3f} s: {what}")
                 phase = what

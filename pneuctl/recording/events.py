@@ -39,7 +39,7 @@ class EventLog:
         for e in events:
             e = dict(e)
             name = e.pop("event")
-            level = "warning" if name in ("fault", "overruns") else "info"
+            level = e.pop("level", None) or ("warning" if name in ("fault", "overruns") else "info")
             self.log(name, level, **e)
 
     def close(self) -> None:

@@ -4,7 +4,8 @@ File layout (DESIGN.md section 10):
 
     b"PNEUTLM1" | uint64 LE header length | header (JSON) | padding to 8 bytes | rows ...
 
-The header holds the channel names, dtypes, units and descriptions, the state names, the
+The header holds the channel names, dtypes, units, descriptions and sources (which value of
+the runtime each channel records; pneuctl.runtime.channels declares them), the state names, the
 resolved config, the package version and the start time. Rows are a numpy structured
 array written as raw bytes in batches; a reader ignores a partial last row, so a crash
 loses at most the batch in flight. `load(path)` returns {channel: array}.
@@ -27,68 +28,14 @@ FILE_NAME = "telemetry"
 
 @dataclass(frozen=True)
 class Channel:
+    """One column of a recording. `source` says where its value comes from (an attribute path
+    of the runtime's objects, see pneuctl.runtime.channels); it is kept in the header."""
+
     name: str
     unit: str
     description: str
     dtype: str = "f8"
-
-
-def _ch(name: str, unit: str, description: str, dtype: str = "f8") -> Channel:
-    return Channel(name, unit, description, dtype)
-
-
-# the order is the order of the values in a cycle's row
-CONTROL_CHANNELS: tuple[Channel, ...] = (
-    _ch("t", "s", "cycle time k * Ts"),
-    _ch("state", "", "supervisor state (names in the header)", "i1"),
-    _ch("q", "rad", "joint angle from both encoders (8)"),
-    _ch("dq", "rad/s", "filtered joint velocity"),
-    _ch("q_d", "rad", "impedance set point"),
-    _ch("q_d2", "rad", "desired trajectory"),
-    _ch("tau_m", "N m", "motor torque from pressures (2),(5)"),
-    _ch("tau_ext_hat", "N m", "momentum observer estimate of the external torque (12)"),
-    _ch("tau_d_f", "N m", "desired contact torque"),
-    _ch("tau_imp", "N m", "impedance torque (9)"),
-    _ch("tau_trq", "N m", "PID torque-controller output (10)"),
-    _ch("Gamma", "N m", "torque-controller torque applied after tank and shaping"),
-    _ch("tau_d", "N m", "joint torque command after saturation (23)"),
-    _ch("rho", "", "shaping function (24)-(25)"),
-    _ch("tank_energy", "J", "tank energy T after this cycle"),
-    _ch("tank_power_in", "W", "power stored in the tank this cycle"),
-    _ch("tank_power_out", "W", "power drawn from the tank this cycle"),
-    _ch("d_imp", "N m s/rad", "impedance damping used this cycle"),
-    _ch("k_imp", "N m/rad", "impedance stiffness used this cycle"),
-    _ch("pid_enabled", "", "torque PID active (the paper's alpha of (10))", "i1"),
-    _ch("F_d1", "N", "desired tension, cylinder 1"),
-    _ch("F_d2", "N", "desired tension, cylinder 2"),
-    _ch("F_t1", "N", "tension from pressures, cylinder 1"),
-    _ch("F_t2", "N", "tension from pressures, cylinder 2"),
-    _ch("u1", "V", "valve voltage 1"),
-    _ch("u2", "V", "valve voltage 2"),
-    _ch("p11", "Pa", "pressure, cylinder 1 bore side (measured)"),
-    _ch("p12", "Pa", "pressure, cylinder 1 rod side (measured)"),
-    _ch("p21", "Pa", "pressure, cylinder 2 bore side (measured)"),
-    _ch("p22", "Pa", "pressure, cylinder 2 rod side (measured)"),
-    _ch("xp1", "m", "piston 1 position (measured)"),
-    _ch("xp2", "m", "piston 2 position (measured)"),
-    _ch("seq", "", "sensor sample sequence number", "i8"),
-    _ch("compute_ns", "ns", "time spent computing this cycle", "i8"),
-)
-
-LOOP_CHANNELS: tuple[Channel, ...] = (
-    _ch("wake_latency_ns", "ns", "how late the cycle woke after its deadline", "i8"),
-    _ch("overrun", "", "cycles skipped just before this one (an overrun)", "i4"),
-    _ch("fault", "", "watchdog fault latched", "i1"),
-)
-
-SIL_CHANNELS: tuple[Channel, ...] = (
-    _ch("tau_contact", "N m", "true torque of the environment contact on the joint"),
-    _ch("contact", "", "true contact flag", "i1"),
-    _ch("q_true", "rad", "true joint angle"),
-    _ch("dq_true", "rad/s", "true joint velocity"),
-    _ch("F_t1_true", "N", "true tension, cylinder 1"),
-    _ch("F_t2_true", "N", "true tension, cylinder 2"),
-)
+    source: str = ""
 
 
 def dtype_of(channels: Iterable[Channel]) -> np.dtype:
@@ -112,8 +59,8 @@ class TelemetryWriter:
         header.update({
             "format": "pneuctl-telemetry",
             "format_version": 1,
-            "channels": [{"name": c.name, "dtype": "<" + c.dtype, "unit": c.unit, "description": c.description}
-                         for c in self.channels],
+            "channels": [{"name": c.name, "dtype": "<" + c.dtype, "unit": c.unit, "description": c.description,
+                          "source": c.source} for c in self.channels],
             "created": header.get("created", time.strftime("%Y-%m-%dT%H:%M:%S%z")),
         })
         blob = json.dumps(header, default=_json_default).encode()
@@ -174,6 +121,17 @@ class Telemetry(dict):
 
     def units(self) -> dict[str, str]:
         return {c["name"]: c["unit"] for c in self.meta["channels"]}
+
+    def cycles(self) -> Telemetry:
+        """The rows of control cycles only: without the last row a run records on its exit path
+        (state STOPPED: the safe command the driver got), which is not a cycle of the loop."""
+        stopped = [int(k) for k, v in self.meta.get("state_names", {}).items() if v == "STOPPED"]
+        if not stopped or "state" not in self:
+            return self
+        keep = self["state"] != stopped[0]
+        out = Telemetry({k: v[keep] for k, v in self.items()})
+        out.meta = self.meta
+        return out
 
 
 def read_header(path: str | os.PathLike) -> tuple[dict[str, Any], int]:

@@ -1,37 +1,65 @@
-"""The one loop core: wait -> read -> (hook) -> control cycle -> watchdog -> write -> record.
+"""The one loop core: wait -> read -> commands -> judge the sample -> control step -> write -> record.
 
 SIL lockstep (as fast as possible, simulated time), SIL real time and hardware differ only
 in the driver and the clock; they all run `ControlLoop.run`. The clock decides when cycle k
 starts (`LockstepClock` never waits; `RealtimeClock` sleeps to absolute deadlines and skips
-forward after an overrun; `DriverPacedClock` lets a hardware-timed read() pace the loop).
+forward after an overrun; `DriverPacedClock` lets a hardware-timed read() pace the loop and
+reads cycle index and lateness off the sample).
 
-Faults latch in the watchdog; from the cycle a fault is seen, the safe command goes out,
-and reading and recording go on. On every exit path (end, stop request, exception,
-KeyboardInterrupt) the driver gets the safe command and the telemetry is flushed.
+Per cycle: the driver's sample is copied into the loop's own `SensorSample` (the driver's
+object is read-only to us). Commands that arrived through the command port are applied at
+this boundary, then the set-point generator runs. The watchdog judges the sample *before*
+the control step: a bad sample goes straight to the fault step, so no NaN or spike ever
+reaches a filter or the energy tank. The step's command is judged after it.
 
-Nothing is logged or formatted inside a cycle's computation: events (transitions, faults,
-resets, overrun summaries) are queued and handed to `on_events` every ~100 ms, after that
-cycle's write, in its slack before the next deadline.
+Faults latch in the watchdog; from the cycle a fault is seen, the safe command goes out
+(the valves' one safe command, shared by the cycle and the driver), and reading and
+recording go on. `on_fault: stop` ends the run once `stop_delay` of the fault is recorded;
+`hold` waits in FAULT for a reset. A transient driver error holds the last command for
+that cycle, counted by the watchdog's policy. On every exit path (end, stop request,
+exception, KeyboardInterrupt) the driver gets the safe command, a last row with the state
+STOPPED records exactly that, and the recorder is flushed.
+
+Nothing is logged or formatted inside a cycle's computation: events go to the recorder's
+queue (and to `events` in lockstep); the overrun summary and the driver's diagnostics are
+gathered every ~100 ms in the slack after that cycle's write.
 """
 
 from __future__ import annotations
 
-import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Any, Protocol
 
 import numpy as np
 
-from hal.contract import Driver, DriverError, SensorSample, SensorStatus, ValveCommand
+from hal.contract import CycleInfo, Driver, DriverError, GroundTruth, SensorSample, SensorStatus, TransientDriverError
+from pneuctl import commands
 from pneuctl.control.cycle import ControlCycle
-from pneuctl.recording.telemetry import CONTROL_CHANNELS, LOOP_CHANNELS, SIL_CHANNELS, TelemetryWriter
+from pneuctl.runtime.channels import LoopStats, Row, channels, row_function
 from pneuctl.runtime.clock import LockstepClock
+from pneuctl.runtime.command_port import CommandPort, Reply, Request
+from pneuctl.runtime.setpoints import SetpointGenerator
 from pneuctl.runtime.watchdog import Watchdog
 
-__all__ = ["ControlLoop", "LockstepClock", "LoopResult", "channels_for", "safe_command"]
+__all__ = ["ControlLoop", "LoopResult", "Recorder"]
 
 OVERRUN_LOG_INTERVAL = 1.0  # s: at most one overrun summary event per second
+DIAGNOSTICS_INTERVAL = 1.0  # s: the driver's diagnostics are looked at this often
+
+
+class Recorder(Protocol):
+    rows_dropped: int
+    error: str | None
+
+    def append(self, row: tuple) -> bool: ...
+
+    def event(self, e: dict) -> None: ...
+
+    def flush(self) -> None: ...
+
+    def close(self) -> None: ...
 
 
 @dataclass
@@ -45,78 +73,98 @@ class LoopResult:
     wall_s: float = 0.0
     stopped_by: str = ""
     error: BaseException | None = None
+    worst_lateness_ns: int = 0  # the latest a cycle started after its own deadline
 
 
-def channels_for(driver: Driver) -> tuple:
-    return CONTROL_CHANNELS + LOOP_CHANNELS + (SIL_CHANNELS if driver.truth() is not None else ())
-
-
-def safe_command(values: list[float]) -> ValveCommand:
-    return ValveCommand(float(values[0]), float(values[1]))
+def _text(e: BaseException) -> str:
+    return str(e) or type(e).__name__
 
 
 class ControlLoop:
-    def __init__(self, driver: Driver, cycle: ControlCycle, writer: TelemetryWriter | None = None,
-                 clock=None, before_cycle: Callable[[int, float], None] | None = None,
+    def __init__(self, driver: Driver, cycle: ControlCycle, watchdog: Watchdog, *,
+                 recorder: Recorder | None = None, clock: Any = None, port: CommandPort | None = None,
+                 setpoints: SetpointGenerator | None = None,
+                 before_cycle: Callable[[int, float], None] | None = None,
                  progress: Callable[[int], None] | None = None, progress_every: int = 2500,
-                 watchdog: Watchdog | None = None,
-                 on_events: Callable[[list[dict]], None] | None = None, keep_stats: int = 0):
+                 on_fault: str = "hold", stop_delay: float = 0.5, keep_events: bool = False,
+                 keep_stats: int = 0):
         self.driver = driver
         self.cycle = cycle
-        self.writer = writer
-        self.clock = clock or LockstepClock()
+        self.watchdog = watchdog
+        self.recorder = recorder
+        self.clock = clock or LockstepClock(cycle.Ts)
+        self.port = port or CommandPort()
+        self.setpoints = setpoints
         self.before_cycle = before_cycle
         self.progress = progress
         self.progress_every = progress_every
-        self.watchdog = watchdog
-        self.on_events = on_events
+        self.on_fault = on_fault
+        self.stop_delay = stop_delay
         self.result = LoopResult()
         self.stop_reason: str | None = None  # set from a signal handler or a hook: stops at a cycle boundary
-        self._reset_requested = False
-        self.events: list[dict] = []
+        self.keep_events = keep_events
+        self.events: list[dict] = []  # kept only with keep_events (lockstep runs, tests)
+        self.caps = driver.capabilities
+        self.channels = channels(self.caps.ground_truth)
+        self.row: Row = row_function(self.channels)
+        self.sample = SensorSample()  # the loop's own copy of this cycle's sample
+        self.stats_row = LoopStats()
         # wake latency and compute time of the last `keep_stats` cycles (a ring), for summaries
         self.stats_n = keep_stats
         self.stat_latency = np.zeros(keep_stats, dtype=np.int64)
         self.stat_compute = np.zeros(keep_stats, dtype=np.int64)
+        self.k = 0  # the cycle running now (read by non-real-time threads for status)
+        self._last_diag: dict | None = None
 
+    # --- from any thread ---------------------------------------------------------------------
     def request_stop(self, reason: str) -> None:
+        """Stop at the next cycle boundary (signal handlers, hooks, the fault policy)."""
         if self.stop_reason is None:
             self.stop_reason = reason
 
-    def request_reset(self) -> None:
-        """Picked up at the next cycle boundary (the watchdog decides whether it clears)."""
-        self._reset_requested = True
+    def submit(self, command: commands.Command, text: str = "", source: str = "") -> Request:
+        """Hand a validated command to the loop through the command port; returns the request
+        (its id is what the reply will carry)."""
+        req = Request(self.port.next_id(), command, text, source)
+        self.port.submit(req)
+        return req
 
-    def _event(self, t: float, event: str, **kw) -> None:
+    # --- events --------------------------------------------------------------------------------
+    def event(self, t: float, event: str, **kw: Any) -> None:
         e = {"t": round(t, 6), "event": event}
         e.update(kw)
-        self.events.append(e)
+        if self.keep_events:
+            self.events.append(e)
+        if self.recorder is not None:
+            self.recorder.event(e)
 
-    def _emit(self) -> None:
-        if self.events and self.on_events is not None:
-            batch, self.events = self.events, []
-            self.on_events(batch)
-
+    # --- the loop ------------------------------------------------------------------------------
     def run(self, n_cycles: int | None) -> LoopResult:
         """Run until n_cycles cycle slots have passed (None: until stopped)."""
-        driver, cycle, writer, wd = self.driver, self.cycle, self.writer, self.watchdog
+        driver, cycle, wd, rec, port = self.driver, self.cycle, self.watchdog, self.recorder, self.port
         res = self.result
         hook = self.before_cycle
+        gen = self.setpoints
         clock = self.clock
         Ts = cycle.Ts
-        has_truth = driver.truth() is not None
+        truth = driver.truth if self.caps.ground_truth else None
         transitions = cycle.sup.transitions
-        safe = cycle.safe
+        row = self.row
+        s = self.sample
+        L = self.stats_row
+        info = CycleInfo(period_ns=int(round(Ts * 1e9)))
         perf_ns = time.perf_counter_ns
-        last = SensorSample()
         n_limit = n_cycles if n_cycles is not None else 1 << 62
+        stop_on_fault = self.on_fault == "stop"
+        fault_at: float | None = None
         t_wall = time.perf_counter()
         self._overruns_pending = 0
         self._overruns_logged_at = -OVERRUN_LOG_INTERVAL
-        # slack-time work (events to structlog) every ~100 ms, with or without a recording
-        hk_every = max(1, int(round(0.1 / Ts)))
+        self._diag_at = -DIAGNOSTICS_INTERVAL
+        hk_every = max(1, int(round(0.1 / Ts)))  # slack-time work every ~100 ms
         k = 0
         ran = 0
+        g = None
         clock.start()
         try:
             while True:
@@ -127,65 +175,83 @@ class ControlLoop:
                 if self.stop_reason is not None:
                     res.stopped_by = self.stop_reason
                     break
+                info.index = k
+                info.deadline_ns = clock.deadline(k)
+                info.start_ns = clock.start_ns
+                info.missed = clock.missed
+                fault_text = transient = None
+                try:
+                    driver.read(info).copy_into(s)
+                except TransientDriverError as e:
+                    transient = _text(e)
+                    s.status |= SensorStatus.DRIVER_ERROR | SensorStatus.STALE  # s still holds the last sample
+                    driver.on_error(e)
+                except DriverError as e:
+                    fault_text = _text(e)
+                    s.status |= SensorStatus.DRIVER_ERROR
+                    driver.on_error(e)
+                k = clock.after_read(s, k)
+                self.k = k
                 t = k * Ts
                 missed = clock.missed
                 if missed:
                     res.missed += missed
                     res.overruns += 1
                     self._overruns_pending += missed
-                err = None
-                try:
-                    s = driver.read()
-                except DriverError as e:
-                    err = str(e) or type(e).__name__
-                    s = last
-                    s.status |= SensorStatus.DRIVER_ERROR
+                if clock.lateness_ns > res.worst_lateness_ns:
+                    res.worst_lateness_ns = clock.lateness_ns
                 if hook is not None:
                     hook(k, t)
-                if self._reset_requested and wd is not None:
-                    self._reset_requested = False
-                    ok, msg = wd.request_reset()
-                    self._event(t, "reset", accepted=ok, message=msg)
+                if port.pending:
+                    self._take_commands(k, t)
+                if gen is not None:
+                    gen.update(t, cycle.setpoints)
                 c0 = perf_ns()
-                cmd = cycle.step(s, k)
-                if wd is not None:
-                    wd.check(s, cmd, clock.lateness_ns, err)
-                    if wd.fault is not None:
-                        if not cycle.faulted:
-                            cycle.enter_fault(k, wd.fault)
-                        if wd.new_fault:
-                            res.faults.append((t, wd.fault))
-                            self._event(t, "fault", cause=wd.fault)
-                        cmd = cycle.cmd  # the recorded command is the written one
-                        cmd.u1, cmd.u2 = safe.u1, safe.u2
-                    elif cycle.faulted:
+                wd.check_sample(s, clock.lateness_ns, fault_text, transient, info.start_ns)
+                if wd.fault is None:
+                    if cycle.faulted:
                         cycle.leave_fault(k)
-                        self._event(t, "fault cleared")
-                elif not (math.isfinite(cmd.u1) and math.isfinite(cmd.u2)):
-                    cmd.u1, cmd.u2 = safe.u1, safe.u2  # without a watchdog a NaN still never reaches the valves
+                        self.event(t, "fault cleared")
+                    if transient is None:
+                        cmd = cycle.step(s, k)
+                        if wd.check_command(cmd) is not None:
+                            cmd = self._enter_fault(k, t)
+                    else:
+                        cmd = cycle.cmd  # hold the last command: there is no new sample to act on
+                else:
+                    cmd = self._enter_fault(k, t) if not cycle.faulted else cycle.fault_step(s, k)
                 c1 = perf_ns()
                 try:
-                    driver.write(cmd)
+                    driver.write(cmd, info)
+                except TransientDriverError as e:
+                    driver.on_error(e)
+                    if wd.transient_error(f"write: {_text(e)}", info.start_ns):
+                        self._latch(k, t)  # the safe command goes out from the next cycle
                 except DriverError as e:
-                    if wd is None:
-                        raise
-                    if wd.trip(f"driver error: write: {e}"):
-                        res.faults.append((t, wd.fault))
-                        self._event(t, "fault", cause=wd.fault)
-                        cycle.enter_fault(k, wd.fault)
-                if writer is not None:
-                    row = cycle.row(s, c1 - c0) + (clock.latency_ns, missed, 0 if wd is None or wd.fault is None else 1)
-                    if has_truth:
-                        g = driver.truth()
-                        row += (g.tau_contact, 1 if g.contact else 0, g.q, g.dq, g.F_t1, g.F_t2)
-                    writer.append(row)  # a full batch goes to the file here, after this cycle's write
+                    driver.on_error(e)
+                    if wd.trip(f"driver error: write: {_text(e)}"):
+                        self._latch(k, t)
+                if wd.fault is not None and stop_on_fault:
+                    if fault_at is None:
+                        fault_at = t
+                    elif t - fault_at >= self.stop_delay:
+                        self.request_stop(f"fault: {wd.fault}")
+                elif fault_at is not None and wd.fault is None:
+                    fault_at = None
+                if rec is not None:
+                    L.compute_ns = c1 - c0
+                    L.latency_ns = clock.latency_ns
+                    L.missed = missed
+                    L.fault = 0 if wd.fault is None else 1
+                    if truth is not None:
+                        g = truth()
+                    if not rec.append(row(cycle, s, L, g)):
+                        L.rows_dropped += 1
                 if transitions:
                     for tr in transitions:
                         res.transitions.append(tr)
-                        self._event(tr[0], "transition", **{"from": tr[1], "to": tr[2], "cause": tr[3]})
+                        self.event(tr[0], "transition", **{"from": tr[1], "to": tr[2], "cause": tr[3]})
                     transitions.clear()
-                if err is None:
-                    last = s
                 if self.stats_n:
                     j = ran % self.stats_n
                     self.stat_latency[j] = clock.latency_ns
@@ -204,26 +270,125 @@ class ControlLoop:
             res.cycles = ran
             res.last_k = k
             try:
-                driver.write(driver.safe_command)
+                self._final(k, s, truth, g)
             finally:
                 if self._overruns_pending:
-                    self._event(k * Ts, "overruns", missed_cycles=self._overruns_pending, total_missed=res.missed)
-                self._event(k * Ts, "stop", reason=res.stopped_by, cycles=ran, missed=res.missed)
-                if writer is not None:
-                    writer.flush()
-                self._emit()
+                    self.event(k * Ts, "overruns", missed_cycles=self._overruns_pending, total_missed=res.missed)
+                self._diagnostics(k * Ts, force=True)
+                self.event(k * Ts, "stop", reason=res.stopped_by, cycles=ran, missed=res.missed)
+                if rec is not None:
+                    rec.flush()  # readable now, even before the recorder is closed
                 res.wall_s = time.perf_counter() - t_wall
         return res
 
+    def _enter_fault(self, k: int, t: float):
+        """Latch FAULT in the cycle and return the safe command for this cycle."""
+        self._latch(k, t)
+        return self.cycle.fault_step(self.sample, k)
+
+    def _latch(self, k: int, t: float) -> None:
+        """FAULT in the cycle (PID off; the fault step from now on) and the fault event, once."""
+        wd, cycle = self.watchdog, self.cycle
+        if not cycle.faulted:
+            cycle.enter_fault(k, wd.fault or "fault")
+        if wd.new_fault:
+            wd.new_fault = False
+            self.result.faults.append((t, wd.fault))
+            self.event(t, "fault", cause=wd.fault)
+
+    def _final(self, k: int, s: SensorSample, truth, g_last) -> None:
+        """The exit path: the safe command to the driver, then a last row (state STOPPED) that
+        records exactly what the valves got."""
+        driver, cycle = self.driver, self.cycle
+        cmd = cycle.final_step(k)
+        try:
+            driver.write(cmd, CycleInfo(index=k))
+        finally:
+            rec = self.recorder
+            if rec is not None:
+                L = self.stats_row
+                L.compute_ns = L.latency_ns = L.missed = 0
+                L.fault = 0 if self.watchdog.fault is None else 1
+                g = g_last
+                if truth is not None:
+                    try:
+                        g = truth()
+                    except Exception:  # a broken simulation must not cost the recording its last row
+                        g = g_last if g_last is not None else GroundTruth()
+                rec.append(self.row(cycle, s, L, g))
+
+    # --- commands --------------------------------------------------------------------------------
+    def _take_commands(self, k: int, t: float) -> None:
+        port = self.port
+        port.pending = False  # before the scan: a request submitted during it sets it again
+        while True:
+            req = port.take()
+            if req is None:
+                return
+            try:
+                ok, msg = self._apply(req.command)
+            except Exception as e:  # a command must never stop the loop
+                ok, msg = False, f"{type(e).__name__}: {e}"
+            port.reply(Reply(req.id, ok, k, msg))
+            self.event(t, "command", id=req.id, command=req.text or repr(req.command), source=req.source,
+                       accepted=ok, message=msg)
+
+    def _apply(self, cmd: commands.Command) -> tuple[bool, str]:
+        cycle, gen = self.cycle, self.setpoints
+        if isinstance(cmd, commands.Stop):
+            self.request_stop("stop command")
+            return True, "stopping at the next cycle boundary"
+        if isinstance(cmd, commands.Reset):
+            if self.watchdog.fault is None:
+                return False, "reset: no fault latched"
+            ok, why = self.driver.clear_fault()
+            if not ok:
+                return False, f"reset refused by the driver: {why}"
+            return self.watchdog.request_reset()
+        if isinstance(cmd, commands.SetTorque):
+            if gen is not None:
+                gen.torque.offset = cmd.value
+            else:
+                cycle.setpoints.tau_d_f = cmd.value
+            return True, f"desired contact torque {cmd.value:g} N m"
+        if isinstance(cmd, commands.SetImpedance):
+            k = cmd.stiffness if cmd.stiffness is not None else cycle.setpoints.stiffness
+            cycle.set_impedance(k, damping_ratio=cmd.damping_ratio, damping=cmd.damping)
+            sp = cycle.setpoints
+            return True, f"stiffness {sp.stiffness:g} N m/rad, damping {sp.damping:.4g} N m s/rad"
+        if isinstance(cmd, commands.SetPosition):
+            if gen is not None:
+                gen.held = cmd.value
+            else:
+                cycle.setpoints.q_d2 = cmd.value
+            return True, f"q_d2 held at {cmd.value:g} rad"
+        return False, f"unknown command {type(cmd).__name__}"
+
+    # --- slack time ------------------------------------------------------------------------------
     def stats(self) -> dict[str, np.ndarray]:
         """Wake latency and compute time (ns) of the cycles kept (the most recent keep_stats)."""
         n = min(self.result.cycles, self.stats_n)
         return {"latency_ns": self.stat_latency[:n].copy(), "compute_ns": self.stat_compute[:n].copy()}
 
     def _housekeeping(self, t: float) -> None:
-        """Slack-time work: a rate-limited overrun summary, then hand queued events on."""
+        """Slack-time work: a rate-limited overrun summary, the driver's diagnostics, and a
+        recording that failed ends the run (in the safe state, by the exit path)."""
         if self._overruns_pending and t - self._overruns_logged_at >= OVERRUN_LOG_INTERVAL:
-            self._event(t, "overruns", missed_cycles=self._overruns_pending, total_missed=self.result.missed)
+            self.event(t, "overruns", missed_cycles=self._overruns_pending, total_missed=self.result.missed)
             self._overruns_pending = 0
             self._overruns_logged_at = t
-        self._emit()
+        if t - self._diag_at >= DIAGNOSTICS_INTERVAL:
+            self._diag_at = t
+            self._diagnostics(t)
+        rec = self.recorder
+        if rec is not None and rec.error is not None and self.stop_reason is None:
+            self.request_stop(f"recording failed: {rec.error}")
+
+    def _diagnostics(self, t: float, force: bool = False) -> None:
+        try:
+            d = self.driver.diagnostics()
+        except Exception as e:  # diagnostics are informative; they never stop the loop
+            d = {"error": f"diagnostics() raised {type(e).__name__}: {e}"}
+        if d and (force or d != self._last_diag):
+            self._last_diag = dict(d)
+            self.event(t, "diagnostics", **d)

@@ -1,21 +1,28 @@
 """Watchdog: latched faults, judged once per cycle from what the loop saw (LinuxCNC style).
 
-Causes: sensor timeout or a repeated (stale) sequence number, a pressure outside
+The loop judges each sample *before* the control step (`check_sample`), so a bad sample
+goes straight to the fault step and never reaches a filter or the energy tank; the command
+the step produced is judged after it (`check_command`).
+
+Causes: sensor timeout or a repeated (stale) sample index, a pressure outside
 [pressure_min, p_supply + pressure_margin], a piston outside its stroke, NaN or infinity in
-the sample or the command, a driver error, and lateness (N consecutive late cycles, or one
-cycle later than `late_max`). The first cause latches the fault; the loop then commands the
-safe voltages in that same cycle and keeps reading and recording. `reset()` clears the latch
-only when no cause has been present for `clear_cycles` consecutive cycles.
+the sample or the command, a driver fault, transient driver errors beyond the policy
+(`transient_cycles` in a row, or `transient_max` within `transient_window`), and lateness
+(N consecutive late cycles, or one cycle later than `late_max`). The first cause latches
+the fault; the loop then commands the safe voltages in that same cycle and keeps reading
+and recording. `request_reset()` clears the latch only when no cause has been present for
+`clear_cycles` consecutive cycles.
 """
 
 from __future__ import annotations
 
 import math
+from collections import deque
 from typing import Literal
 
 from pydantic import Field
 
-from hal.contract import SensorSample, SensorStatus, ValveCommand
+from hal.contract import ALL_VALID, CHANNEL_BIT, SensorSample, SensorStatus, ValveCommand
 from hal.model.params import ModelParams, Strict
 
 
@@ -28,8 +35,13 @@ class WatchdogConfig(Strict):
     late_cycles: int = Field(25, ge=1, description="fault after this many consecutive late cycles")
     late_max: float = Field(5.0e-3, gt=0, description="fault on one cycle later than this, s")
     clear_cycles: int = Field(25, ge=1, description="a reset clears only after this many clean cycles")
-    on_fault: Literal["stop", "hold"] = Field("stop", description="pneuctl run: stop after a fault (once "
-                                              "stop_delay of it is recorded), or hold in FAULT until a reset")
+    transient_cycles: int = Field(3, ge=1, description="fault after this many consecutive cycles with a "
+                                  "transient driver error (a lost or late frame)")
+    transient_max: int = Field(25, ge=1, description="fault after this many transient driver errors within "
+                               "transient_window")
+    transient_window: float = Field(1.0, gt=0, description="window of transient_max, s")
+    on_fault: Literal["stop", "hold"] = Field("stop", description="stop the run after a fault (once stop_delay "
+                                              "of it is recorded), or hold in FAULT until a reset")
     stop_delay: float = Field(0.5, ge=0, description="s of FAULT recorded before a run stops on a fault")
 
 
@@ -41,33 +53,89 @@ class Watchdog:
         self.x_max = 0.5 * P.L + cfg.stroke_margin
         self.late_ns = int(cfg.late_after * 1e9)
         self.late_max_ns = int(cfg.late_max * 1e9)
+        self.window_ns = int(cfg.transient_window * 1e9)
         self.fault: str | None = None  # the latched cause, as a one-line text
         self.fault_count = 0
         self.new_fault = False  # True in the cycle a fault latched
-        self._last_seq: int | None = None
+        self._last_index: int | None = None
         self._stale = 0
         self._late = 0
         self._clean = 0
+        self._transient_run = 0
+        self._transient_times: deque[int] = deque()  # cycle start times (ns) of recent transient errors
+        self.transient_total = 0
         self.reset_pending = False
         self.current: str | None = None  # the cause seen in the last checked cycle
 
     def check(self, s: SensorSample | None, cmd: ValveCommand | None, lateness_ns: int,
               driver_error: str | None) -> str | None:
-        """Judge this cycle; returns the cause found now (None when clean). Latches the first."""
+        """`check_sample` then `check_command`: the cause found this cycle (None when clean)."""
+        cause = self.check_sample(s, lateness_ns, driver_error)
+        if cause is None and cmd is not None:
+            cause = self.check_command(cmd)
+        return cause
+
+    def check_sample(self, s: SensorSample | None, lateness_ns: int, driver_error: str | None = None,
+                     transient: str | None = None, now_ns: int = 0) -> str | None:
+        """Judge this cycle's sample, before the control step; returns the cause found now (None
+        when clean) and latches the first. `driver_error`: a driver fault this cycle (latches);
+        `transient`: a transient driver error this cycle (latches by the policy; the sample is
+        then the previous one and is not judged again); `now_ns`: the cycle's time, for the
+        transient window."""
         cause = driver_error and f"driver error: {driver_error}"
+        if cause is None and transient is not None:
+            cause = self._transient(transient, now_ns)
+            if cause is None:
+                self._late_update(lateness_ns)
+                self.new_fault = False
+                self.current = None
+                self._clean = 0  # not a clean cycle: no new sample was judged
+                return None
+        else:
+            self._transient_run = 0
         if cause is None and s is not None:
             cause = self._sample(s)
-        if cause is None and cmd is not None and not (math.isfinite(cmd.u1) and math.isfinite(cmd.u2)):
-            cause = f"non-finite valve command u1={cmd.u1} u2={cmd.u2}"
+        late = self._late_update(lateness_ns)
+        if cause is None:
+            cause = late
+        return self._judge(cause)
+
+    def check_command(self, cmd: ValveCommand) -> str | None:
+        """Judge the command the control step produced (after check_sample in the same cycle)."""
+        if cmd.u1 - cmd.u1 == 0.0 and cmd.u2 - cmd.u2 == 0.0:  # False for NaN and +-inf
+            return None
+        cause = f"non-finite valve command u1={cmd.u1} u2={cmd.u2}"
+        self.trip(cause)
+        return cause
+
+    def _late_update(self, lateness_ns: int) -> str | None:
         if lateness_ns > self.late_ns:
             self._late += 1
         else:
             self._late = 0
-        if cause is None:
-            if lateness_ns > self.late_max_ns:
-                cause = f"cycle {lateness_ns / 1e6:.2f} ms late (limit {self.cfg.late_max * 1e3:g} ms)"
-            elif self._late >= self.cfg.late_cycles:
-                cause = f"{self._late} consecutive late cycles (limit {self.cfg.late_cycles})"
+        if lateness_ns > self.late_max_ns:
+            return f"cycle {lateness_ns / 1e6:.2f} ms late (limit {self.cfg.late_max * 1e3:g} ms)"
+        if self._late >= self.cfg.late_cycles:
+            return f"{self._late} consecutive late cycles (limit {self.cfg.late_cycles})"
+        return None
+
+    def _transient(self, what: str, now_ns: int) -> str | None:
+        self.transient_total += 1
+        self._transient_run += 1
+        times = self._transient_times
+        times.append(now_ns)
+        while times and now_ns - times[0] >= self.window_ns:
+            times.popleft()
+        c = self.cfg
+        if self._transient_run >= c.transient_cycles:
+            return f"{self._transient_run} consecutive transient driver errors (limit {c.transient_cycles}; " \
+                   f"last: {what})"
+        if len(times) >= c.transient_max:
+            return f"{len(times)} transient driver errors within {c.transient_window:g} s (limit " \
+                   f"{c.transient_max}; last: {what})"
+        return None
+
+    def _judge(self, cause: str | None) -> str | None:
         self.new_fault = False
         self.current = cause
         if cause is not None:
@@ -90,13 +158,13 @@ class Watchdog:
             return "sensor timeout"
         if st & SensorStatus.DRIVER_ERROR:
             return "driver reported an error in the sample"
-        if (self._last_seq is not None and s.seq == self._last_seq) or st & SensorStatus.STALE:
+        if (self._last_index is not None and s.index == self._last_index) or st & SensorStatus.STALE:
             self._stale += 1
             if self._stale >= self.cfg.stale_cycles:
-                return f"stale sensor data: sequence number {s.seq} repeated {self._stale} times"
+                return f"stale sensor data: sample index {s.index} repeated {self._stale} times"
         else:
             self._stale = 0
-        self._last_seq = s.seq
+        self._last_index = s.index
         for name in ("p11", "p12", "p21", "p22"):
             p = getattr(s, name)
             if not math.isfinite(p):
@@ -113,18 +181,29 @@ class Watchdog:
                 return f"piston {name} = {x * 1e3:.2f} mm outside the stroke +-{self.x_max * 1e3:.1f} mm"
         if st & SensorStatus.ENCODER_INVALID:
             return "encoder channel reported invalid"
+        if s.valid != ALL_VALID:
+            bad = [n for n, bit in CHANNEL_BIT.items() if not s.valid & bit]
+            return f"driver marked {', '.join(bad)} invalid"
         return None
 
     def trip(self, cause: str) -> bool:
-        """Latch a fault found outside check() (a failed write); True if it is a new one."""
+        """Latch a fault found outside check_sample() (a failed write, a non-finite command);
+        True if it is a new one."""
         self.current = cause
         self._clean = 0
         self.reset_pending = False
         if self.fault is None:
             self.fault = cause
             self.fault_count += 1
+            self.new_fault = True
             return True
         return False
+
+    def transient_error(self, what: str, now_ns: int) -> bool:
+        """A transient error outside the read (a failed write): counted by the same policy;
+        True if it latched a new fault."""
+        cause = self._transient(what, now_ns)
+        return cause is not None and self.trip(cause)
 
     def request_reset(self) -> tuple[bool, str]:
         """Ask to clear the latch: refused while a cause is present; otherwise it clears once

@@ -1,0 +1,158 @@
+"""One session builder for `pneuctl sim` and `pneuctl run`: the same wiring, different clocks.
+
+    with Session.open(cfg, realtime=False, record="runs/x") as session:
+        session.loop.submit(commands.SetTorque(0.3), "set torque 0.3", source="scenario")
+        result = session.run(n_cycles)
+
+`open` builds, in this order: the driver (from the registry, by name), the one safe command
+(`plant.valve.safe_voltage`, given to the driver and the control cycle alike), the control
+cycle, the watchdog, the set-point generator, the command port; it configures the driver,
+checks what the driver declares against the config (a hardware period that differs from
+`loop.period` refuses to start), picks the clock (lockstep; real time; or the driver's own
+sample clock when its read paces the loop), and opens the recording. Fault policy
+(`watchdog.on_fault`, `stop_delay`) lives in the loop and behaves the same in both.
+`close` (or leaving the `with`) closes the driver, which writes the safe command, and the
+recorder; it runs on every path, also when `open` fails half-way.
+
+Recording directory: `telemetry` (binary rows), `events.jsonl` (structlog JSON lines),
+`config.json` (the resolved config); `pneuctl run` adds `summary.json`, `pneuctl sim`
+`metrics.json`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import IO, Any
+
+import hal
+from hal.configfile import ConfigError
+from hal.contract import Driver
+from pneuctl import __version__
+from pneuctl.config import Config
+from pneuctl.control.cycle import ControlCycle, safe_command_of
+from pneuctl.control.supervisor import STATE_NAMES
+from pneuctl.recording.direct import DirectRecorder
+from pneuctl.recording.events import EventLog
+from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter
+from pneuctl.runtime.clock import DriverPacedClock, LockstepClock, RealtimeClock
+from pneuctl.runtime.command_port import CommandPort
+from pneuctl.runtime.loop import ControlLoop, LoopResult
+from pneuctl.runtime.setpoints import SetpointGenerator, TorqueProfile, Trajectory
+from pneuctl.runtime.watchdog import Watchdog
+
+PERIOD_TOLERANCE = 1e-9  # relative: a hardware period this close to loop.period is the same period
+
+
+class Session:
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+        self.driver: Driver | None = None
+        self.cycle: ControlCycle | None = None
+        self.loop: ControlLoop | None = None
+        self.recorder: DirectRecorder | None = None
+        self.record: Path | None = None
+        self.result: LoopResult | None = None
+
+    @classmethod
+    def open(cls, cfg: Config, *, realtime: bool, record: str | Path | None = None,
+             console: IO[str] | None = None, meta: dict[str, Any] | None = None,
+             trajectory: Trajectory | None = None, torque: TorqueProfile | None = None,
+             before_cycle: Callable[[int, float], None] | None = None,
+             progress: Callable[[int], None] | None = None, keep_stats: int = 0,
+             batch: int | None = None) -> Session:
+        """Build and configure everything; on any error, close what was opened and re-raise."""
+        self = cls(cfg)
+        try:
+            self._open(realtime, record, console, meta or {}, trajectory, torque, before_cycle, progress,
+                       keep_stats, batch)
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def _open(self, realtime, record, console, meta, trajectory, torque, before_cycle, progress, keep_stats,
+              batch) -> None:
+        cfg = self.cfg
+        Ts = cfg.loop.period
+        safe = safe_command_of(cfg.plant)
+        self.driver = driver = hal.create_driver(cfg.driver, cfg)
+        self.cycle = cycle = ControlCycle.from_config(cfg)
+        if trajectory is None and torque is None:
+            gen = SetpointGenerator.constant(cfg.setpoints.position, cfg.setpoints.torque)
+        else:
+            gen = SetpointGenerator(trajectory or Trajectory(start=cfg.setpoints.position),
+                                    torque or TorqueProfile(offset=cfg.setpoints.torque))
+        wd = Watchdog(cfg.watchdog, cfg.controller_model)
+        driver.configure(safe)
+        caps = driver.capabilities
+        if caps.period is not None and abs(caps.period - Ts) > PERIOD_TOLERANCE * Ts:
+            raise ConfigError(f"driver {cfg.driver}: the hardware samples every {caps.period * 1e3:.6g} ms, but "
+                              f"loop.period is {Ts * 1e3:.6g} ms (the device cannot run at the configured rate; "
+                              f"set loop.period to a rate it can)")
+        if not realtime:
+            clock: Any = LockstepClock(Ts)
+        elif caps.paces_loop:
+            clock = DriverPacedClock(Ts)
+        else:
+            clock = RealtimeClock(Ts, cfg.loop.realtime.spin_time)
+        self.loop = loop = ControlLoop(driver, cycle, wd, clock=clock, port=CommandPort(), setpoints=gen,
+                                       before_cycle=before_cycle, progress=progress,
+                                       on_fault=cfg.watchdog.on_fault, stop_delay=cfg.watchdog.stop_delay,
+                                       keep_events=not realtime, keep_stats=keep_stats)
+        self.recorder = loop.recorder = self._recorder(record, console, meta, driver, loop.channels, batch,
+                                                       realtime)
+
+    def _recorder(self, record, console, meta, driver, chans, batch, realtime) -> DirectRecorder:
+        cfg = self.cfg
+        Ts = cfg.loop.period
+        rec = Path(record) if record else None
+        self.record = rec
+        writer = None
+        if rec is not None:
+            rec.mkdir(parents=True, exist_ok=True)
+            cfg_json = cfg.model_dump(mode="json")
+            (rec / "config.json").write_text(json.dumps(cfg_json, indent=2))
+            header = {"kind": "run" if realtime else "sim", "config": cfg_json, "pneuctl_version": __version__,
+                      "period": Ts, "state_names": STATE_NAMES, "driver": cfg.driver, "pid": os.getpid(),
+                      "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                      "capabilities": _caps_json(driver)}
+            header.update(meta)
+            # a batch every 100 ms of loop time in real time; 0.4 s simulated (~50 ms wall) in lockstep
+            n = batch or (max(1, int(round(0.1 / Ts))) if realtime else 1000)
+            writer = TelemetryWriter(rec / FILE_NAME, chans, header, batch=n)
+            (rec / "events.jsonl").unlink(missing_ok=True)
+        log = EventLog(rec / "events.jsonl" if rec else None, console=console, run_name=cfg.name or "")
+        return DirectRecorder(writer, log)
+
+    def run(self, n_cycles: int | None) -> LoopResult:
+        """Activate the driver (its first write is the safe command) and run the loop."""
+        assert self.driver is not None and self.loop is not None
+        self.driver.activate()
+        self.result = self.loop.run(n_cycles)
+        return self.result
+
+    def close(self) -> None:
+        """The driver writes the safe command and closes; then the recording is closed."""
+        try:
+            if self.driver is not None:
+                self.driver.close()
+        finally:
+            if self.recorder is not None:
+                self.recorder.close()
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _caps_json(driver: Driver) -> dict[str, Any]:
+    c = driver.capabilities
+    return {"paces_loop": c.paces_loop, "period": c.period, "timebase": c.timebase,
+            "hardware_safe_state": c.hardware_safe_state, "safe_state_timeout": c.safe_state_timeout,
+            "ground_truth": c.ground_truth}
