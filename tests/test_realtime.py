@@ -306,3 +306,125 @@ def test_gc_freeze_restores_the_collector():
     assert gc.isenabled() and gc.get_freeze_count() == 0
     with GcFreeze(False):
         assert gc.isenabled()
+
+
+# --- the driver-paced clock: cycle index, missed cycles and lateness from the sample ------------
+
+
+def _s(index: int, t_ns: int, host_ns: int):
+    from hal.contract import SensorSample
+
+    return SensorSample(index=index, t_ns=t_ns, host_ns=host_ns)
+
+
+def test_paced_clock_takes_the_cycle_index_from_the_sample_index():
+    from pneuctl.runtime.clock import DriverPacedClock
+
+    c = DriverPacedClock(4e-4)
+    c.start()
+    dev0, host0 = 7_000_000_000, 123_000_000  # the device counts from its own epoch
+    k = c.after_read(_s(1000, dev0, host0 + 50_000), 0)
+    assert (k, c.missed, c.lateness_ns) == (0, 0, 0)
+    k = c.after_read(_s(1001, dev0 + TS_NS, host0 + TS_NS + 50_000), 1)
+    assert (k, c.missed) == (1, 0)
+    # three samples went by unread: the next one read is cycle 5, three cycles missed
+    k = c.after_read(_s(1005, dev0 + 5 * TS_NS, host0 + 5 * TS_NS + 50_000), 2)
+    assert (k, c.missed, c.total_missed) == (5, 3, 3)
+    assert c.deadline(6) == host0 + 50_000 + 6 * TS_NS - 0  # where sample 6 is expected on the host
+
+
+def test_paced_clock_lateness_is_the_offset_above_the_quickest_sample():
+    from pneuctl.runtime.clock import DriverPacedClock
+
+    c = DriverPacedClock(4e-4, max_drift=0.0)
+    c.start()
+    c.after_read(_s(1, 0, 80_000), 0)  # 80 us transport + clock offset
+    c.after_read(_s(2, TS_NS, TS_NS + 60_000), 1)  # a quicker one: the new reference
+    assert c.lateness_ns == 0
+    c.after_read(_s(3, 2 * TS_NS, 2 * TS_NS + 60_000 + 3_000_000), 2)  # reached the host 3 ms late
+    assert c.lateness_ns == c.latency_ns == 3_000_000
+
+
+def test_paced_clock_tolerates_clock_drift_below_its_bound():
+    """Device clock 50 ppm slow against the host: the offset grows 20 ns a cycle, under the
+    100 ppm creep (40 ns a cycle), so it never shows as lateness; 300 ppm would."""
+    from pneuctl.runtime.clock import DriverPacedClock
+
+    for ppm, shows in ((50, False), (300, True)):
+        c = DriverPacedClock(4e-4)
+        c.start()
+        worst = 0
+        for k in range(20_000):
+            host = k * TS_NS + int(k * TS_NS * ppm * 1e-6)
+            c.after_read(_s(k, k * TS_NS, host), k)
+            worst = max(worst, c.lateness_ns)
+        assert (worst > 1_000_000) == shows, (ppm, worst)
+        assert worst <= 20 if not shows else True
+
+
+def test_a_paced_driver_runs_the_loop_and_its_lateness_is_judged(tmp_path, monkeypatch):
+    """A driver that paces the loop (a hardware sample clock) and reports, on its own timebase,
+    a run of three unread samples and one sample that reached the host 6 ms late: the loop
+    records the skip as an overrun and the watchdog latches the lateness (late_max 5 ms)."""
+    import hal
+    from hal.contract import Capabilities, Driver
+    from pneuctl.runtime.session import Session
+
+    class Paced(Driver):
+        name = "paced"
+
+        def __init__(self, inner):
+            super().__init__()
+            self.inner = inner
+            self.n = 0
+            self.index = 0
+
+        @classmethod
+        def from_config(cls, config):
+            raise NotImplementedError
+
+        @property
+        def capabilities(self):
+            return Capabilities(paces_loop=True, period=4e-4, timebase="device", ground_truth=True)
+
+        def _on_configure(self):
+            self.inner.configure(self.safe_command)
+
+        def _on_activate(self):
+            self.inner.activate()
+
+        def _on_close(self):
+            self.inner.close()
+
+        def read(self, cycle):
+            self.n += 1
+            self.index += 4 if self.n == 100 else 1  # samples 97..99 of the device went unread
+            cycle.index = self.index - 1  # the plant advances to the device's sample
+            s = self.inner.read(cycle)
+            s.index = self.index
+            s.t_ns = 9_000_000_000 + self.index * TS_NS
+            s.host_ns = s.t_ns + 30_000 + (6_000_000 if self.n == 150 else 0)
+            return s
+
+        def write(self, cmd, cycle):
+            self.inner.write(cmd, cycle)
+
+        def truth(self):
+            return self.inner.truth()
+
+    cfg = load_config(_rt_config(tmp_path, "watchdog: {on_fault: hold, late_max: 0.005}\n"))
+    drv = Paced(hal.create_driver("sil", cfg))
+    monkeypatch.setattr(hal, "create_driver", lambda name, config: drv)
+    with Session.open(cfg, realtime=True, record=tmp_path / "rec") as s:
+        assert type(s.loop.clock).__name__ == "DriverPacedClock"
+        res = s.run(300)
+    tel = load(tmp_path / "rec").cycles()
+    k = np.rint(tel["t"] / Ts_s).astype(int)
+    assert res.missed == 3 and res.overruns == 1 and tel["overrun"][99] == 3 and k[99] == 102
+    assert np.array_equal(np.diff(k)[np.diff(k) != 1], [4])
+    assert [(round(t / Ts_s), c) for t, c in res.faults] == [(152, "cycle 6.00 ms late (limit 5 ms)")]
+    # lateness of the late sample: 6 ms less the allowed drift creep of one cycle (40 ns)
+    assert tel["wake_latency_ns"][98] == 0 and 6_000_000 - 40 <= tel["wake_latency_ns"][149] <= 6_000_000
+
+
+Ts_s = 4e-4

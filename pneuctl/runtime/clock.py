@@ -122,7 +122,7 @@ class DriverPacedClock:
 
     def __init__(self, period: float, max_drift: float = 100e-6):
         self.Ts_ns = int(round(period * 1e9))
-        self.creep_ns = max(1, int(round(self.Ts_ns * max_drift)))
+        self.creep_ns = int(round(self.Ts_ns * max_drift))
         self.missed = 0
         self.latency_ns = 0
         self.lateness_ns = 0
