@@ -31,6 +31,8 @@ plant:
     spool_frequency: 100.0  # assumed
     spool_damping: 0.7      # assumed
     flow_linear_above: 0.999  # regularisation of the flow function near a ratio of 1
+    # safe_voltage: [5.0, 5.0]  # the one safe command of every fault and exit path; default:
+    #                           # both valves at u_center (closed centre)
   link:
     pulley_radius: 0.018    # assumed: gives tau_max = r (F_max - F_min) = 0.522 N m as in the paper
     inertia: 3.0e-4         # assumed: pulley and link

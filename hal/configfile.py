@@ -267,7 +267,7 @@ def validation_lines(exc: pydantic.ValidationError, tree: ConfigTree,
         if err["type"] == "missing" and origin is not None and len(loc) > 1:
             origin = tree.origin(loc[:-1])
         fname = origin[0] if origin else tree.file
-        msg = _message(err)
+        msg = _message(dict(err))
         if err["type"] == "extra_forbidden":
             allowed = _allowed_keys(model, tuple(err["loc"][:-1]))
             if allowed:

@@ -38,7 +38,7 @@ def _model_hash() -> str:
 
 if not os.environ.get("NUMBA_CACHE_DIR"):
     _base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl"
-    numba.config.CACHE_DIR = str(_base / f"numba-{_model_hash()}")
+    numba.config.CACHE_DIR = str(_base / f"numba-{_model_hash()}")  # type: ignore[attr-defined]
 
 _FASTMATH = {"contract", "arcp", "reassoc", "nsz"}
 

@@ -71,10 +71,11 @@ class FaultInjector:
             if not self._active(i, e, t):
                 continue
             k = e.kind
+            ch = e.channel or ""  # the schema requires a channel for the kinds that use one
             if k == "stall":
                 if i not in self._stalled:
                     self._stalled.add(i)
-                    time.sleep(e.duration)
+                    time.sleep(e.duration or 0.0)
             elif k == "driver_error":
                 raise DriverError(f"injected driver error at t = {t:.4f} s")
             elif k == "transient_error":
@@ -84,14 +85,14 @@ class FaultInjector:
             elif k == "timeout":
                 s.status |= SensorStatus.TIMEOUT
             elif k == "drop":
-                setattr(s, e.channel, 0.0)
-                s.status |= _BIT[e.channel]
-                s.valid &= ~CHANNEL_BIT[e.channel]
+                setattr(s, ch, 0.0)
+                s.status |= _BIT[ch]
+                s.valid &= ~CHANNEL_BIT[ch]
             elif k == "freeze":
                 if i not in self._frozen:
-                    self._frozen[i] = getattr(s, e.channel)
-                setattr(s, e.channel, self._frozen[i])
+                    self._frozen[i] = getattr(s, ch)
+                setattr(s, ch, self._frozen[i])
             elif k == "spike":
-                setattr(s, e.channel, getattr(s, e.channel) + e.value)
+                setattr(s, ch, getattr(s, ch) + e.value)
         s.copy_into(self.prev)  # kept for `stale`; no allocation per cycle
         return s
