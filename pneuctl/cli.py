@@ -73,6 +73,18 @@ def demo(config_file: str, duration: float) -> None:
     run_demo(cfg, duration, click.echo)
 
 
+class _Progress:
+    """Moves a click progress bar to cycle k of n."""
+
+    def __init__(self, bar) -> None:
+        self.bar = bar
+        self.done = 0
+
+    def __call__(self, k: int, n: int) -> None:
+        self.bar.update(k - self.done)
+        self.done = k
+
+
 @main.command("sim")
 @click.argument("scenario", type=click.Path(dir_okay=False))
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="output directory")
@@ -95,14 +107,9 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
     click.echo(f"scenario {ls.scenario.name}: {T:g} s, seed {ls.config.sil.seed}, -> {out_dir}")
     with click.progressbar(length=int(round(T / ls.config.loop.period)), label="simulating",
                            file=sys.stderr) as bar:
-        last = [0]
-
-        def progress(k: int, n: int) -> None:
-            bar.update(k - last[0])
-            last[0] = k
-
+        progress = _Progress(bar)
         run = run_scenario(ls, out_dir, progress=progress, duration=duration)
-        bar.update(bar.length - last[0])
+        bar.update(bar.length - progress.done)
     for e in run.events:
         if e["event"] == "transition":
             click.echo(f"  {e['t']:8.4f} s  {e['from']} -> {e['to']}: {e['cause']}")

@@ -45,11 +45,12 @@ def main() -> None:
     ls = load_scenario(args.scenario)
     with tempfile.TemporaryDirectory() as d:
         run_scenario(ls, d)
-        tel = load(d)
+        tel = load(d).cycles()
     n_rec = len(tel["t"])
-    cols = [tel[c].tolist() for c in ("p11", "p12", "p21", "p22", "xp1", "xp2", "seq", "q_d2", "tau_d_f")]
+    cols = [tel[c].tolist() for c in ("p11", "p12", "p21", "p22", "xp1", "xp2", "sample_index", "q_d2", "tau_d_f")]
     rows = list(zip(*cols))
-    samples = [SensorSample(seq=int(r[6]), t=i * ls.config.loop.period, p11=r[0], p12=r[1], p21=r[2], p22=r[3],
+    Ts_ns = round(ls.config.loop.period * 1e9)
+    samples = [SensorSample(index=int(r[6]), t_ns=i * Ts_ns, p11=r[0], p12=r[1], p21=r[2], p22=r[3],
                             x1=r[4], x2=r[5]) for i, r in enumerate(rows)]
     print(f"inputs: {n_rec} recorded cycles of {ls.scenario.name}, replayed {args.cycles} times in total")
 

@@ -152,12 +152,19 @@ def test_stall_is_counted_and_skipped(tmp_path):
     cfg = load_config(_rt_config(tmp_path, "watchdog: {on_fault: hold, late_max: 0.005}\n"
                                  f"sil: {{faults: [{{at: 0.1, kind: stall, duration: {stall}}}]}}\n"))
     Ts = cfg.loop.period
-    stalled_at: list[int] = []
+    class Hook:  # runs after read(): the cycle whose read stalled
+        def __init__(self):
+            self.stalled_at: list[int] = []
 
-    def hook(loop, k, t):  # runs after read(): the cycle whose read stalled
-        if loop.driver.faults._stalled and not stalled_at:
-            stalled_at.append(k)
+        def attach(self, session):
+            self.faults = session.driver.faults
 
+        def __call__(self, k, t):
+            if self.faults._stalled and not self.stalled_at:
+                self.stalled_at.append(k)
+
+    hook = Hook()
+    stalled_at = hook.stalled_at
     s = run(cfg, 0.3, tmp_path / "rec", before_cycle=hook)
     res = s.result
     assert res.stopped_by == "duration"

@@ -234,17 +234,25 @@ def rt_run(tmp_path_factory):
                  "sil: {faults: [{at: 0.1, kind: timeout, duration: 0.05}]}\n")
     cfg = load_config(f)
     Ts = cfg.loop.period
-    asked: list[int] = []
+    class Resets:
+        """Two resets: one while the cause is present, one after (k Ts follows the wall clock
+        here; the margins are tens of ms)."""
 
-    def hook(loop, k, t):
-        # plant time and k Ts both follow the wall clock here; the margins are tens of ms
-        if (t >= 0.125 and len(asked) == 0) or (t >= 0.2 and len(asked) == 1):
-            asked.append(k)
-            loop.submit(commands.Reset(), "reset", source="test")
+        def __init__(self):
+            self.asked: list[int] = []
 
+        def attach(self, session):
+            self.loop = session.loop
+
+        def __call__(self, k, t):
+            if (t >= 0.125 and len(self.asked) == 0) or (t >= 0.2 and len(self.asked) == 1):
+                self.asked.append(k)
+                self.loop.submit(commands.Reset(), "reset", source="test")
+
+    hook = Resets()
     rec = d / "rec"
     s = run(cfg, 0.4, rec, before_cycle=hook, config_file=str(f))
-    return s, rec, asked, Ts
+    return s, rec, hook.asked, Ts
 
 
 def test_event_lines_parse_and_cover_the_run(rt_run):

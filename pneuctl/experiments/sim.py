@@ -47,6 +47,9 @@ class ScenarioScript:
         self.next = 0
         self.session: Session | None = None
 
+    def attach(self, session: Session) -> None:
+        self.session = session
+
     def __call__(self, k: int, t: float) -> None:
         tl = self.timeline
         i = self.next
@@ -84,7 +87,6 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
     meta = {"scenario": sc.model_dump(mode="json")}
     with Session.open(cfg, realtime=False, record=out, meta=meta, trajectory=sc.trajectory, torque=sc.torque,
                       before_cycle=script, progress=(lambda k: progress(k, n)) if progress else None) as session:
-        script.session = session
         res = session.run(n)
         loop = session.loop
         assert loop is not None

@@ -43,10 +43,18 @@ from pneuctl.runtime.command_port import CommandPort, Reply, Request
 from pneuctl.runtime.setpoints import SetpointGenerator
 from pneuctl.runtime.watchdog import Watchdog
 
-__all__ = ["ControlLoop", "LoopResult", "Recorder"]
+__all__ = ["ControlLoop", "CycleHook", "LoopResult", "Recorder"]
 
 OVERRUN_LOG_INTERVAL = 1.0  # s: at most one overrun summary event per second
 DIAGNOSTICS_INTERVAL = 1.0  # s: the driver's diagnostics are looked at this often
+
+
+class CycleHook(Protocol):
+    """Called once per cycle, after the read and before the commands are taken: `hook(k, t)`.
+    A hook that needs the session (its loop, its driver) also has `attach(session)`, which
+    the session builder calls once everything exists."""
+
+    def __call__(self, k: int, t: float) -> None: ...
 
 
 class Recorder(Protocol):
@@ -84,7 +92,7 @@ class ControlLoop:
     def __init__(self, driver: Driver, cycle: ControlCycle, watchdog: Watchdog, *,
                  recorder: Recorder | None = None, clock: Any = None, port: CommandPort | None = None,
                  setpoints: SetpointGenerator | None = None,
-                 before_cycle: Callable[[int, float], None] | None = None,
+                 before_cycle: CycleHook | None = None,
                  progress: Callable[[int], None] | None = None, progress_every: int = 2500,
                  on_fault: str = "hold", stop_delay: float = 0.5, keep_events: bool = False,
                  keep_stats: int = 0):

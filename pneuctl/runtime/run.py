@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import signal
 import sys
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO
@@ -24,7 +23,7 @@ import numpy as np
 from hal.configfile import ConfigError
 from pneuctl import __version__
 from pneuctl.config import Config
-from pneuctl.runtime.loop import ControlLoop, LoopResult
+from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopResult
 from pneuctl.runtime.realtime import GcFreeze, RealtimeError, apply_realtime, release_realtime
 from pneuctl.runtime.session import Session
 
@@ -92,8 +91,11 @@ class _Signals:
 
 def run(cfg: Config, duration: float | None = None, record: str | Path | None = None,
         config_file: str = "", console: IO[str] | None = sys.stderr,
-        before_cycle: Callable[[ControlLoop, int, float], None] | None = None) -> RunSummary:
-    """Run the loop in real time; RealtimeError / ConfigError before anything starts on bad set-up."""
+        before_cycle: CycleHook | None = None) -> RunSummary:
+    """Run the loop in real time; RealtimeError / ConfigError before anything starts on bad set-up.
+
+    `before_cycle(k, t)` runs every cycle (see pneuctl.runtime.loop.CycleHook; give it an
+    `attach(session)` method to reach the loop or the driver)."""
     Ts = cfg.loop.period
     rt = cfg.loop.realtime
     # first, so that a refused requirement leaves nothing behind (no driver, no recording)
@@ -103,12 +105,10 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
     rec = Path(record) if record else None
     n = int(round(duration / Ts)) if duration else None
     try:
-        session = Session.open(cfg, realtime=True, record=rec, console=console,
+        session = Session.open(cfg, realtime=True, record=rec, console=console, before_cycle=before_cycle,
                                meta={"config_file": config_file}, keep_stats=min(STATS_CYCLES, n or STATS_CYCLES))
         loop = session.loop
         assert loop is not None
-        if before_cycle is not None:
-            loop.before_cycle = lambda k, t: before_cycle(loop, k, t)
         for w in report.warnings:
             loop.event(0.0, "realtime setting refused", level="warning", detail=w)
         loop.event(0.0, "start", driver=cfg.driver, period_ms=Ts * 1e3, duration_s=duration,

@@ -40,7 +40,7 @@ from pneuctl.recording.events import EventLog
 from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter
 from pneuctl.runtime.clock import DriverPacedClock, LockstepClock, RealtimeClock
 from pneuctl.runtime.command_port import CommandPort
-from pneuctl.runtime.loop import ControlLoop, LoopResult
+from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopResult
 from pneuctl.runtime.setpoints import SetpointGenerator, TorqueProfile, Trajectory
 from pneuctl.runtime.watchdog import Watchdog
 
@@ -61,7 +61,7 @@ class Session:
     def open(cls, cfg: Config, *, realtime: bool, record: str | Path | None = None,
              console: IO[str] | None = None, meta: dict[str, Any] | None = None,
              trajectory: Trajectory | None = None, torque: TorqueProfile | None = None,
-             before_cycle: Callable[[int, float], None] | None = None,
+             before_cycle: CycleHook | None = None,
              progress: Callable[[int], None] | None = None, keep_stats: int = 0,
              batch: int | None = None) -> Session:
         """Build and configure everything; on any error, close what was opened and re-raise."""
@@ -105,6 +105,9 @@ class Session:
                                        keep_events=not realtime, keep_stats=keep_stats)
         self.recorder = loop.recorder = self._recorder(record, console, meta, driver, loop.channels, batch,
                                                        realtime)
+        attach = getattr(before_cycle, "attach", None)
+        if attach is not None:
+            attach(self)
 
     def _recorder(self, record, console, meta, driver, chans, batch, realtime) -> DirectRecorder:
         cfg = self.cfg
