@@ -11,12 +11,24 @@ cannot run on a parameter set that the config schema would reject.
                                 a hal.sil.Plant; `plant` overrides PlantConfig sections, the
                                 keyword arguments override SilConfig fields (nested dicts merge)
     repo_root                   the repository root (config files are found from here, not the cwd)
+
+For the non-finite-input convention of the control blocks (pneuctl/control/finite.py), the
+fixture `nonfinite` holds:
+
+    nonfinite.bits(x)           x with every float as its exact bits (float.hex), recursively
+    nonfinite.state_of(block)   a block's attributes as bits(), for bit-identical comparisons
+    nonfinite.refusal_is_a_skip(make, step, inputs, k, pos, bad, safe)
+                                runs `inputs` through two fresh blocks: one skips cycle k, the
+                                other gets `bad` in argument `pos` of cycle k; asserts that the
+                                bad cycle returned `safe`, every other cycle returned bit-identical
+                                outputs, and both blocks end in the same state
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
+from types import SimpleNamespace
+from typing import Any, Callable, Sequence
 
 import pytest
 
@@ -68,3 +80,43 @@ def make_plant():
         return Plant(P, build_sil_config(**sil))
 
     return make
+
+
+def bits(x: Any) -> Any:
+    """x with floats as float.hex (so 0.0 != -0.0 and NaN == NaN), through tuples, lists, dicts."""
+    if isinstance(x, float):
+        return x.hex()
+    if isinstance(x, (tuple, list)):
+        return type(x)(bits(v) for v in x)
+    if isinstance(x, dict):
+        return {k: bits(v) for k, v in x.items()}
+    return x
+
+
+def state_of(block: Any) -> dict[str, Any]:
+    """Every attribute of a control block, floats as exact bits."""
+    return bits(dict(vars(block)))
+
+
+def refusal_is_a_skip(make: Callable[[], Any], step: Callable[[Any, tuple], Any], inputs: Sequence[tuple],
+                      k: int, pos: int, bad: float, safe: Any) -> None:
+    """A cycle refused for a non-finite input is exactly a skipped cycle (see the docstring above)."""
+    assert 0 <= k < len(inputs) - 1, "cycles must follow the refused one: they are what is compared"
+    a, b = make(), make()
+    out_a = [bits(step(a, x)) for i, x in enumerate(inputs) if i != k]
+    out_b = []
+    for i, x in enumerate(inputs):
+        if i == k:
+            x = x[:pos] + (bad,) + x[pos + 1:]
+            out = step(b, x)
+            assert bits(out) == bits(safe), (k, pos, bad, out)
+        else:
+            out_b.append(bits(step(b, x)))
+    assert out_a == out_b, (k, pos, bad)
+    assert state_of(a) == state_of(b), (k, pos, bad)
+
+
+@pytest.fixture(scope="session")
+def nonfinite() -> SimpleNamespace:
+    """The helpers above in one namespace: nonfinite.bits, .state_of, .refusal_is_a_skip."""
+    return SimpleNamespace(bits=bits, state_of=state_of, refusal_is_a_skip=refusal_is_a_skip)

@@ -7,6 +7,8 @@ beta = 0 at T_u, and an injection never takes T below T_l (Gamma is scaled down 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,7 @@ from pneuctl.control.tank import EnergyTank
 
 Ts = 4.0e-4
 T_L, T_U = 0.001, 0.004
+NONFINITE = pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
 
 
 def run_sequence(tank: EnergyTank, dq, gw, d):
@@ -161,3 +164,71 @@ def test_full_tank_stores_nothing_even_while_paying():
     # one cycle later (below T_u) the damping is stored again
     tank.step(dq, want, d)
     assert tank.power_in == pytest.approx(d * dq * dq, rel=1e-12)
+
+
+# --- non-finite inputs (pneuctl/control/finite.py) and recover() ---------------------------
+
+
+def tank_inputs(n: int = 300, seed: int = 5):
+    """(dq, gamma_wanted, d_imp) per cycle: injection and absorption, the bounds reached."""
+    rng = np.random.default_rng(seed)
+    dq = rng.normal(0.0, 2.0, n)
+    gw = np.abs(rng.normal(0.0, 0.05, n)) * np.sign(np.sin(np.arange(n) / 17.0))
+    d = rng.choice([0.0, 0.0122], n)
+    return [(float(a), float(b), float(c)) for a, b, c in zip(dq, gw, d)]
+
+
+def warmed_up_tank(inputs, cycles: int = 100) -> EnergyTank:
+    tank = EnergyTank(0.0015, T_L, T_U, Ts)
+    for x in inputs[:cycles]:
+        tank.step(*x)
+    return tank
+
+
+@NONFINITE
+@pytest.mark.parametrize("pos", [0, 1, 2], ids=["dq", "gamma_wanted", "d_imp"])
+def test_non_finite_input_holds_T_and_lets_no_torque_through(pos, bad, nonfinite):
+    inputs = tank_inputs()
+    tank = warmed_up_tank(inputs)
+    before = nonfinite.state_of(tank)
+    x = inputs[100][:pos] + (bad,) + inputs[100][pos + 1:]
+    assert tank.step(*x) == 0.0
+    # T bit-identical; the powers say what happened this cycle: nothing went in or out
+    assert nonfinite.state_of(tank) == {**before, **nonfinite.bits({"power_in": 0.0, "power_out": 0.0})}
+    # and the tank still limits afterwards: an injection it cannot pay for is cut
+    tank.T = T_L
+    assert tank.step(1.0, 0.1, 0.0) == 0.0 and tank.T == T_L
+
+
+@NONFINITE
+@pytest.mark.parametrize("k", [0, 1, 150, 298])
+@pytest.mark.parametrize("pos", [0, 1, 2], ids=["dq", "gamma_wanted", "d_imp"])
+def test_a_refused_cycle_is_a_skipped_cycle(k, pos, bad, nonfinite):
+    inputs = tank_inputs()
+
+    def make():
+        return EnergyTank(0.0015, T_L, T_U, Ts)
+
+    def step(tank, x):
+        return tank.step(*x), tank.T, tank.power_in, tank.power_out
+
+    tank = make()
+    for x in inputs[:k]:
+        tank.step(*x)
+    nonfinite.refusal_is_a_skip(make, step, inputs, k, pos, bad, (0.0, tank.T, 0.0, 0.0))
+
+
+def test_recover_clamps_and_never_refills():
+    for T, expected in ((0.002, 0.002), (T_L, T_L), (T_U, T_U), (T_U + 1e-3, T_U), (T_L - 1e-4, T_L),
+                        (float("nan"), T_L), (float("inf"), T_L), (float("-inf"), T_L)):
+        tank = EnergyTank(0.002, T_L, T_U, Ts)
+        tank.step(1.0, 0.05, 0.01)
+        tank.T = T
+        tank.recover()
+        assert tank.T == expected, T
+        assert tank.power_in == 0.0 and tank.power_out == 0.0
+    # a recovered tank limits again: empty, it lets no injection through
+    tank = EnergyTank(0.002, T_L, T_U, Ts)
+    tank.T = float("nan")
+    tank.recover()
+    assert tank.step(1.0, 0.1, 0.0) == 0.0 and tank.T == T_L

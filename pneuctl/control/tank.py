@@ -14,9 +14,24 @@ The paper's key tank_alpha (21) switches injection off at T_l. Here one step may
 below T_l: the injected power is limited to (T - T_l) / Ts by scaling Gamma down, so the
 applied torque is what the tank can pay for. Passivity is then checkable from telemetry:
 T(t) - T(0) = sum over cycles of (power_in - power_out) Ts, and T >= T_l always.
+
+Non-finite inputs (pneuctl/control/finite.py): a NaN that reaches T turns every limit above
+into a comparison with NaN, which is False, so the tank stops limiting for the rest of the
+run while the state machine carries on as if nothing happened. A step given a NaN or +-inf therefore holds T,
+records both powers as 0 (so the balance above still holds over the refused cycle) and lets
+no torque through: 0 is the one torque that needs no energy, whatever the link does.
+
+Leaving a fault, `recover()` clamps a finite T into [T_l, T_u] (where step() always keeps
+it, so in operation this changes nothing) and turns a non-finite T into T_l, never into a
+full tank: refilling on a reset would hand the controller energy that no dissipation paid
+for, and passivity is exactly the promise that this never happens.
 """
 
 from __future__ import annotations
+
+from math import isfinite
+
+from pneuctl.control.finite import all_finite
 
 
 class EnergyTank:
@@ -29,7 +44,14 @@ class EnergyTank:
         self.power_out = 0.0
 
     def step(self, dq: float, gamma_wanted: float, d_imp: float) -> float:
-        """Apply one cycle; returns the torque Gamma the tank lets the controller apply."""
+        """Apply one cycle; returns the torque Gamma the tank lets the controller apply.
+
+        A NaN or +-inf argument: T held, powers 0, returns 0 (module docstring).
+        """
+        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
+        if not isfinite(dq + gamma_wanted + d_imp) and not all_finite(dq, gamma_wanted, d_imp):
+            self.power_in = self.power_out = 0.0
+            return 0.0
         Ts = self.Ts
         p = dq * gamma_wanted  # power the torque controller would put into the link
         beta = 1.0 if self.T < self.T_u else 0.0
@@ -57,3 +79,19 @@ class EnergyTank:
         self.power_in = p_in
         self.power_out = p_out
         return applied
+
+    def recover(self) -> None:
+        """Defined state after a fault: a finite T clamped into [T_l, T_u], powers 0.
+
+        A non-finite T (which step() no longer lets in) becomes T_l: an empty tank, the one
+        value that lends the controller nothing (module docstring: never refill).
+        """
+        T = self.T
+        if not isfinite(T):
+            T = self.T_l
+        elif T < self.T_l:
+            T = self.T_l
+        elif T > self.T_u:
+            T = self.T_u
+        self.T = T
+        self.power_in = self.power_out = 0.0
