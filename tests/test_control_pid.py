@@ -162,3 +162,92 @@ def test_reference_gain_zero_uses_tau_d_f_directly():
     pid.enable(0.0, 0.3)
     pid.update(0.3, 0.1, 0)
     assert pid.ref == 0.3 and pid.e == pytest.approx(0.2)
+
+
+# --- non-finite inputs (pneuctl/control/finite.py), enable() and reset() -------------------
+
+NONFINITE = pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+POSITIONS = pytest.mark.parametrize("pos", [0, 1, 2], ids=["tau_d_f", "tau_ext_hat", "saturated"])
+
+
+def pid_inputs(n: int = 400, seed: int = 3):
+    """(tau_d_f, tau_ext_hat, saturated) per cycle: a moving reference, a noisy estimate,
+    stretches of saturation either way (so the anti-windup branches run too)."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    ref = 0.2 + 0.1 * np.sin(2 * math.pi * k / 150.0)
+    hat = ref * 0.8 + rng.normal(0.0, 0.01, n)
+    sat = np.where(k % 97 < 10, 1, np.where(k % 89 < 8, -1, 0))
+    return [(float(a), float(b), int(c)) for a, b, c in zip(ref, hat, sat)]
+
+
+def running_pid(inputs, cycles: int, enabled: bool = True) -> TorquePID:
+    pid = make(reference_gain=40.0)
+    if enabled:
+        pid.enable(0.1, 0.2)
+    for x in inputs[:cycles]:
+        pid.update(*x)
+    return pid
+
+
+@NONFINITE
+@POSITIONS
+@pytest.mark.parametrize("enabled", [True, False], ids=["enabled", "disabled"])
+def test_non_finite_input_holds_every_filter_and_commands_zero(pos, bad, enabled, nonfinite):
+    inputs = pid_inputs()
+    pid = running_pid(inputs, 200, enabled)
+    assert enabled == (pid.output != 0.0)
+    before = nonfinite.state_of(pid)
+    x = inputs[200][:pos] + (bad,) + inputs[200][pos + 1:]
+    assert pid.update(*x) == 0.0
+    # integral, derivative filter, previous error, reference filter, e: bit-identical; the output is 0
+    assert nonfinite.state_of(pid) == {**before, "output": nonfinite.bits(0.0)}
+
+
+@NONFINITE
+@POSITIONS
+@pytest.mark.parametrize("k", [0, 1, 150, 398])
+def test_a_refused_cycle_is_a_skipped_cycle(k, pos, bad, nonfinite):
+    inputs = pid_inputs()
+
+    def fresh():
+        pid = make(reference_gain=40.0)
+        pid.enable(0.1, 0.2)
+        return pid
+
+    def step(pid, x):
+        return pid.update(*x), pid.integral, pid.de, pid.ref
+
+    before = running_pid(inputs, k)
+    nonfinite.refusal_is_a_skip(fresh, step, inputs, k, pos, bad, (0.0, before.integral, before.de, before.ref))
+
+
+@NONFINITE
+@pytest.mark.parametrize("pos,reference_gain", [(0, 0.0), (1, 0.0), (0, 40.0)],
+                         ids=["tau_ext_hat-unfiltered", "tau_d_f-unfiltered", "tau_ext_hat-filtered"])
+def test_enable_with_a_non_finite_argument_stores_no_non_finite_value(pos, bad, reference_gain):
+    # (with the reference filter on, enable() starts the reference at tau_ext_hat and never reads tau_d_f)
+    pid = make(reference_gain=reference_gain)
+    args = [0.1, 0.2]
+    args[pos] = bad
+    pid.enable(*args)
+    assert pid.enabled
+    assert all(math.isfinite(v) for v in (pid.ref, pid._ref_next, pid.e_prev, pid.integral, pid.de))
+    # and the first finite cycle gives a finite command
+    assert math.isfinite(pid.update(0.2, 0.1, 0))
+
+
+def test_reset_leaves_it_disabled_with_every_state_defined(nonfinite):
+    inputs = pid_inputs()
+    pid = running_pid(inputs, 300)
+    assert pid.enabled and pid.integral != 0.0 and pid.de != 0.0 and pid.ref != 0.0
+    pid.reset()
+    assert not pid.enabled
+    assert nonfinite.state_of(pid) == nonfinite.state_of(make(reference_gain=40.0))  # as constructed
+    assert pid.update(0.3, 0.1, 0) == 0.0  # disabled: no torque
+    # enabling after the reset behaves as the first enabling of a fresh controller
+    fresh = make(reference_gain=40.0)
+    for p in (pid, fresh):
+        p.reset()
+        p.enable(0.1, 0.2)
+    assert [pid.update(*x) for x in inputs[:100]] == [fresh.update(*x) for x in inputs[:100]]

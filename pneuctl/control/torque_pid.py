@@ -18,11 +18,23 @@ tau_ext through a first-order lag K_O / (s + K_O), so a PID that makes tau_ext_h
 tau_d_f makes the *true* contact torque lead it (17 deg at 2 Hz with K_O = 40). Passing
 tau_d_f through the same lag (same exact discretisation, same one-cycle delay) before the
 error makes the true torque follow tau_d_f instead. reference_gain = 0 disables it.
+
+Non-finite inputs (pneuctl/control/finite.py): one NaN in the integral, the derivative
+filter, the previous error or the reference filter would stay there for good (each feeds
+itself back) and make every later command NaN. An update given a NaN or +-inf holds all of
+them and commands 0 (`output` = 0): without a defined error there is no defined torque, and
+0 asks the tank for nothing. `e` keeps the last defined error. `enable()` never stores a
+non-finite value either (a reference start that is not finite becomes 0, the previous error
+0). `reset()` is the defined state for leaving a fault: disabled, everything at its initial
+value.
 """
 
 from __future__ import annotations
 
 import math
+from math import isfinite
+
+from pneuctl.control.finite import all_finite
 
 
 class TorquePID:
@@ -32,11 +44,20 @@ class TorquePID:
         self.a_ref = math.exp(-reference_gain * Ts) if reference_gain > 0 else 0.0
         self.filter_ref = reference_gain > 0
         self.ff = feedforward
-        self.ref = 0.0  # the reference the error is taken against (filtered tau_d_f)
-        self._ref_next = 0.0
         self.limit = limit
         self.a_d = math.exp(-Ts / derivative_filter) if derivative_filter > 0 else 0.0
+        self.reset()
+
+    def reset(self) -> None:
+        """Disabled, with reference filter, integral, derivative filter, errors and output at 0.
+
+        The defined state for leaving a fault (and the initial one). Zero is a safe start for
+        each: while disabled the output is 0 whatever the filters hold, and enable() sets the
+        integral, derivative, reference and previous error afresh before they act.
+        """
         self.enabled = False
+        self.ref = 0.0  # the reference the error is taken against (filtered tau_d_f)
+        self._ref_next = 0.0
         self.integral = 0.0  # integral of e, N m s
         self.de = 0.0
         self.e_prev = 0.0
@@ -52,15 +73,27 @@ class TorquePID:
         self.enabled = True
         self.integral = 0.0
         self.de = 0.0
-        self.ref = self._ref_next = tau_ext_hat if self.filter_ref else tau_d_f
-        self.e_prev = self.ref - tau_ext_hat
+        ref = tau_ext_hat if self.filter_ref else tau_d_f
+        e_prev = ref - tau_ext_hat
+        if not isfinite(e_prev):  # a NaN here would never leave e_prev (module docstring)
+            ref = ref if isfinite(ref) else 0.0
+            e_prev = 0.0
+        self.ref = self._ref_next = ref
+        self.e_prev = e_prev
 
     def disable(self) -> None:
         self.enabled = False
         self.output = 0.0
 
     def update(self, tau_d_f: float, tau_ext_hat: float, saturated: int) -> float:
-        """One cycle. `saturated`: +1/-1 if last cycle's joint command hit +/-tau_max, else 0."""
+        """One cycle. `saturated`: +1/-1 if last cycle's joint command hit +/-tau_max, else 0.
+
+        A NaN or +-inf argument: all state held, returns 0 (module docstring).
+        """
+        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
+        if not isfinite(tau_d_f + tau_ext_hat + saturated) and not all_finite(tau_d_f, tau_ext_hat, saturated):
+            self.output = 0.0
+            return 0.0
         if self.filter_ref:
             self.ref = self._ref_next  # like the observer: this cycle sees last cycle's input
             self._ref_next = self.a_ref * self._ref_next + (1.0 - self.a_ref) * tau_d_f
