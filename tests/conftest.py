@@ -86,9 +86,9 @@ def bits(x: Any) -> Any:
     """x with floats as float.hex (so 0.0 != -0.0 and NaN == NaN), through tuples, lists, dicts."""
     if isinstance(x, float):
         return x.hex()
-    if isinstance(x, (tuple, list)):
+    if type(x) in (tuple, list):  # not subclasses: ModelParams is a NamedTuple, compared as it is
         return type(x)(bits(v) for v in x)
-    if isinstance(x, dict):
+    if type(x) is dict:
         return {k: bits(v) for k, v in x.items()}
     return x
 

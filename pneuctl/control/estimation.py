@@ -1,10 +1,22 @@
-"""State estimation: q from both encoders (8), a filtered q_dot, motor torque from pressures (2),(5)."""
+"""State estimation: q from both encoders (8), a filtered q_dot, motor torque from pressures (2),(5).
+
+Non-finite inputs (pneuctl/control/finite.py): a sample with a NaN or +-inf in any channel
+is refused as a whole. q_prev and both velocity-filter sections would otherwise hold the NaN
+for good, and every block downstream takes q, dq and tau_m from here. The estimator keeps q,
+dq, tau_m, F_t1, F_t2 and its filter state of the last accepted sample and says so in
+`valid` (False after a refused sample, True after an accepted one): one attribute store per
+cycle, no exception on the hot path, and it stays readable for the cycle and the recording
+until the next sample. Whether to trust a held estimate, and for how long, is the caller's
+decision (the watchdog's), not this block's.
+"""
 
 from __future__ import annotations
 
 import math
+from math import isfinite
 
 from hal.model.params import ModelParams
+from pneuctl.control.finite import all_finite
 
 
 class StateEstimator:
@@ -28,12 +40,27 @@ class StateEstimator:
         self.tau_m = 0.0
         self.F_t1 = 0.0
         self.F_t2 = 0.0
+        self.valid = True  # False: the last sample was refused (non-finite), the values above are older
 
     def reset(self, q: float) -> None:
-        self.q_prev = q
+        """Restart the velocity filter at rest at angle q.
+
+        q not finite: no angle to start from, so the next accepted sample starts the
+        difference quotient (as at power-up) and q keeps the last accepted angle.
+        """
+        if isfinite(q):
+            self.q_prev = self.q = q
+        else:
+            self.q_prev = None
         self.v1 = self.dq = 0.0
 
     def update(self, p11: float, p12: float, p21: float, p22: float, x1: float, x2: float) -> None:
+        """Take one sample; a sample with a NaN or +-inf is refused: state held, `valid` = False."""
+        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
+        if not isfinite(p11 + p12 + p21 + p22 + x1 + x2) and not all_finite(p11, p12, p21, p22, x1, x2):
+            self.valid = False
+            return
+        self.valid = True
         P = self.P
         q = (x2 - x1) / (2.0 * P.r)
         if self.q_prev is None:
