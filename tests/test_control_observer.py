@@ -151,3 +151,68 @@ def test_reset_starts_from_zero_at_current_momentum():
     obs.reset(1.5)  # moving link, no external torque from now on
     out = [obs.update(1.5, 0.0, 0.0) for _ in range(50)]  # constant velocity: u = 0
     assert max(abs(x) for x in out) < 1e-12
+
+
+# --- non-finite inputs (pneuctl/control/finite.py) -------------------------------------------
+
+NONFINITE = pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+POSITIONS = pytest.mark.parametrize("pos", [0, 1, 2], ids=["dq", "tau_m", "g"])
+
+
+def observer_inputs(n: int = 400, seed: int = 2):
+    """(dq, tau_m, g) per cycle of a joint moving under a drive and a contact torque."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    dq = 0.5 * np.sin(2 * math.pi * k / 200.0) + rng.normal(0.0, 0.01, n)
+    g = GML * np.cos(0.1 * np.sin(2 * math.pi * k / 300.0))
+    tau_m = g + 0.02 * np.sin(2 * math.pi * k / 90.0) - 0.1 * (k > 150)
+    return [(float(a), float(b), float(c)) for a, b, c in zip(dq, tau_m, g)]
+
+
+@NONFINITE
+@POSITIONS
+def test_non_finite_input_holds_the_state_and_returns_the_last_estimate(pos, bad, nonfinite):
+    inputs = observer_inputs()
+    obs = MomentumObserver(J_C, K_O, Ts)
+    for x in inputs[:200]:
+        last = obs.update(*x)
+    assert last != 0.0
+    before = nonfinite.state_of(obs)
+    assert obs.update(*(inputs[200][:pos] + (bad,) + inputs[200][pos + 1:])) == last
+    assert nonfinite.state_of(obs) == before
+
+
+@NONFINITE
+@POSITIONS
+def test_non_finite_first_input_does_not_start_the_observer(pos, bad, nonfinite):
+    obs = MomentumObserver(J_C, K_O, Ts)
+    before = nonfinite.state_of(obs)
+    assert obs.update(*((0.1, 0.05, GML)[:pos] + (bad,) + (0.1, 0.05, GML)[pos + 1:])) == 0.0
+    assert nonfinite.state_of(obs) == before  # not started: the first finite sample starts it
+
+
+@NONFINITE
+@POSITIONS
+@pytest.mark.parametrize("k", [0, 1, 160, 398])
+def test_a_refused_cycle_is_a_skipped_cycle(k, pos, bad, nonfinite):
+    inputs = observer_inputs()
+
+    def make():
+        return MomentumObserver(J_C, K_O, Ts)
+
+    held = make()
+    for x in inputs[:k]:
+        held.update(*x)
+    nonfinite.refusal_is_a_skip(make, lambda obs, x: obs.update(*x), inputs, k, pos, bad, held.tau_ext)
+
+
+@NONFINITE
+def test_reset_with_a_non_finite_velocity_starts_at_the_next_update(bad, nonfinite):
+    inputs = observer_inputs()
+    obs = MomentumObserver(J_C, K_O, Ts)
+    for x in inputs[:100]:
+        obs.update(*x)
+    obs.reset(bad)
+    assert nonfinite.state_of(obs) == nonfinite.state_of(MomentumObserver(J_C, K_O, Ts))
+    fresh = MomentumObserver(J_C, K_O, Ts)
+    assert [obs.update(*x) for x in inputs[100:]] == [fresh.update(*x) for x in inputs[100:]]

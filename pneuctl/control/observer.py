@@ -13,11 +13,22 @@ r_{k+1} = a r_k + (1 - a) ((p_{k+1} - p_k) / Ts - u_k), a = exp(-K_O Ts). With c
 (= K_O to first order) and xi = c p - r: xi_{k+1} = a xi_k + (1 - a)(u_k + c p_k), r_k = c p_k - xi_k.
 (Using K_O for c, i.e. holding p over the cycle, over-reads momentum changes, and so the
 inertial torque J_c q'', by K_O Ts / (1 - a) - 1 = 0.8 % at Ts = 0.4 ms.)
+
+Non-finite inputs (pneuctl/control/finite.py): xi feeds itself back, so one NaN would stay
+in the estimate for good. An update given a NaN or +-inf holds xi and returns the last
+finite estimate, not 0: the estimate is a low-pass of a torque that did not jump because a
+sensor hiccuped, and 0 would read to the supervisor as the contact vanishing (it would
+restart its contact timer, or see a torque step) and to the PID as an error step. Holding
+makes a refused cycle exactly a skipped one. reset() with a non-finite q_dot has no momentum
+to start from, so the next accepted update starts the observer (as at power-up).
 """
 
 from __future__ import annotations
 
 import math
+from math import isfinite
+
+from pneuctl.control.finite import all_finite
 
 
 class MomentumObserver:
@@ -33,13 +44,23 @@ class MomentumObserver:
         self._started = False
 
     def reset(self, dq: float) -> None:
-        """Start with tau_ext_hat = 0 at the current momentum."""
-        self.xi = self.c * self.J_c * dq
+        """Start with tau_ext_hat = 0 at the current momentum (q_dot not finite: at the next update's)."""
         self.tau_ext = 0.0
-        self._started = True
+        if isfinite(dq):
+            self.xi = self.c * self.J_c * dq
+            self._started = True
+        else:
+            self.xi = 0.0
+            self._started = False
 
     def update(self, dq: float, tau_m: float, g: float) -> float:
-        """One cycle: returns tau_ext_hat (N m, the torque acting on the joint)."""
+        """One cycle: returns tau_ext_hat (N m, the torque acting on the joint).
+
+        A NaN or +-inf argument: state held, returns the last estimate (module docstring).
+        """
+        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
+        if not isfinite(dq + tau_m + g) and not all_finite(dq, tau_m, g):
+            return self.tau_ext
         Kp = self.c * self.J_c * dq
         if not self._started:
             self.reset(dq)
