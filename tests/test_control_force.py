@@ -83,3 +83,71 @@ def test_voltages_in_range_and_joint_locked(locked_runs):
         assert np.all(np.isfinite(u))
         assert np.all((u >= 0.0) & (u <= 10.0))
         assert np.all(r[:, 7] == r[0, 7])  # the clamp held: only the pneumatics moved
+
+
+# --- non-finite inputs (pneuctl/control/finite.py) and reset() -------------------------------
+
+NONFINITE = pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+POSITIONS = pytest.mark.parametrize("pos", range(5), ids=["F_d", "p_b", "p_r", "x_p", "dx_p"])
+
+
+def make_controller(P) -> SlidingModeForceController:
+    fc = ForceControlConfig()
+    return SlidingModeForceController(P, Ts, fc.surface_gain, fc.switching_gain, fc.boundary_layer,
+                                      fc.rate_filter, fc.integral_gain)
+
+
+def force_inputs(n: int = 400, seed: int = 4):
+    """(F_d, p_b, p_r, x_p, dx_p) per cycle: a moving desired tension, pressures that lag it
+    (large errors open the valve fully, so the anti-windup gate runs too), a moving piston."""
+    rng = np.random.default_rng(seed)
+    k = np.arange(n)
+    F_d = 19.5 + 12.0 * np.sign(np.sin(2 * math.pi * k / 80.0))
+    p_b = 2.0e5 + 2.0e4 * np.sin(2 * math.pi * k / 120.0) + rng.normal(0.0, 1e3, n)
+    p_r = 5.1e5 - 1.3e5 * np.sin(2 * math.pi * k / 160.0) + rng.normal(0.0, 1e3, n)  # tension against F_d
+    x_p = 0.02 * np.sin(2 * math.pi * k / 100.0)
+    dx_p = np.gradient(x_p, Ts)
+    return [tuple(map(float, r)) for r in zip(F_d, p_b, p_r, x_p, dx_p)]
+
+
+@NONFINITE
+@POSITIONS
+def test_non_finite_input_holds_the_state_and_closes_the_valve(params, pos, bad, nonfinite):
+    inputs = force_inputs()
+    c = make_controller(params)
+    for x in inputs[:200]:
+        c.update(*x)
+    before = nonfinite.state_of(c)
+    u = c.update(*(inputs[200][:pos] + (bad,) + inputs[200][pos + 1:]))
+    assert u == params.u_center and math.isfinite(u)
+    assert nonfinite.state_of(c) == before
+
+
+@NONFINITE
+@POSITIONS
+@pytest.mark.parametrize("k", [0, 1, 170, 398])
+def test_a_refused_cycle_is_a_skipped_cycle(params, k, pos, bad, nonfinite):
+    nonfinite.refusal_is_a_skip(lambda: make_controller(params), lambda c, x: c.update(*x), force_inputs(), k, pos,
+                                bad, params.u_center)
+
+
+def test_reset_defines_every_piece_of_state(params, nonfinite):
+    inputs = force_inputs()
+    c = make_controller(params)
+    # the inputs run every branch that holds state, the anti-windup gate included (the
+    # refusal tests above rely on that too)
+    spools, gated = [], 0
+    for x in inputs:
+        c.update(*x)
+        spools.append(c.x_spool)
+        gated += (c.S < 0.0 and c.x_spool >= 1.0) or (c.S > 0.0 and c.x_spool <= -1.0)
+    assert max(spools) == 1.0 and min(spools) == -1.0 and gated > 10
+    c = make_controller(params)
+    for x in inputs[:245]:
+        c.update(*x)
+    assert c.x_spool in (1.0, -1.0) and c.S != 0.0 and c.dFd != 0.0 and c.S_int != 0.0
+    c.reset()
+    fresh = make_controller(params)
+    assert nonfinite.state_of(c) == nonfinite.state_of(fresh)
+    # so the first cycles after a reset are those of a controller that never ran
+    assert [c.update(*x) for x in inputs[245:]] == [fresh.update(*x) for x in inputs[245:]]

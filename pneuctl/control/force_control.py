@@ -12,15 +12,26 @@ Surface S = F - F_d. Demand v = dF_d/dt - f - lambda S - K sat(S / Phi). The dir
 sigma = sign(v), the area |v| / g_sigma, mapped through the valve's inverse area curve to a
 spool position and a voltage around the centre. lambda must stay well below the spool
 bandwidth (the spool lag is not in the model); Phi is the boundary layer against chattering.
+
+Non-finite inputs (pneuctl/control/finite.py): the rate filter dFd, the integral S_int and
+F_d's previous value feed themselves back, and x_spool gates the next cycle's integration,
+so one NaN would stay. An update given a NaN or +-inf holds all of them and returns the
+valve's centre voltage u_center: the closed valve holds both chambers' gas (but for its
+small leak), so the tension stays near where it is, the one command that needs no
+measurement to be safe. reset() (leaving a fault) defines every piece of state, S and
+x_spool included: during the fault the valves got the safe command, not this controller's,
+so a spool position remembered from before it would gate the first integration wrongly.
 """
 
 from __future__ import annotations
 
 import math
+from math import isfinite
 
 from hal.model.gas import psi
 from hal.model.params import ModelParams
 from hal.model.valve import path_opening, spool_voltage
+from pneuctl.control.finite import all_finite
 
 _psi = psi.py_func
 _opening = path_opening.py_func
@@ -46,13 +57,22 @@ class SlidingModeForceController:
         self.S_int_max = 2.0 * boundary_layer / Ts  # bound: the integral alone never asks more than ~2 Phi per cycle
 
     def reset(self) -> None:
+        """Every piece of state defined: no F_d history, filters and integral 0, spool centred."""
         self.Fd_prev = None
         self.dFd = 0.0
+        self.S = 0.0
+        self.x_spool = 0.0
         self.S_int = 0.0
 
     def update(self, F_d: float, p_b: float, p_r: float, x_p: float, dx_p: float) -> float:
-        """Valve voltage for this cylinder to make its tension follow F_d."""
+        """Valve voltage for this cylinder to make its tension follow F_d.
+
+        A NaN or +-inf argument: state held, returns u_center, the closed valve (module docstring).
+        """
         P = self.P
+        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
+        if not isfinite(F_d + p_b + p_r + x_p + dx_p) and not all_finite(F_d, p_b, p_r, x_p, dx_p):
+            return P.u_center
         if self.Fd_prev is None:
             self.Fd_prev = F_d
         self.dFd = self.a_f * self.dFd + (1.0 - self.a_f) * (F_d - self.Fd_prev) / self.Ts
