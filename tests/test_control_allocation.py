@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -71,3 +73,37 @@ def test_pretension_outside_the_range_is_rejected():
         ForceAllocation(R, F_MIN, F_MAX, 40.0)
     with pytest.raises(ValueError, match="pretension"):
         ForceAllocation(R, F_MIN, F_MAX, F_MIN)
+
+
+# --- non-finite torque (pneuctl/control/finite.py) -------------------------------------------
+
+NONFINITE = pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+
+
+@NONFINITE
+@pytest.mark.parametrize("flag", [1, 0, -1])
+def test_non_finite_torque_allocates_zero_and_keeps_the_saturation_flag(alloc, bad, flag, nonfinite):
+    alloc.allocate({1: 2.0 * alloc.tau_max, 0: 0.1, -1: -2.0 * alloc.tau_max}[flag])
+    assert alloc.saturated == flag
+    before = nonfinite.state_of(alloc)
+    tau_a, F1, F2 = alloc.allocate(bad)
+    assert (tau_a, F1, F2) == (0.0, alloc.F_P, alloc.F_P)  # zero torque, both tendons at the pretension
+    assert nonfinite.state_of(alloc) == before  # the PID's anti-windup reads the flag of the last real torque
+
+
+@NONFINITE
+@pytest.mark.parametrize("k", [0, 1, 100, 198])
+def test_a_refused_torque_is_a_skipped_one(alloc, bad, k, nonfinite):
+    rng = np.random.default_rng(8)
+    taus = [(float(t),) for t in rng.normal(0.0, alloc.tau_max, 200)]  # a third of them saturate
+
+    def make():
+        return ForceAllocation(R, F_MIN, F_MAX, alloc.F_P)
+
+    def step(a, x):
+        return a.allocate(*x), a.saturated
+
+    held = make()
+    for x in taus[:k]:
+        held.allocate(*x)
+    nonfinite.refusal_is_a_skip(make, step, taus, k, 0, bad, ((0.0, alloc.F_P, alloc.F_P), held.saturated))

@@ -4,9 +4,19 @@ J = (r, -r) is the tension-to-torque map tau = r (F_t1 - F_t2) of (1) (not the p
 P = r (-1, 1) of (6), whose sign disagrees with (1); see docs/design.md). Its right
 pseudo-inverse is J^+ = (1, -1) / (2 r). The torque is first saturated to what the actuators
 can produce around the pretension, so clamping never distorts the torque it delivers.
+
+Non-finite inputs (pneuctl/control/finite.py): a NaN torque fails both saturation tests and
+min/max pass a NaN through, so it would reach the force controllers as NaN tensions; +inf
+would saturate to +tau_max, full torque from a value that means nothing. A non-finite tau_d
+allocates zero torque (both tensions at the pretension: the tendons stay taut and nothing
+pulls the link) and leaves `saturated` as it was, since the PID's anti-windup reads that
+flag about the last torque actually allocated. The test costs nothing on the unsaturated
+path: the saturation comparisons already sort NaN and +-inf into their own branches.
 """
 
 from __future__ import annotations
+
+_INF = float("inf")
 
 
 class ForceAllocation:
@@ -22,16 +32,20 @@ class ForceAllocation:
         self.saturated = 0  # +1 / -1 when the last tau_d was cut at +/- tau_max
 
     def allocate(self, tau_d: float) -> tuple[float, float, float]:
-        """Returns (tau actually allocated, F_d1, F_d2)."""
+        """Returns (tau actually allocated, F_d1, F_d2); (0, F_P, F_P) for a NaN or +-inf tau_d."""
         lim = self.tau_max
         if tau_d > lim:
+            if tau_d == _INF:
+                return 0.0, self.F_P, self.F_P
             tau_d = lim
             self.saturated = 1
-        elif tau_d < -lim:
+        elif tau_d >= -lim:  # inside the range; NaN fails this comparison as it failed the one above
+            self.saturated = 0
+        elif tau_d > -_INF:
             tau_d = -lim
             self.saturated = -1
-        else:
-            self.saturated = 0
+        else:  # -inf or NaN
+            return 0.0, self.F_P, self.F_P
         half = tau_d / (2.0 * self.r)
         F1 = self.F_P + half
         F2 = self.F_P - half
