@@ -69,3 +69,25 @@ def test_symmetric_in_the_push_direction(q_d):
     assert shaping(q_d + 0.03, q_d, -1.0, BAND, WIDTH) == 1.0
     assert shaping(q_d - 0.03, q_d, +1.0, BAND, WIDTH) == 1.0
     assert shaping(q_d - 0.03, q_d, -1.0, BAND, WIDTH) < 1.0
+
+
+# --- non-finite inputs (pneuctl/control/finite.py) -------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+def test_non_finite_input_gives_zero(bad):
+    """No position, no torque control: rho = 0 for a NaN or +-inf q, q_d, push or band, in
+    either push direction (as printed, NaN gave NaN, and an excursion of -inf gave rho = 1)."""
+    for push in (-1.0, 1.0):
+        for pos in range(4):
+            args = [-0.02, -0.03, push, BAND]
+            args[pos] = bad
+            assert shaping(*args, WIDTH) == 0.0, (push, pos)
+
+
+def test_finite_angles_that_overflow_the_excursion_are_not_refused():
+    """The test for -inf is exact: finite angles whose difference overflows to -inf (far before
+    the set point) still give rho = 1, and to +inf (far past it) rho = 0."""
+    big = 1.0e308
+    assert shaping(big, -big, -1.0, BAND, WIDTH) == 1.0
+    assert shaping(-big, big, -1.0, BAND, WIDTH) == 0.0

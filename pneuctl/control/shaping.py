@@ -12,17 +12,31 @@ the impedance set point q_d in that direction. Then
 set point (q_d = q_c - eps lies inside the object), so rho = 1; after a contact loss the link
 runs past q_d and rho falls continuously to 0. The printed (25) with q* = q~ - sign(tau_d)
 Delta_q_s1 gives rho ~0.4-0.6 at rest in contact, which contradicts Fig. 11/12.
+
+Non-finite inputs (pneuctl/control/finite.py): without a position there is no excursion,
+and without an excursion no reason to let the torque controller push, so rho = 0 when q,
+q_d, push or band is NaN or +-inf (as printed, a NaN excursion gave a NaN rho, and -inf gave
+rho = 1: full torque). The excursion x is NaN or +-inf exactly then (they enter it linearly,
+with push = +-1), and the branches below already sort NaN and +inf to rho = 0, so only the
+rho = 1 branch pays one comparison to keep -inf out. `width` is configuration, validated at load.
 """
 
 from __future__ import annotations
 
 import math
 
+from pneuctl.control.finite import all_finite
+
+_NEG_INF = float("-inf")
+
 
 def shaping(q: float, q_d: float, push: float, band: float, width: float) -> float:
     x = push * (q - q_d) - band
     if x <= 0.0:
-        return 1.0
-    if x >= width:
-        return 0.0
-    return 0.5 * (1.0 + math.cos(math.pi * x / width))
+        if x > _NEG_INF:
+            return 1.0
+        # -inf: a non-finite input, or finite angles whose difference overflowed (then x <= 0 holds)
+        return 1.0 if all_finite(q, q_d, push, band) else 0.0
+    if x < width:
+        return 0.5 * (1.0 + math.cos(math.pi * x / width))
+    return 0.0  # x >= width, and NaN (every comparison False) or +inf
