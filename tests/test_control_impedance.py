@@ -98,3 +98,15 @@ def test_cycle_resolves_the_ratio_on_the_controller_inertia(repo_root):
     assert sp.damping / (2.0 * math.sqrt(0.5 * J)) == pytest.approx(0.3, rel=1e-12)
     cycle.set_impedance(0.5, damping=0.02)
     assert sp.damping == 0.02
+
+
+# --- non-finite inputs (pneuctl/control/finite.py) -------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+@pytest.mark.parametrize("pos", range(6), ids=["k", "d", "q_d", "q", "dq", "g_hat"])
+def test_non_finite_input_gives_no_torque(pos, bad):
+    args = [0.25, 0.0123, 0.1, 0.05, 0.2, 0.04]
+    assert impedance_torque(*args) != 0.0
+    args[pos] = bad
+    assert impedance_torque(*args) == 0.0
