@@ -138,6 +138,82 @@ def test_smooth_step_is_a_quintic_with_flat_ends():
     assert (y[1] - y[0]) / (x[1] - x[0]) < 1e-6 and (y[-1] - y[-2]) / (x[1] - x[0]) < 1e-6
 
 
+
+# --- non-finite inputs (pneuctl/control/finite.py) -------------------------------------------
+
+NONFINITE = pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
+POSITIONS = pytest.mark.parametrize("pos", range(5), ids=["t", "q", "tau_ext_hat", "rho", "q_d2"])
+SHORT = SupervisorConfig(contact_time=0.02, hold_time=0.02, realign_time=0.02)  # 50 cycles each
+
+
+def supervisor_inputs():
+    """(t, q, tau_ext_hat, rho, q_d2) through TRACKING -> CONTACT -> HOLD -> REALIGN -> TRACKING
+    with SHORT: above the threshold from cycle 20, contact at 70, rho falls to 0 at 130."""
+    rows = []
+    for k in range(320):
+        tau = 0.0 if k < 20 else (0.3 if k < 130 else 0.0)
+        rho = 1.0 if k < 110 else max(0.0, 1.0 - (k - 110) / 20.0)
+        rows.append((k * Ts, -0.01 - 1e-5 * k, tau, rho, -0.5 + 1e-4 * k))
+    return rows
+
+
+def test_supervisor_inputs_visit_every_state():
+    sup = Supervisor(SHORT)
+    sup.start(-0.5)
+    for x in supervisor_inputs():
+        sup.update(*x)
+    assert [(round(t / Ts), b) for t, _, b, _ in sup.transitions] == [
+        (70, "CONTACT"), (130, "HOLD"), (180, "REALIGN"), (230, "TRACKING")]
+
+
+@NONFINITE
+@POSITIONS
+def test_a_refused_cycle_is_a_skipped_cycle(pos, bad, nonfinite):
+    """Whatever the state, a non-finite input changes none of it (timers, q_d, q_c, push, PID
+    switch) and returns the held q_d; the cycles after it are those of the run without it.
+    Cycles: tracking, timer running, the contact cycle, contact, the rho = 0 cycle, hold,
+    realign, tracking again."""
+    inputs = supervisor_inputs()
+
+    def make():
+        sup = Supervisor(SHORT)
+        sup.start(-0.5)
+        return sup
+
+    def step(sup, x):
+        return sup.update(*x), sup.state, sup.pid_changed, sup.pid_on
+
+    for k in (0, 40, 69, 100, 129, 150, 200, 300):
+        held = make()
+        for x in inputs[:k]:
+            held.update(*x)
+        nonfinite.refusal_is_a_skip(make, step, inputs, k, pos, bad, (held.q_d, held.state, False, held.pid_on))
+
+
+def test_a_nan_torque_does_not_restart_the_contact_timer():
+    """Today's defect: abs(NaN) > threshold is False, so one NaN sample restarted Delta_t
+    (+-inf counted as above the threshold; the refusal test above covers it)."""
+    bad = math.nan
+    n = n_cycles(CFG.contact_time)
+    above = 1.2 * CFG.contact_threshold
+    sup = Supervisor(CFG)
+    sup.start(-0.5)
+    tr = feed(sup, [above] * 100 + [bad] + [above] * n)
+    assert tr == [(n, "TRACKING", "CONTACT")]  # Delta_t after the first sample above, as without it
+    assert sup.q_c == -0.01 and sup.push == -1.0
+
+
+@NONFINITE
+def test_resume_with_a_non_finite_angle_realigns_from_the_held_set_point(bad):
+    sup = Supervisor(SHORT)
+    sup.start(-0.5)
+    sup.update(0.0, -0.01, 0.0, 1.0, -0.5)
+    sup.fault(Ts, "test")
+    sup.resume(2 * Ts, bad)
+    assert sup.state is State.REALIGN and sup.q_d == -0.5
+    path = [sup.update(k * Ts, -0.01, 0.0, 1.0, -0.4) for k in range(3, 60)]
+    assert all(math.isfinite(v) for v in path) and path[-1] == -0.4 and sup.state is State.TRACKING
+
 # --- SIL: whole scenarios -------------------------------------------------------------------
 
 

@@ -8,14 +8,25 @@
 
 Time is the loop's k * Ts, passed in. Every transition is recorded with its time and cause
 in `transitions` (the loop drains it into the event log; nothing is logged from here).
+
+Non-finite inputs (pneuctl/control/finite.py): `abs(NaN) > threshold` is False, so a NaN
+tau_ext_hat used to restart the contact timer as if the torque had dipped, a NaN q taken at
+contact became q_c and the set point, and a NaN q_d2 became q_d. An update given a NaN or
++-inf holds every piece of state (state, timers, q_d, q_c, push), changes no PID switch
+(`pid_changed` = False) and returns the q_d it held: a sample that means nothing is no
+evidence for or against a contact. Time-based transitions compare k * Ts with stored start
+times, so a refused cycle is exactly a skipped one. resume() with a non-finite q realigns
+from the q_d it holds instead.
 """
 
 from __future__ import annotations
 
 import enum
 import math
+from math import isfinite
 
 from pneuctl.control.config import SupervisorConfig
+from pneuctl.control.finite import all_finite
 
 
 class State(enum.IntEnum):
@@ -69,15 +80,24 @@ class Supervisor:
             self._go(t, State.FAULT, cause)
 
     def resume(self, t: float, q: float) -> None:
-        """Leave FAULT after a reset: q_d starts where the link is and realigns with q_d2."""
-        self.q_d = self._q_from = q
+        """Leave FAULT after a reset: q_d starts where the link is (or where q_d is, if q is
+        not finite) and realigns with q_d2."""
+        if isfinite(q):
+            self.q_d = q
+        self._q_from = self.q_d
         self._above_since = None
         self._go(t, State.REALIGN, "fault reset: realigning q_d with q_d2 from the current angle")
 
     def update(self, t: float, q: float, tau_ext_hat: float, rho: float, q_d2: float) -> float:
-        """Advance one cycle; returns the impedance set point q_d."""
-        c = self.cfg
+        """Advance one cycle; returns the impedance set point q_d.
+
+        A NaN or +-inf argument: state held, no PID switch, returns the held q_d (module docstring).
+        """
         self.pid_changed = False
+        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
+        if not isfinite(t + q + tau_ext_hat + rho + q_d2) and not all_finite(t, q, tau_ext_hat, rho, q_d2):
+            return self.q_d
+        c = self.cfg
         st = self.state
         if st is State.TRACKING:
             self.q_d = q_d2
