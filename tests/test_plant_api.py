@@ -15,6 +15,7 @@ import hal
 from hal.contract import LifecycleError, LifecycleState, SensorStatus, ValveCommand
 from hal.model.dynamics import rk4
 from hal.sil import Plant, PlantDivergedError
+from hal.sil.driver import SilDriver
 from pneuctl.config import load_config
 
 
@@ -309,3 +310,34 @@ def test_driver_is_deterministic(repo_root):
         return out
 
     assert run() == run()
+
+
+@pytest.mark.parametrize("channel", ["p12", "x1"])
+@pytest.mark.parametrize("duration,n_bad", [(0.0, 1), (0.002, 5)], ids=["one-sample", "2ms"])
+def test_nan_fault_reads_nan_in_that_channel_for_that_time_only(make_plant, channel, duration, n_bad):
+    """`nan`: the channel reads NaN from `at` for `duration`, with a clean status (only the value
+    can tell), and every other channel, sample and the plant itself are those of a clean run."""
+    at = 0.01  # sample 25 (t = 25 Ts)
+    faulty = SilDriver(make_plant(faults=[{"at": at, "kind": "nan", "channel": channel, "duration": duration}]), 4e-4)
+    clean = SilDriver(make_plant(), 4e-4)
+    for d in (faulty, clean):
+        d.configure()
+        d.activate()
+    fields = [f.name for f in dataclasses.fields(faulty.read())]
+    clean.read()
+    bad = []
+    for k in range(1, 60):
+        cmd = ValveCommand(5.0 + 0.02 * k, 5.0 - 0.01 * k)
+        faulty.write(cmd)
+        clean.write(cmd)
+        a, b = faulty.read(), clean.read()
+        for f in fields:
+            va, vb = getattr(a, f), getattr(b, f)
+            if f == channel and isinstance(va, float) and math.isnan(va):
+                bad.append(k)
+            else:
+                assert va == vb, (k, f)
+        assert faulty.truth() == clean.truth()
+    assert bad == list(range(25, 25 + n_bad))
+    faulty.close()
+    clean.close()

@@ -5,6 +5,8 @@ omitted = until the end):
     drop          the channel reads 0 and its status bit says invalid (open wire)
     freeze        the channel holds the value it had when the fault started (stuck sensor)
     spike         `value` is added to the channel (pressure spike, encoder glitch)
+    nan           the channel reads NaN and no status bit says so (a broken conversion or
+                  division in a driver): only a check of the value itself can catch it
     stale         the driver returns the previous sample again, sequence number included
     timeout       the sample arrives flagged as timed out
     driver_error  read() raises DriverError
@@ -13,6 +15,7 @@ omitted = until the end):
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Literal
 
@@ -29,15 +32,15 @@ _BIT = {"p11": SensorStatus.PRESSURE_INVALID, "p12": SensorStatus.PRESSURE_INVAL
 
 class FaultEvent(Strict):
     at: float = Field(ge=0, description="start, s of simulated time")
-    kind: Literal["drop", "freeze", "spike", "stale", "timeout", "driver_error", "stall"]
-    channel: Channel | None = Field(None, description="sensor channel for drop, freeze, spike")
+    kind: Literal["drop", "freeze", "spike", "nan", "stale", "timeout", "driver_error", "stall"]
+    channel: Channel | None = Field(None, description="sensor channel for drop, freeze, spike, nan")
     duration: float | None = Field(None, ge=0, description="s; 0 = one sample; omitted = to the end "
                                    "(stall: how long read() blocks, wall clock)")
     value: float = Field(0.0, description="spike: added to the channel (Pa or m)")
 
     @model_validator(mode="after")
     def _needs(self):
-        if self.kind in ("drop", "freeze", "spike") and self.channel is None:
+        if self.kind in ("drop", "freeze", "spike", "nan") and self.channel is None:
             raise ValueError(f"a {self.kind} fault needs a channel (p11, p12, p21, p22, x1, x2)")
         if self.kind == "stall" and not self.duration:
             raise ValueError("a stall fault needs a duration > 0 (seconds the read blocks)")
@@ -90,5 +93,7 @@ class FaultInjector:
                 setattr(s, e.channel, self._frozen[i])
             elif k == "spike":
                 setattr(s, e.channel, getattr(s, e.channel) + e.value)
+            elif k == "nan":
+                setattr(s, e.channel, math.nan)  # status untouched: the value is the only evidence
         self.prev = s.copy()
         return s
