@@ -56,13 +56,17 @@ class StateEstimator:
 
     def update(self, p11: float, p12: float, p21: float, p22: float, x1: float, x2: float) -> None:
         """Take one sample; a sample with a NaN or +-inf is refused: state held, `valid` = False."""
-        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
-        if not isfinite(p11 + p12 + p21 + p22 + x1 + x2) and not all_finite(p11, p12, p21, p22, x1, x2):
+        P = self.P
+        q = (x2 - x1) / (2.0 * P.r)
+        F_t1 = -p11 * P.A1 + p12 * P.A2 + P.P_atm * P.Ar
+        F_t2 = -p21 * P.A1 + p22 * P.A2 + P.P_atm * P.Ar
+        # Exact, and three terms instead of six: each input enters q, F_t1 or F_t2 linearly with
+        # a nonzero coefficient, so a NaN or +-inf input makes one of them NaN or +-inf (inf - inf
+        # is NaN, not 0); a finite sum proves every input finite, all_finite settles the rest (finite.py).
+        if not isfinite(q + F_t1 + F_t2) and not all_finite(p11, p12, p21, p22, x1, x2):
             self.valid = False
             return
         self.valid = True
-        P = self.P
-        q = (x2 - x1) / (2.0 * P.r)
         if self.q_prev is None:
             self.q_prev = q
         raw = (q - self.q_prev) / self.Ts
@@ -71,6 +75,6 @@ class StateEstimator:
         self.v1 += b * (raw - self.v1)
         self.dq += b * (self.v1 - self.dq)
         self.q = q
-        self.F_t1 = -p11 * P.A1 + p12 * P.A2 + P.P_atm * P.Ar
-        self.F_t2 = -p21 * P.A1 + p22 * P.A2 + P.P_atm * P.Ar
-        self.tau_m = P.r * (self.F_t1 - self.F_t2)
+        self.F_t1 = F_t1
+        self.F_t2 = F_t2
+        self.tau_m = P.r * (F_t1 - F_t2)
