@@ -15,6 +15,12 @@ The check, per block, is `isfinite(a + b + ...) or all_finite(a, b, ...)` (short
   Only then, on a path that normal cycles never take, `all_finite` tells the two apart, so
   the check is exact: a cycle is refused if and only if one of its inputs is NaN or +-inf.
 
+Where a block computes anyway a few values that every input enters with a nonzero factor
+(the estimator's q, F_t1, F_t2; the observer's tau_m - g + c J q_dot; the tank's power
+q_dot Gamma), it sums those instead: a NaN or inf input makes one of them NaN or inf, so the
+same argument holds with fewer additions. Stateless laws test their result (impedance), or
+let their comparisons sort NaN and inf into branches they already have (allocation, shaping).
+
 Measured on CPython 3.11 (5 float arguments): `isfinite` of the sum costs ~30 ns, the same
 sum tested with `s - s != 0.0` ~45 ns (a store and two loads more), `isfinite` per argument
 ~40 ns, `(a - a) + (b - b) + ...` ~63 ns. Finite but absurd values are not refused here:

@@ -58,12 +58,15 @@ class MomentumObserver:
 
         A NaN or +-inf argument: state held, returns the last estimate (module docstring).
         """
-        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
-        if not isfinite(dq + tau_m + g) and not all_finite(dq, tau_m, g):
-            return self.tau_ext
         Kp = self.c * self.J_c * dq
+        u = tau_m - g + Kp
+        # exact: u is linear in all three inputs with nonzero coefficients, so it is finite only
+        # if they are (NaN and inf never come back through + and *); all_finite settles an
+        # overflow of finite inputs (finite.py)
+        if not isfinite(u) and not all_finite(dq, tau_m, g):
+            return self.tau_ext
         if not self._started:
             self.reset(dq)
         self.tau_ext = Kp - self.xi
-        self.xi = self.a * self.xi + (1.0 - self.a) * (tau_m - g + Kp)
+        self.xi = self.a * self.xi + (1.0 - self.a) * u
         return self.tau_ext

@@ -48,12 +48,13 @@ class EnergyTank:
 
         A NaN or +-inf argument: T held, powers 0, returns 0 (module docstring).
         """
-        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
-        if not isfinite(dq + gamma_wanted + d_imp) and not all_finite(dq, gamma_wanted, d_imp):
+        p = dq * gamma_wanted  # power the torque controller would put into the link
+        # exact: p is NaN or +-inf when dq or gamma_wanted is (0 * inf is NaN), so p + d_imp is
+        # finite only if all three are; all_finite settles an overflow of finite inputs (finite.py)
+        if not isfinite(p + d_imp) and not all_finite(dq, gamma_wanted, d_imp):
             self.power_in = self.power_out = 0.0
             return 0.0
         Ts = self.Ts
-        p = dq * gamma_wanted  # power the torque controller would put into the link
         beta = 1.0 if self.T < self.T_u else 0.0
         applied = gamma_wanted
         if p < 0.0:  # gamma = 1: the controller brakes the link, the tank stores it
