@@ -77,7 +77,7 @@ def test_symmetric_in_the_push_direction(q_d):
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf], ids=["nan", "inf", "-inf"])
 def test_non_finite_input_gives_zero(bad):
     """No position, no torque control: rho = 0 for a NaN or +-inf q, q_d, push or band, in
-    either push direction (as printed, NaN gave NaN, and an excursion of -inf gave rho = 1)."""
+    either push direction (before, NaN gave NaN, and an excursion of -inf gave rho = 1)."""
     for push in (-1.0, 1.0):
         for pos in range(4):
             args = [-0.02, -0.03, push, BAND]

@@ -15,10 +15,11 @@ Delta_q_s1 gives rho ~0.4-0.6 at rest in contact, which contradicts Fig. 11/12.
 
 Non-finite inputs (pneuctl/control/finite.py): without a position there is no excursion,
 and without an excursion no reason to let the torque controller push, so rho = 0 when q,
-q_d, push or band is NaN or +-inf (as printed, a NaN excursion gave a NaN rho, and -inf gave
-rho = 1: full torque). The excursion x is NaN or +-inf exactly then (they enter it linearly,
-with push = +-1), and the branches below already sort NaN and +inf to rho = 0, so only the
-rho = 1 branch pays one comparison to keep -inf out. `width` is configuration, validated at load.
+q_d, push or band is NaN or +-inf (before this rule a NaN excursion gave a NaN rho, and -inf
+gave rho = 1: full torque). The excursion x is then NaN or +-inf (they enter it linearly,
+with push = +-1; finite angles only get there by overflowing, handled below), and the
+branches already sort NaN and +inf to rho = 0, so only the rho = 1 branch pays one
+comparison to keep -inf out. `width` is configuration, validated at load.
 """
 
 from __future__ import annotations
