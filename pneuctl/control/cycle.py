@@ -118,10 +118,14 @@ class ControlCycle:
         self.pid.disable()
 
     def leave_fault(self, k: int) -> None:
-        """After a cleared reset: restart the filters from the current sample, realign q_d."""
+        """After a cleared reset, every block in a defined state: the filters restart from the
+        current sample, the PID is off and empty, the tank keeps what it holds (clamped to its
+        bounds; never refilled, which would inject energy), q_d realigns from the angle."""
         q = self.est.q
         self.est.reset(q)
         self.obs.reset(0.0)
+        self.pid.reset()
+        self.tank.recover()
         self.fc1.reset()
         self.fc2.reset()
         self.sup.resume(k * self.Ts, q)
@@ -135,6 +139,10 @@ class ControlCycle:
         if self.sup.state is State.FAULT:
             return self.fault_step(s, k)
         est.update(s.p11, s.p12, s.p21, s.p22, s.x1, s.x2)
+        if not est.valid:
+            # a non-finite sample (the loop's watchdog judges samples first, so this is the
+            # defence behind it): no block runs on it, the valves hold the last command
+            return self.hold_step(k)
         q, dq = est.q, est.dq
         if not self._started:
             self._started = True
@@ -169,6 +177,13 @@ class ControlCycle:
         self.F_d1, self.F_d2 = F_d1, F_d2
         return cmd
 
+    def hold_step(self, k: int) -> ValveCommand:
+        """A cycle without a usable sample (a transient driver error): no block runs, the
+        valves hold the last command, and no tank power flows in this cycle."""
+        self.t = k * self.Ts
+        self.tank.power_in = self.tank.power_out = 0.0
+        return self.cmd
+
     def fault_step(self, s: SensorSample, k: int) -> ValveCommand:
         """In FAULT only the measurement side runs (for the recording); the valves get the safe state."""
         self.t = k * self.Ts
@@ -188,6 +203,9 @@ class ControlCycle:
         return self.cmd
 
     def _outputs_off(self) -> None:
+        # the tank does not step here: no power flows (and the recorded powers must say so, or
+        # the energy balance read from the telemetry would count the last cycle's again)
+        self.tank.power_in = self.tank.power_out = 0.0
         self.tau_trq = self.Gamma = self.tau_d = 0.0
         self.F_d1 = self.F_d2 = 0.0
         self.rho = 1.0

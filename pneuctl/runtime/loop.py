@@ -225,7 +225,7 @@ class ControlLoop:
                         if wd.check_command(cmd) is not None:
                             cmd = self._enter_fault(k, t)
                     else:
-                        cmd = cycle.cmd  # hold the last command: there is no new sample to act on
+                        cmd = cycle.hold_step(k)  # no new sample to act on: hold the last command
                 else:
                     cmd = self._enter_fault(k, t) if not cycle.faulted else cycle.fault_step(s, k)
                 c1 = perf_ns()
