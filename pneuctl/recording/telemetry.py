@@ -17,7 +17,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable
+from typing import Any, BinaryIO, Callable, Iterable
 
 import numpy as np
 
@@ -99,11 +99,19 @@ class TelemetryWriter:
     """Appends rows to a telemetry file in batches.
 
     `append(row)` only copies a tuple into a preallocated buffer; every `batch` rows the
-    filled part goes to the file in one write and is flushed to the OS.
+    filled part goes to the file in one write (`write_rows`). The default file is unbuffered
+    (`buffering=0`): one `write_rows` is one write system call straight to the OS, so what a
+    write returned is in the file even if the process dies, and a write error surfaces at
+    that write, not at a later flush or close. `opener(path)` replaces the default
+    `open(path, "wb", buffering=0)` with any binary file-like object (tests use it for slow
+    and full file systems); a short write is continued, so a raw file object is fine.
+
+    The background recorder (pneuctl.recording.recorder) uses only `write_rows`, `flush`
+    and `close`, from its writer thread; it never calls `append`.
     """
 
     def __init__(self, path: str | os.PathLike, channels: Iterable[Channel], meta: dict[str, Any],
-                 batch: int = 250):
+                 batch: int = 250, opener: Callable[[Path], BinaryIO] | None = None):
         self.channels = tuple(channels)
         self.dtype = dtype_of(self.channels)
         self.path = Path(path)
@@ -118,12 +126,12 @@ class TelemetryWriter:
         })
         blob = json.dumps(header, default=_json_default).encode()
         pad = (-(len(MAGIC) + 8 + len(blob))) % 8
-        self._f = open(self.path, "wb")
-        self._f.write(MAGIC + len(blob + b" " * pad).to_bytes(8, "little") + blob + b" " * pad)
+        self._f = opener(self.path) if opener is not None else open(self.path, "wb", buffering=0)
+        write_all(self._f, MAGIC + len(blob + b" " * pad).to_bytes(8, "little") + blob + b" " * pad)
         self._f.flush()
         self.buf = np.zeros(batch, dtype=self.dtype)
         self.n = 0
-        self.rows = 0
+        self.rows = 0  # rows handed to the file by a write that returned
 
     def append(self, row: tuple) -> bool:
         """Copy one row in; True when this filled the batch and it went to the file."""
@@ -134,23 +142,43 @@ class TelemetryWriter:
             return True
         return False
 
+    def write_rows(self, rows: np.ndarray) -> None:
+        """Write rows (a contiguous array of this file's dtype) as raw bytes in one write."""
+        if rows.dtype != self.dtype:
+            raise TypeError(f"{self.path}: rows of dtype {rows.dtype}, the file has {self.dtype}")
+        write_all(self._f, memoryview(rows.view(np.uint8)))
+        self.rows += len(rows)
+
     def flush(self) -> None:
         if self.n:
-            self._f.write(self.buf[: self.n].tobytes())
-            self.rows += self.n
+            self.write_rows(self.buf[: self.n])
             self.n = 0
         self._f.flush()
 
     def close(self) -> None:
         if not self._f.closed:
-            self.flush()
-            self._f.close()
+            try:
+                self.flush()
+            finally:
+                self._f.close()
 
     def __enter__(self) -> "TelemetryWriter":
         return self
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def write_all(f: BinaryIO, data: bytes | memoryview) -> None:
+    """f.write(data), continued after a short write (a raw file may write less than asked)."""
+    view = memoryview(data)
+    while True:
+        n = f.write(view)
+        if n is None:
+            raise BlockingIOError(f"{getattr(f, 'name', f)}: non-blocking file is not supported")
+        if n >= len(view):
+            return
+        view = view[n:]
 
 
 def _json_default(o: Any) -> Any:
