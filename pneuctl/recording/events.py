@@ -2,6 +2,10 @@
 
 Events reach here in batches from the loop (never from inside a cycle): start, state
 transitions, faults, resets, overrun summaries, stop.
+
+Two ways to write them, with the same structlog renderers (`JsonLines`, `ConsoleLines`):
+`EventLog` writes in the caller's thread; the background recorder
+(pneuctl.recording.recorder) renders and writes in its own threads, into an `EventFile`.
 """
 
 from __future__ import annotations
@@ -9,9 +13,81 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, BinaryIO, Callable
 
 import structlog
+
+from pneuctl.recording.telemetry import write_all
+
+WARNING_EVENTS = frozenset({"fault", "overruns"})
+
+
+def level_of(event: dict) -> str:
+    """The log level of a loop event: an explicit `level`, else warning for faults and overruns."""
+    return event.get("level") or ("warning" if event.get("event") in WARNING_EVENTS else "info")
+
+
+def json_processors() -> list:
+    """What events.jsonl lines are made of: level, ISO wall time (UTC), JSON."""
+    return [structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="iso", utc=True, key="wall_time"),
+            structlog.processors.JSONRenderer(default=str)]
+
+
+def console_processors() -> list:
+    """What console lines are made of: level, local time of day, structlog's plain console renderer."""
+    return [structlog.processors.add_log_level,
+            structlog.processors.TimeStamper(fmt="%H:%M:%S", key="timestamp"),
+            structlog.dev.ConsoleRenderer(colors=False, pad_event_to=12)]
+
+
+class _Lines:
+    """Renders one event to one line (no newline) through a structlog processor chain."""
+
+    def __init__(self, processors: list):
+        self._logger = structlog.wrap_logger(structlog.ReturnLogger(), processors=processors).bind()
+
+    def line(self, event: str, level: str = "info", **kw: Any) -> str:
+        return getattr(self._logger, level)(event, **kw)
+
+    def of(self, e: dict) -> str:
+        """A loop event dict ({"t": .., "event": .., ...}, optionally "level"); `e` is not changed."""
+        kw = dict(e)
+        name = kw.pop("event")
+        level = kw.pop("level", None) or level_of(e)
+        return self.line(name, level, **kw)
+
+
+class JsonLines(_Lines):
+    def __init__(self) -> None:
+        super().__init__(json_processors())
+
+
+class ConsoleLines(_Lines):
+    def __init__(self) -> None:
+        super().__init__(console_processors())
+
+
+class EventFile:
+    """events.jsonl written in whole lines, one write per `write_lines`, by one thread.
+
+    The default file is `open(path, "ab", buffering=0)` (appended to, like EventLog's);
+    `opener(path)` replaces it with any binary file-like object.
+    """
+
+    def __init__(self, path: str | Path, opener: Callable[[Path], BinaryIO] | None = None):
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = opener(self.path) if opener is not None else open(self.path, "ab", buffering=0)
+
+    def write_lines(self, lines: list[str]) -> None:
+        if lines:
+            write_all(self._f, ("\n".join(lines) + "\n").encode())
+            self._f.flush()
+
+    def close(self) -> None:
+        if not self._f.closed:
+            self._f.close()
 
 
 class EventLog:
@@ -19,15 +95,12 @@ class EventLog:
                  run_name: str = ""):
         self._file = open(jsonl, "a", buffering=1) if jsonl else None
         self._console = console
-        level = structlog.processors.add_log_level
         self._json = structlog.wrap_logger(
             structlog.PrintLogger(self._file) if self._file else structlog.ReturnLogger(),
-            processors=[level, structlog.processors.TimeStamper(fmt="iso", utc=True, key="wall_time"),
-                        structlog.processors.JSONRenderer(default=str)])
+            processors=json_processors())
         self._pretty = structlog.wrap_logger(
             structlog.PrintLogger(console) if console else structlog.ReturnLogger(),
-            processors=[level, structlog.processors.TimeStamper(fmt="%H:%M:%S", key="timestamp"),
-                        structlog.dev.ConsoleRenderer(colors=False, pad_event_to=12)])
+            processors=console_processors())
         self.run_name = run_name
 
     def log(self, event: str, level: str = "info", **kw: Any) -> None:
@@ -39,7 +112,7 @@ class EventLog:
         for e in events:
             e = dict(e)
             name = e.pop("event")
-            level = "warning" if name in ("fault", "overruns") else "info"
+            level = e.pop("level", None) or level_of({"event": name})
             self.log(name, level, **e)
 
     def close(self) -> None:
