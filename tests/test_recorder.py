@@ -31,7 +31,7 @@ from pneuctl.recording.telemetry import (
     load,
     read_header,
 )
-from pneuctl.recording.threads import normal_priority, switch_interval
+from pneuctl.recording.threads import StopSignal, switch_interval, thread_scheduling
 
 CHANNELS = CONTROL_CHANNELS + LOOP_CHANNELS + SIL_CHANNELS
 DTYPE = dtype_of(CHANNELS)
@@ -287,7 +287,7 @@ def test_blocked_file_never_blocks_append_and_counts_what_did_not_fit(tmp_path):
         for i in range(27):
             rec.event({"t": i * 1e-3, "event": "transition", "n": i})
         assert rec.rows_dropped == 4 * C and rec.rows_pending == C and rec.rows_written == 0
-        assert rec.events_dropped == 7 and rec.events_pending == 20
+        assert rec.events_dropped == 7 and rec.events_pending == 20 and rec.events_appended == 27
     finally:
         for f in files:
             f.gate.set()
@@ -375,6 +375,7 @@ def test_a_console_that_blocks_forever_never_stops_the_recording(tmp_path):
         console.gate.set()
     assert rec.close(timeout=GUARD_S / 2)  # idempotent; now the console drains too
     assert rec.console_written == 6 and not rec.console.alive
+    assert rec.events_appended == 9 == rec.console_written + rec.console_dropped + rec.console_discarded
 
 
 def test_a_real_pipe_nobody_reads(tmp_path):
@@ -398,7 +399,7 @@ def test_a_real_pipe_nobody_reads(tmp_path):
         os.close(r_fd)  # the reader goes away: the blocked write fails (EPIPE) and the console thread ends
     assert rec.close(timeout=GUARD_S / 2) and not rec.console.alive
     assert "BrokenPipeError" in rec.console_error or "still blocked" in rec.console_error
-    assert rec.console_written + rec.console_dropped + rec.console_discarded == 60
+    assert rec.console_written + rec.console_dropped + rec.console_discarded == 60 == rec.events_appended
     assert rec.console_written < 8  # the pipe took fewer lines than were queued
     try:
         console.close()
@@ -421,8 +422,9 @@ def test_close_drains_everything_and_is_idempotent(tmp_path):
     assert rec.close() is True and rec.close(timeout=0) is True
     assert rec.counters() == counters  # readable and unchanged after close
     assert counters["rows_written"] == 321 and counters["events_written"] == 3 and counters["console_written"] == 3
+    assert counters["events_appended"] == 3
     assert all(counters[k] == 0 for k in ("rows_dropped", "rows_discarded", "rows_pending", "events_dropped",
-                                         "events_pending", "console_dropped", "console_discarded"))
+                                         "events_pending", "console_dropped", "console_discarded", "console_pending"))
     assert counters["error"] is None and counters["console_error"] is None
     assert_rows_equal(load(tmp_path / "telemetry"), rows)
     assert [e["event"] for e in read_events(tmp_path / "events.jsonl")] == ["start", "fault", "stop"]
@@ -456,6 +458,31 @@ def test_close_in_finally_with_a_write_blocked_returns_after_the_timeout(tmp_pat
     assert rec.close(timeout=GUARD_S / 2) is True  # the write returned: the thread drained and closed
     assert rec.errors == [rec.error]  # the timeout is reported once
     assert_rows_equal(load(tmp_path / "telemetry"), rows)
+
+
+def test_a_bug_in_the_writer_thread_becomes_error_and_appends_still_return(tmp_path):
+    rec = Recorder(writer(tmp_path / "telemetry"), tmp_path / "events.jsonl", capacity=8, interval=0.002)
+
+    def broken():
+        raise ZeroDivisionError("bug")
+
+    rec._ring.pending = broken
+    wait_for(lambda: rec.error is not None, "the writer thread failed")
+    assert rec.error == "recorder writer thread: ZeroDivisionError: bug"
+    assert sum(rec.append(r) for r in make_rows(100)) == 8  # the ring fills, then drops; never waits
+    assert rec.close() and rec.rows_dropped == 92 and rec.rows_pending == 8
+    assert rec.errors == [rec.error]  # said once
+
+
+def test_a_malformed_event_is_shown_not_fatal(tmp_path):
+    con = io.StringIO()
+    rec = Recorder(None, tmp_path / "events.jsonl", con)
+    rec.event({"t": 0.0})  # no "event" key: a caller's bug
+    rec.event({"t": 0.1, "event": "stop"})
+    assert rec.close() and rec.error is None and rec.console_error is None
+    ev = read_events(tmp_path / "events.jsonl")
+    assert [e["event"] for e in ev] == ["unrenderable event", "stop"] and ev[0]["level"] == "error"
+    assert "unrenderable event" in con.getvalue() and "stop" in con.getvalue() and rec.console_written == 2
 
 
 def test_events_use_the_same_renderers_as_eventlog(tmp_path):
@@ -521,12 +548,35 @@ def test_background_threads_drop_an_inherited_realtime_policy(tmp_path):
     if "skip" in out:
         pytest.skip(out["skip"])
     assert out["policy"] == os.SCHED_OTHER and out["console_policy"] == os.SCHED_OTHER
-    assert out["notes"] == ["inherited SCHED_FIFO, set to SCHED_OTHER"] and out["closed"]
+    assert out["notes"] == ["SCHED_FIFO 1 -> SCHED_OTHER"] and out["closed"]
 
 
-def test_normal_priority_reports_refused_affinity():
+def test_background_threads_can_run_sched_fifo_below_the_loop(tmp_path):
+    rec = Recorder(writer(tmp_path / "telemetry"), console=io.StringIO(), priority=1, interval=0.002)
+    wait_for(lambda: rec.notes and rec.console.notes, "both threads started")
+    if "refused" in rec.notes[0]:
+        rec.close()
+        pytest.skip(rec.notes[0])
+    try:
+        for t in (rec._thread, rec.console._thread):
+            assert os.sched_getscheduler(t.native_id) == os.SCHED_FIFO
+            assert os.sched_getparam(t.native_id).sched_priority == 1
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the creating thread is untouched
+    finally:
+        assert rec.close()
+
+
+def test_thread_scheduling_reports_refused_affinity():
     notes: list[str] = []
-    t = threading.Thread(target=lambda: notes.extend(normal_priority(cpus=[10_000])))
+    t = threading.Thread(target=lambda: notes.extend(thread_scheduling(cpus=[10_000])))
     t.start()
     t.join()
     assert notes and "refused" in notes[-1]
+
+
+def test_stop_signal():
+    s = StopSignal()
+    assert not s.is_set() and s.wait(0) is False and s.wait(0.001) is False
+    s.set()
+    s.set()  # twice is fine
+    assert s.is_set() and s.wait(GUARD_S) is True and s.wait(GUARD_S) is True  # at once, every time

@@ -19,12 +19,14 @@ from typing import IO, Iterable
 
 from pneuctl.recording.events import ConsoleLines
 from pneuctl.recording.spsc import BoundedQueue
-from pneuctl.recording.threads import normal_priority
+from pneuctl.recording.threads import StopSignal, thread_scheduling
 
 
 class ConsoleWriter:
-    def __init__(self, stream: IO[str], capacity: int = 256, interval: float = 0.05,
-                 cpus: Iterable[int] | None = None, name: str = "pneuctl-console"):
+    """A daemon thread writing event lines to `stream`, fed by `put` (loop thread, never waits)."""
+
+    def __init__(self, stream: IO[str], capacity: int = 256, interval: float = 0.1,
+                 priority: int = 0, cpus: Iterable[int] | None = None, name: str = "pneuctl-console"):
         self.stream = stream
         self.interval = float(interval)
         self._q = BoundedQueue(capacity)
@@ -34,8 +36,9 @@ class ConsoleWriter:
         self.error: str | None = None  # the console's failure, one line (this thread, or close() on a timeout)
         self.notes: list[str] = []
         self._failed = False  # a write raised: later lines are discarded
+        self._priority = int(priority)
         self._cpus = None if cpus is None else tuple(cpus)
-        self._stop = threading.Event()
+        self._stop = StopSignal()
         self._thread = threading.Thread(target=self._run, name=name, daemon=True)
         self._thread.start()
 
@@ -56,7 +59,7 @@ class ConsoleWriter:
         return str(getattr(self.stream, "name", self.stream))
 
     def _run(self) -> None:
-        self.notes = normal_priority(self._cpus)
+        self.notes = thread_scheduling(self._priority, self._cpus)
         lines = ConsoleLines()
         q, stop = self._q, self._stop
         while True:
@@ -71,7 +74,11 @@ class ConsoleWriter:
                 self.discarded += 1
                 continue
             try:
-                self.stream.write(lines.of(e) + "\n")
+                text = lines.of(e)
+            except Exception as ex:  # a malformed event is the caller's bug: show that, not nothing
+                text = lines.line("unrenderable event", "error", repr=repr(e)[:500], error=f"{type(ex).__name__}: {ex}")
+            try:
+                self.stream.write(text + "\n")
                 self.stream.flush()
                 self.written += 1
             except Exception as ex:  # BrokenPipeError, a closed stream, ...: stop writing, keep draining
@@ -90,7 +97,7 @@ class ConsoleWriter:
         self._thread.join(max(0.0, timeout))
         if self._thread.is_alive():
             if self.error is None:
-                self.error = (f"console {self._name()}: a write was still blocked "
-                              f"{timeout:g} s after close; {len(self._q)} lines not shown")
+                self.error = (f"console {self._name()}: still blocked in a write when the recorder closed; "
+                              f"{len(self._q)} lines not shown")
             return False
         return True

@@ -35,13 +35,22 @@ release the GIL while the kernel copies straight from the ring's memory, no toby
 events, which need rendering in Python, are rare (transitions, faults, summaries). Run the
 loop inside `switch_interval()` (pneuctl.recording.threads) so that when a recorder thread
 does hold the GIL the loop gets it back within ~0.1 ms instead of CPython's default 5 ms.
-Both threads drop an inherited SCHED_FIFO policy when they start (`normal_priority`).
+Both threads set their own scheduling when they start (`thread_scheduling`): SCHED_OTHER by
+default, whatever they inherited; `priority=1` makes them SCHED_FIFO just above ordinary
+processes and far below the loop, which keeps a busy machine from preempting them while they
+hold the GIL (priority inversion; pneuctl.recording.threads explains, scripts/bench_recorder.py
+measures).
 
 Counters are exact; each has one writing thread. After `close()` (all threads done):
 
     rows_appended   == rows_written + rows_dropped + rows_discarded + rows_pending
     events_appended == events_written + events_dropped + events_discarded + events_pending
-    (rows_pending, events_pending: 0 unless appended after close or close timed out)
+    events_appended == console_written + console_dropped + console_discarded + console_pending
+    (the pending ones: 0 unless appended after close or close timed out; the console line
+    whose write is blocked at that moment counts as none of them)
+
+(with an events file, resp. a console; events_dropped and console_dropped count separately:
+a full console queue does not cost events.jsonl anything.)
 
 `rows_written` counts rows whose write (and flush) returned; after a write error the file
 may hold a few more whole rows than that (part of the failed write). It is a lower bound of
@@ -59,7 +68,7 @@ from pneuctl.recording.console import ConsoleWriter
 from pneuctl.recording.events import EventFile, JsonLines
 from pneuctl.recording.spsc import BoundedQueue, RowRing
 from pneuctl.recording.telemetry import TelemetryWriter
-from pneuctl.recording.threads import LOOP_SWITCH_INTERVAL, normal_priority, switch_interval
+from pneuctl.recording.threads import LOOP_SWITCH_INTERVAL, StopSignal, switch_interval, thread_scheduling
 
 __all__ = ["DEFAULT_CAPACITY", "LOOP_SWITCH_INTERVAL", "Recorder", "switch_interval"]
 
@@ -78,19 +87,22 @@ class Recorder:
     console:    a text stream for readable event lines (e.g. sys.stderr), or None
     capacity:   ring size in rows; event_capacity, console_capacity: queue sizes in events
     interval:   writer wake-up period, s; console_interval: how often an idle console thread looks
+    priority:   the background threads' scheduling: 0 SCHED_OTHER (whatever they inherit), > 0 SCHED_FIFO
+                at that priority (keep it far below the loop's; 1 is enough)
     cpus:       CPU affinity for the background threads (None: inherited)
     """
 
     def __init__(self, telemetry: TelemetryWriter | None = None, events: EventFile | str | Path | None = None,
                  console: IO[str] | None = None, *, capacity: int = DEFAULT_CAPACITY, event_capacity: int = 4096,
-                 console_capacity: int = 256, interval: float = 0.05, console_interval: float = 0.05,
-                 cpus: Iterable[int] | None = None, name: str = "pneuctl-recorder"):
+                 console_capacity: int = 256, interval: float = 0.05, console_interval: float = 0.1,
+                 priority: int = 0, cpus: Iterable[int] | None = None, name: str = "pneuctl-recorder"):
         self.telemetry = telemetry
         self.events_file = EventFile(events) if isinstance(events, (str, Path)) else events
         self.interval = float(interval)
         self._ring = RowRing(telemetry.dtype, capacity) if telemetry is not None else None
         self._events = BoundedQueue(event_capacity) if self.events_file is not None else None
         self._no_rows_dropped = 0  # rows appended without a telemetry file (loop thread only)
+        self._events_in = 0  # events handed to event() (loop thread only)
         # writer-thread counters and state
         self.rows_written = 0
         self.rows_discarded = 0
@@ -102,10 +114,12 @@ class Recorder:
         self._err_lock = threading.Lock()  # error is set by the writer thread, or by close() on a timeout
         self._tel_ok = telemetry is not None
         self._events_ok = self.events_file is not None
+        self._priority = int(priority)
         self._cpus = None if cpus is None else tuple(cpus)
-        self._stop = threading.Event()
+        self._stop = StopSignal()
         self._closed = False
-        self.console = (ConsoleWriter(console, console_capacity, console_interval, self._cpus, name + "-console")
+        self.console = (ConsoleWriter(console, console_capacity, console_interval, self._priority, self._cpus,
+                                      name + "-console")
                         if console is not None else None)
         # the loop thread's entry points, bound once (no extra Python frame per row)
         self.append = self._ring.put if self._ring is not None else self._append_nowhere
@@ -126,6 +140,7 @@ class Recorder:
 
         Never waits; a full queue drops it (counted). The dict is the recorder's from now on: do not change it.
         """
+        self._events_in += 1
         if self._events is not None:
             self._events.put(e)
         if self.console is not None:
@@ -176,7 +191,8 @@ class Recorder:
 
     @property
     def events_appended(self) -> int:
-        return self.events_written + self.events_dropped + self.events_discarded + self.events_pending
+        """Events handed to event() / events() / log()."""
+        return self._events_in
 
     @property
     def console_dropped(self) -> int:
@@ -191,6 +207,10 @@ class Recorder:
         return self.console.discarded if self.console is not None else 0
 
     @property
+    def console_pending(self) -> int:
+        return self.console.pending if self.console is not None else 0
+
+    @property
     def console_error(self) -> str | None:
         return self.console.error if self.console is not None else None
 
@@ -198,8 +218,8 @@ class Recorder:
         """A snapshot of every counter and the errors (e.g. for summary.json)."""
         return {k: getattr(self, k) for k in (
             "rows_appended", "rows_written", "rows_dropped", "rows_discarded", "rows_pending",
-            "events_written", "events_dropped", "events_discarded", "events_pending",
-            "console_written", "console_dropped", "console_discarded", "error", "console_error")}
+            "events_appended", "events_written", "events_dropped", "events_discarded", "events_pending",
+            "console_written", "console_dropped", "console_discarded", "console_pending", "error", "console_error")}
 
     # -- writer thread ----------------------------------------------------------------------
 
@@ -210,13 +230,23 @@ class Recorder:
                 self.error = msg
 
     def _run(self) -> None:
-        self.notes = normal_priority(self._cpus)
+        self.notes = thread_scheduling(self._priority, self._cpus)
         render = JsonLines()
+        broken = False
         try:
-            while not self._stop.wait(self.interval):
-                self._drain(render)
-            self._drain(render)  # close(): everything published before it
-            self._write_losses(render)
+            while True:
+                stopping = self._stop.wait(self.interval)
+                if not broken:
+                    try:
+                        self._drain(render)  # after close(): everything published before it
+                        if stopping:
+                            self._write_losses(render)
+                    except Exception as e:  # a bug here: say so once and stop writing; the loop keeps
+                        broken = True  # appending until the ring is full, then drops (counted)
+                        self._tel_ok = self._events_ok = False
+                        self._fail(_one_line("recorder", "writer thread", e))
+                if stopping:
+                    break
         finally:
             self._close_files()
 

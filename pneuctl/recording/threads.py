@@ -2,9 +2,18 @@
 
 Scheduling. On Linux a thread inherits its creator's scheduling policy and CPU affinity. A
 recorder thread started after the loop thread took SCHED_FIFO would itself run SCHED_FIFO at
-the loop's priority and compete with it; `normal_priority()`, called first thing in each
-background thread, puts that thread (only it: Linux applies these calls per thread) back to
-SCHED_OTHER and, when asked, onto other CPUs.
+the loop's priority and compete with it. `thread_scheduling()`, called first thing in each
+background thread, sets that thread's policy (only its own: Linux applies these calls per
+thread): SCHED_OTHER by default, or SCHED_FIFO at a priority below the loop's, and, when asked,
+its CPUs.
+
+Why a background thread might want SCHED_FIFO after all (priority inversion through the GIL):
+a SCHED_OTHER thread that holds the GIL can be preempted by any ordinary process on a busy
+machine, for a scheduler time slice (milliseconds); a loop thread that wants the GIL then
+waits that long, whatever its own priority and whatever the switch interval. At SCHED_FIFO
+priority 1 the recorder threads are still below the loop, but no ordinary process preempts
+them while they hold the GIL. They use the CPU for microseconds per wake-up, so they starve
+nobody. `scripts/bench_recorder.py` measures both.
 
 The GIL. A background Python thread that wants the GIL while the loop holds it (the loop
 spins in Python before each deadline) waits one switch interval, then forces the loop to hand
@@ -23,6 +32,7 @@ from __future__ import annotations
 
 import os
 import sys
+import threading
 from contextlib import contextmanager
 from typing import Iterable, Iterator
 
@@ -43,17 +53,29 @@ def switch_interval(seconds: float = LOOP_SWITCH_INTERVAL) -> Iterator[float]:
         sys.setswitchinterval(old)
 
 
-def normal_priority(cpus: Iterable[int] | None = None) -> list[str]:
-    """Make the calling thread SCHED_OTHER (if it inherited a real-time policy) and, if given, pin it to `cpus`.
+def thread_scheduling(priority: int = 0, cpus: Iterable[int] | None = None) -> list[str]:
+    """Set the calling thread's policy: SCHED_OTHER for priority 0, else SCHED_FIFO at `priority`; pin to `cpus`.
 
     Returns one line per change made or refused (for the caller to report); never raises.
+    A refused SCHED_FIFO leaves the thread SCHED_OTHER (never at an inherited real-time priority).
     """
     notes: list[str] = []
+    names = {getattr(os, n, None): n for n in ("SCHED_OTHER", "SCHED_FIFO", "SCHED_RR", "SCHED_BATCH", "SCHED_IDLE")}
     try:
-        policy = os.sched_getscheduler(0)
-        if policy in (os.SCHED_FIFO, os.SCHED_RR):
+        before = os.sched_getscheduler(0)
+        old_prio = os.sched_getparam(0).sched_priority
+        if priority > 0 and (before != os.SCHED_FIFO or old_prio != priority):
+            try:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+                notes.append(f"{names.get(before, before)} {old_prio} -> SCHED_FIFO {priority}")
+            except OSError as e:
+                notes.append(f"SCHED_FIFO {priority} refused ({e.strerror or e})")
+                if before in (os.SCHED_FIFO, os.SCHED_RR):
+                    os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+                    notes.append(f"{names.get(before, before)} {old_prio} -> SCHED_OTHER")
+        elif priority <= 0 and before in (os.SCHED_FIFO, os.SCHED_RR):
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-            notes.append(f"inherited {'SCHED_FIFO' if policy == os.SCHED_FIFO else 'SCHED_RR'}, set to SCHED_OTHER")
+            notes.append(f"{names.get(before, before)} {old_prio} -> SCHED_OTHER")
     except (AttributeError, OSError) as e:  # not Linux, or refused: report, keep going
         notes.append(f"scheduling policy not checked or not changed ({type(e).__name__}: {e})")
     if cpus is not None:
@@ -64,3 +86,37 @@ def normal_priority(cpus: Iterable[int] | None = None) -> list[str]:
         except (AttributeError, OSError, ValueError) as e:
             notes.append(f"CPU affinity {sorted(want)} refused ({type(e).__name__}: {e})")
     return notes
+
+
+class StopSignal:
+    """A one-shot stop flag that one background thread sleeps on between wake-ups.
+
+    A raw lock, held from the start, that `set()` releases: `wait(timeout)` is a single C-level
+    lock acquire with a timeout, so a wake-up costs the thread (and the GIL) almost no Python,
+    unlike threading.Event.wait, which runs threading.Condition's Python code every time.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._lock.acquire()
+        self._set = False
+
+    def set(self) -> None:
+        if not self._set:
+            self._set = True
+            try:
+                self._lock.release()
+            except RuntimeError:  # a concurrent set() released it first
+                pass
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float) -> bool:
+        """Sleep up to `timeout` s; True (at once) when set."""
+        if self._set:
+            return True
+        if self._lock.acquire(timeout=max(0.0, timeout)):
+            self._lock.release()  # stay released: every later wait returns at once
+            return True
+        return self._set
