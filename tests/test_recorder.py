@@ -22,20 +22,13 @@ import pytest
 from pneuctl.recording.events import EventFile, EventLog, read_events
 from pneuctl.recording.recorder import Recorder
 from pneuctl.recording.spsc import BoundedQueue, RowRing
-from pneuctl.recording.telemetry import (
-    CONTROL_CHANNELS,
-    LOOP_CHANNELS,
-    SIL_CHANNELS,
-    TelemetryWriter,
-    dtype_of,
-    load,
-    read_header,
-)
+from pneuctl.recording.telemetry import TelemetryWriter, dtype_of, load, read_header
 from pneuctl.recording.threads import StopSignal, switch_interval, thread_scheduling
+from pneuctl.runtime.channels import channels
 
-CHANNELS = CONTROL_CHANNELS + LOOP_CHANNELS + SIL_CHANNELS
+CHANNELS = channels(ground_truth=True)
 DTYPE = dtype_of(CHANNELS)
-SEQ = [c.name for c in CHANNELS].index("seq")
+SEQ = [c.name for c in CHANNELS].index("sample_index")
 GUARD_S = 60  # only a hang reaches this
 
 
@@ -61,10 +54,12 @@ def make_rows(n: int, seed: int = 1) -> list[tuple]:
     for i in range(n):
         row = []
         for c in CHANNELS:
-            if c.name == "seq":
+            if c.name == "sample_index":
                 row.append(i)
             elif c.dtype == "i1":
                 row.append(int(rng.integers(-128, 128)))
+            elif c.dtype == "u1":
+                row.append(int(rng.integers(0, 256)))
             elif c.dtype in ("i4", "i8"):
                 row.append(int(rng.integers(-2 ** 31, 2 ** 31)))
             else:
@@ -186,12 +181,13 @@ def test_ring_publishes_in_order_wraps_in_two_spans_and_drops_when_full():
     assert all(ring.put(r) for r in rows[:7])
     assert not ring.put(rows[7]) and ring.dropped == 1  # full: the new row is refused, nothing overwritten
     head, spans = ring.pending()
-    assert head == 7 and len(spans) == 1 and spans[0]["seq"].tolist() == list(range(7))
+    assert head == 7 and len(spans) == 1 and spans[0]["sample_index"].tolist() == list(range(7))
     ring.release(5)  # the consumer is done with 5 rows: 5 slots are free again
     assert all(ring.put(r) for r in rows[8:13])
     assert not ring.put(rows[13]) and ring.dropped == 2
     head, spans = ring.pending()
-    assert head == 12 and [s["seq"].tolist() for s in spans] == [[5, 6], [8, 9, 10, 11, 12]]  # split at the end
+    # split at the end of the ring
+    assert head == 12 and [s["sample_index"].tolist() for s in spans] == [[5, 6], [8, 9, 10, 11, 12]]
     assert np.concatenate(spans).tobytes() == np.array(rows[5:7] + rows[8:13], dtype=DTYPE).tobytes()
     ring.release(head)
     assert ring.used == 0 and ring.pending() == (12, ())
@@ -259,7 +255,7 @@ def test_kept_rows_are_exactly_those_append_accepted(tmp_path):
     kept = [r[SEQ] for r in rows if rec.append(r)]
     assert rec.close()
     tel = load(tmp_path / "telemetry")
-    assert tel["seq"].tolist() == kept  # in order, nothing duplicated, nothing lost that was accepted
+    assert tel["sample_index"].tolist() == kept  # in order, nothing duplicated, nothing lost that was accepted
     assert rec.rows_written == len(kept) and rec.rows_dropped == 20000 - len(kept)
     assert rec.rows_appended == 20000 and rec.rows_pending == 0 and rec.rows_discarded == 0
     assert_rows_equal(tel, [rows[i] for i in kept])

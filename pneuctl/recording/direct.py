@@ -7,6 +7,7 @@ real-time loop uses the background recorder instead, with the same interface:
     append(row) -> bool      copy one telemetry row in; False if it was dropped
     event(e)                 one event dict (with "t" and "event")
     rows_dropped, events_dropped, error
+    records_rows             whether rows go anywhere (a telemetry file)
     flush()                  what is buffered to the file now
     close()                  write what is left, close the files; idempotent
 """
@@ -41,6 +42,10 @@ class DirectRecorder:
             return False
         self.rows += 1
         return True
+
+    @property
+    def records_rows(self) -> bool:
+        return self.writer is not None
 
     def flush(self) -> None:
         if self.writer is not None and self.error is None:

@@ -160,6 +160,11 @@ class Recorder:
     def flush(self) -> None:
         """Nothing to do: the writer thread writes every `interval`, close() drains. (ControlLoop calls it.)"""
 
+    @property
+    def records_rows(self) -> bool:
+        """Whether rows go anywhere (a telemetry file); the loop skips building rows otherwise."""
+        return self.telemetry is not None
+
     # -- counters ---------------------------------------------------------------------------
 
     @property

@@ -58,8 +58,13 @@ class CycleHook(Protocol):
 
 
 class Recorder(Protocol):
-    rows_dropped: int
+    """What the loop needs of a recorder (pneuctl.recording.recorder.Recorder in real time,
+    pneuctl.recording.direct.DirectRecorder in lockstep)."""
+
     error: str | None
+
+    @property
+    def records_rows(self) -> bool: ...
 
     def append(self, row: tuple) -> bool: ...
 
@@ -150,6 +155,7 @@ class ControlLoop:
     def run(self, n_cycles: int | None) -> LoopResult:
         """Run until n_cycles cycle slots have passed (None: until stopped)."""
         driver, cycle, wd, rec, port = self.driver, self.cycle, self.watchdog, self.recorder, self.port
+        rows = rec is not None and rec.records_rows
         res = self.result
         hook = self.before_cycle
         gen = self.setpoints
@@ -246,7 +252,7 @@ class ControlLoop:
                         self.request_stop(f"fault: {wd.fault}")
                 elif fault_at is not None and wd.fault is None:
                     fault_at = None
-                if rec is not None:
+                if rows:
                     L.compute_ns = c1 - c0
                     L.latency_ns = clock.latency_ns
                     L.missed = missed
@@ -313,7 +319,7 @@ class ControlLoop:
             driver.write(cmd, CycleInfo(index=k))
         finally:
             rec = self.recorder
-            if rec is not None:
+            if rec is not None and rec.records_rows:
                 L = self.stats_row
                 L.compute_ns = L.latency_ns = L.missed = 0
                 L.fault = 0 if self.watchdog.fault is None else 1

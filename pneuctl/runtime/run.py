@@ -23,6 +23,7 @@ import numpy as np
 from hal.configfile import ConfigError
 from pneuctl import __version__
 from pneuctl.config import Config
+from pneuctl.recording.threads import switch_interval
 from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopResult
 from pneuctl.runtime.realtime import GcFreeze, RealtimeError, apply_realtime, release_realtime
 from pneuctl.runtime.session import Session
@@ -51,6 +52,11 @@ class RunSummary:
         out.append(f"faults      {len(r.faults)}" + "".join(f"\n  {t:9.4f} s  {c}" for t, c in r.faults))
         if self.record:
             out.append(f"recording   {self.record} (pneuctl plot {self.record}; pneuctl export {self.record} --csv F)")
+            rc = s.get("recording") or {}
+            lost = {k: v for k, v in rc.items() if k.endswith(("_dropped", "_discarded")) and v}
+            if lost or rc.get("error"):
+                out.append("            lost: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in lost.items())
+                           + (f"; error: {rc['error']}" if rc.get("error") else ""))
         return out
 
 
@@ -114,7 +120,8 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
         loop.event(0.0, "start", driver=cfg.driver, period_ms=Ts * 1e3, duration_s=duration,
                    record=str(rec) if rec else None, realtime=", ".join(report.applied) or "none",
                    version=__version__)
-        with _Signals(loop), GcFreeze(rt.freeze_gc):
+        # a recorder thread that holds the GIL hands it back within 0.1 ms instead of 5 ms
+        with _Signals(loop), GcFreeze(rt.freeze_gc), switch_interval():
             res = session.run(n)
     finally:
         try:
@@ -128,13 +135,24 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
             r = res or loop.result  # after an exception: the loop's own record of the run
             st = loop.stats()
             stats = {"latency": percentiles(st["latency_ns"]), "compute": percentiles(st["compute_ns"])}
+            recording = _recording_counters(session)
             if rec and rec.is_dir():
                 (rec / "summary.json").write_text(json.dumps({
                     "stopped_by": r.stopped_by, "cycles": r.cycles, "missed": r.missed,
                     "overruns": r.overruns, "worst_lateness_ms": r.worst_lateness_ns / 1e6, "faults": r.faults,
-                    "wall_s": r.wall_s, "stats": stats, "realtime_applied": report.applied,
-                    "realtime_warnings": report.warnings}, indent=2))
+                    "wall_s": r.wall_s, "stats": stats, "recording": recording,
+                    "realtime_applied": report.applied, "realtime_warnings": report.warnings}, indent=2))
+            stats["recording"] = recording
     return RunSummary(res, stats, rec, report.warnings, report.applied)
+
+
+def _recording_counters(session: Session) -> dict:
+    rcd = session.recorder
+    if rcd is None:
+        return {}
+    c = rcd.counters() if hasattr(rcd, "counters") else {"rows_dropped": rcd.rows_dropped}
+    c["error"] = rcd.error
+    return c
 
 
 __all__ = ["ConfigError", "RealtimeError", "RunSummary", "run"]

@@ -37,6 +37,7 @@ from pneuctl.control.cycle import ControlCycle, safe_command_of
 from pneuctl.control.supervisor import STATE_NAMES
 from pneuctl.recording.direct import DirectRecorder
 from pneuctl.recording.events import EventLog
+from pneuctl.recording.recorder import Recorder
 from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter
 from pneuctl.runtime.clock import DriverPacedClock, LockstepClock, RealtimeClock
 from pneuctl.runtime.command_port import CommandPort
@@ -45,6 +46,8 @@ from pneuctl.runtime.setpoints import SetpointGenerator, TorqueProfile, Trajecto
 from pneuctl.runtime.watchdog import Watchdog
 
 PERIOD_TOLERANCE = 1e-9  # relative: a hardware period this close to loop.period is the same period
+RING_SECONDS = 4  # the real-time recorder's ring holds this much telemetry: a disk may stall this long
+RECORDER_CLOSE_TIMEOUT = 5.0  # s the exit path waits for the recorder to drain a slow disk
 
 
 class Session:
@@ -53,7 +56,7 @@ class Session:
         self.driver: Driver | None = None
         self.cycle: ControlCycle | None = None
         self.loop: ControlLoop | None = None
-        self.recorder: DirectRecorder | None = None
+        self.recorder: Recorder | DirectRecorder | None = None
         self.record: Path | None = None
         self.result: LoopResult | None = None
 
@@ -103,13 +106,19 @@ class Session:
                                        before_cycle=before_cycle, progress=progress,
                                        on_fault=cfg.watchdog.on_fault, stop_delay=cfg.watchdog.stop_delay,
                                        keep_events=not realtime, keep_stats=keep_stats)
-        self.recorder = loop.recorder = self._recorder(record, console, meta, driver, loop.channels, batch,
-                                                       realtime)
+        try:
+            self.recorder = loop.recorder = self._recorder(record, console, meta, driver, loop.channels, batch,
+                                                           realtime)
+        except OSError as e:  # a directory that cannot hold a recording: a user error, before anything runs
+            raise ConfigError(f"{record}: cannot write a recording there ({e.strerror or e})") from None
         attach = getattr(before_cycle, "attach", None)
         if attach is not None:
             attach(self)
 
-    def _recorder(self, record, console, meta, driver, chans, batch, realtime) -> DirectRecorder:
+    def _recorder(self, record, console, meta, driver, chans, batch, realtime) -> Recorder | DirectRecorder:
+        """Real time: the background Recorder (no file or console write on the loop's thread; a
+        full ring drops rows and counts them). Lockstep: the DirectRecorder (writes in the loop's
+        thread, never drops: a scenario's metrics are computed from its file)."""
         cfg = self.cfg
         Ts = cfg.loop.period
         rec = Path(record) if record else None
@@ -124,10 +133,12 @@ class Session:
                       "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                       "capabilities": _caps_json(driver)}
             header.update(meta)
-            # a batch every 100 ms of loop time in real time; 0.4 s simulated (~50 ms wall) in lockstep
-            n = batch or (max(1, int(round(0.1 / Ts))) if realtime else 1000)
-            writer = TelemetryWriter(rec / FILE_NAME, chans, header, batch=n)
+            # lockstep: a batch per 0.4 s simulated (~50 ms wall); the Recorder writes every 50 ms
+            writer = TelemetryWriter(rec / FILE_NAME, chans, header, batch=batch or 1000)
             (rec / "events.jsonl").unlink(missing_ok=True)
+        if realtime:
+            return Recorder(writer, rec / "events.jsonl" if rec else None, console,
+                            capacity=max(RING_SECONDS * round(1 / Ts), 1000), cpus=_other_cpus(cfg))
         log = EventLog(rec / "events.jsonl" if rec else None, console=console, run_name=cfg.name or "")
         return DirectRecorder(writer, log)
 
@@ -139,19 +150,33 @@ class Session:
         return self.result
 
     def close(self) -> None:
-        """The driver writes the safe command and closes; then the recording is closed."""
+        """The driver writes the safe command and closes; then the recording is closed (the
+        background recorder drains what is queued; its `error` says if a write was still blocked
+        after RECORDER_CLOSE_TIMEOUT)."""
         try:
             if self.driver is not None:
                 self.driver.close()
         finally:
             if self.recorder is not None:
-                self.recorder.close()
+                if isinstance(self.recorder, Recorder):
+                    self.recorder.close(timeout=RECORDER_CLOSE_TIMEOUT)
+                else:
+                    self.recorder.close()
 
     def __enter__(self) -> Session:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _other_cpus(cfg: Config) -> list[int] | None:
+    """CPUs for the recorder's threads: not the ones the loop is pinned to (None: no pinning)."""
+    pinned = set(cfg.loop.realtime.cpus)
+    if not pinned:
+        return None
+    rest = sorted(set(range(os.cpu_count() or 1)) - pinned)
+    return rest or None
 
 
 def _caps_json(driver: Driver) -> dict[str, Any]:
