@@ -158,6 +158,10 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None) ->
         raise SystemExit(1) from e
     for line in summary.lines():
         click.echo(line)
+    if summary.result.stopped_by.startswith("recording failed"):
+        click.echo(f"pneuctl run: {summary.result.stopped_by}; the valves were commanded to the safe state and "
+                   f"the recording up to the failure is readable", err=True)
+        raise SystemExit(1)
     if summary.result.faults:
         raise SystemExit(3)
 
