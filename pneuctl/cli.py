@@ -73,6 +73,19 @@ def demo(config_file: str, duration: float) -> None:
     run_demo(cfg, duration, click.echo)
 
 
+def _recording_note(record_dir: str | None) -> str:
+    """'; the recording in DIR is readable', only when it is (messages must be true)."""
+    if not record_dir:
+        return ""
+    from pneuctl.recording.telemetry import load
+
+    try:
+        n = len(load(record_dir)["t"])
+    except (OSError, ValueError, KeyError):
+        return f"; no readable recording in {record_dir}"
+    return f"; the recording in {record_dir} is readable ({n} rows)"
+
+
 class _Progress:
     """Moves a click progress bar to cycle k of n."""
 
@@ -87,29 +100,35 @@ class _Progress:
 
 @main.command("sim")
 @click.argument("scenario", type=click.Path(dir_okay=False))
-@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="output directory")
+@click.option("--out", "out_dir", required=True, type=click.Path(), help="output directory")
 @click.option("--plot", is_flag=True, help="also write paper-style figures (PNG)")
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="override the scenario's seed")
 @click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), default=None,
               help="run only this many seconds of the scenario")
-def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: float | None) -> None:
+@click.option("--overwrite", is_flag=True, help="replace a recording already in --out (default: refuse)")
+def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: float | None, overwrite: bool) -> None:
     """Run SCENARIO in SIL (lockstep, faster than real time); write telemetry, metrics, figures."""
     import json
 
     from pneuctl.experiments.scenario import load_scenario
     from pneuctl.experiments.sim import run_scenario
+    from pneuctl.recording.directory import refuse_if_recorded
 
     try:
         ls = load_scenario(scenario, seed=seed)
+        refuse_if_recorded(out_dir, overwrite)
     except ConfigError as e:
         _fail(e.lines)
     T = duration or ls.scenario.duration
     click.echo(f"scenario {ls.scenario.name}: {T:g} s, seed {ls.config.sil.seed}, -> {out_dir}")
-    with click.progressbar(length=int(round(T / ls.config.loop.period)), label="simulating",
-                           file=sys.stderr) as bar:
-        progress = _Progress(bar)
-        run = run_scenario(ls, out_dir, progress=progress, duration=duration)
-        bar.update(bar.length - progress.done)
+    try:
+        with click.progressbar(length=int(round(T / ls.config.loop.period)), label="simulating",
+                               file=sys.stderr) as bar:
+            progress = _Progress(bar)
+            run = run_scenario(ls, out_dir, progress=progress, duration=duration, overwrite=overwrite)
+            bar.update(bar.length - progress.done)
+    except ConfigError as e:
+        _fail(e.lines)
     for e in run.events:
         if e["event"] == "transition":
             click.echo(f"  {e['t']:8.4f} s  {e['from']} -> {e['to']}: {e['cause']}")
@@ -135,26 +154,29 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
               help="rig or SIL config (driver: sil runs the simulated plant in real time)")
 @click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), default=None,
               help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
-@click.option("--record", "record_dir", type=click.Path(file_okay=False), default=None,
+@click.option("--record", "record_dir", type=click.Path(), default=None,
               help="write a crash-safe recording (telemetry, events, config) into this directory")
-def run_cmd(config_file: str, duration: float | None, record_dir: str | None) -> None:
+@click.option("--overwrite", is_flag=True, help="replace a recording already in --record (default: refuse)")
+def run_cmd(config_file: str, duration: float | None, record_dir: str | None, overwrite: bool) -> None:
     """Run the control loop in real time until Ctrl-C, SIGTERM, the duration or a fault."""
     from pneuctl.config import load_config
+    from pneuctl.recording.directory import refuse_if_recorded
     from pneuctl.runtime.realtime import RealtimeError
     from pneuctl.runtime.run import run
 
     try:
         cfg = load_config(config_file)
+        if record_dir:
+            refuse_if_recorded(record_dir, overwrite)
     except ConfigError as e:
         _fail(e.lines)
     try:
-        summary = run(cfg, duration, record_dir, config_file=config_file)
+        summary = run(cfg, duration, record_dir, config_file=config_file, overwrite=overwrite)
     except (RealtimeError, ConfigError) as e:
         _fail([str(e)] if isinstance(e, RealtimeError) else e.lines)
     except Exception as e:
         click.echo(f"pneuctl run: stopped by an error: {type(e).__name__}: {e}; the valves were commanded to "
-                   f"the safe state" + (f"; the recording in {record_dir} is readable" if record_dir else ""),
-                   err=True)
+                   f"the safe state" + _recording_note(record_dir), err=True)
         raise SystemExit(1) from e
     for line in summary.lines():
         click.echo(line)

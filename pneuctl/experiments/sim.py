@@ -76,8 +76,11 @@ class ScenarioScript:
 
 
 def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, int], None] | None = None,
-                 duration: float | None = None) -> SimRun:
-    """Run `ls` for its duration (or `duration`), writing out/telemetry, metrics.json, events.jsonl."""
+                 duration: float | None = None, overwrite: bool = False) -> SimRun:
+    """Run `ls` for its duration (or `duration`), writing out/telemetry, metrics.json, events.jsonl.
+
+    `out` is locked for the run; a directory that holds a recording already is refused
+    (ConfigError) unless `overwrite`."""
     sc, cfg = ls.scenario, ls.config
     out = Path(out)
     Ts = cfg.loop.period
@@ -86,17 +89,19 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
     script = ScenarioScript(ls, Ts, cfg.model.tau_max)
     meta = {"scenario": sc.model_dump(mode="json")}
     with Session.open(cfg, realtime=False, record=out, meta=meta, trajectory=sc.trajectory, torque=sc.torque,
-                      before_cycle=script, progress=(lambda k: progress(k, n)) if progress else None) as session:
+                      before_cycle=script, progress=(lambda k: progress(k, n)) if progress else None,
+                      overwrite=overwrite) as session:
         res = session.run(n)
         loop = session.loop
         assert loop is not None
         events = [e for e in loop.events if e["event"] != "stop"]
-    tel = load(out / FILE_NAME).cycles()
-    m = compute_metrics(ls, tel, events)
-    m["realtime_factor"] = T_run / res.wall_s if res.wall_s > 0 else float("inf")
-    m["compute_us_median"] = float(sorted(tel["compute_ns"])[len(tel["compute_ns"]) // 2] / 1e3)
-    with open(out / "metrics.json", "w") as f:
-        json.dump(m, f, indent=2, default=float)
+        session.close()  # everything on disk; the directory stays locked until metrics.json is written
+        tel = load(out / FILE_NAME).cycles()
+        m = compute_metrics(ls, tel, events)
+        m["realtime_factor"] = T_run / res.wall_s if res.wall_s > 0 else float("inf")
+        m["compute_us_median"] = float(sorted(tel["compute_ns"])[len(tel["compute_ns"]) // 2] / 1e3)
+        with open(out / "metrics.json", "w") as f:
+            json.dump(m, f, indent=2, default=float)
     return SimRun(out, res, m, events, m["realtime_factor"])
 
 

@@ -57,6 +57,8 @@ class RunSummary:
             if lost or rc.get("error"):
                 out.append("            lost: " + ", ".join(f"{k.replace('_', ' ')} {v}" for k, v in lost.items())
                            + (f"; error: {rc['error']}" if rc.get("error") else ""))
+            if rc.get("summary_error"):
+                out.append(f"            summary.json not written: {rc['summary_error']}")
         return out
 
 
@@ -97,7 +99,7 @@ class _Signals:
 
 def run(cfg: Config, duration: float | None = None, record: str | Path | None = None,
         config_file: str = "", console: IO[str] | None = sys.stderr,
-        before_cycle: CycleHook | None = None) -> RunSummary:
+        before_cycle: CycleHook | None = None, overwrite: bool = False) -> RunSummary:
     """Run the loop in real time; RealtimeError / ConfigError before anything starts on bad set-up.
 
     `before_cycle(k, t)` runs every cycle (see pneuctl.runtime.loop.CycleHook; give it an
@@ -112,7 +114,8 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
     n = int(round(duration / Ts)) if duration else None
     try:
         session = Session.open(cfg, realtime=True, record=rec, console=console, before_cycle=before_cycle,
-                               meta={"config_file": config_file}, keep_stats=min(STATS_CYCLES, n or STATS_CYCLES))
+                               meta={"config_file": config_file}, keep_stats=min(STATS_CYCLES, n or STATS_CYCLES),
+                               overwrite=overwrite)
         loop = session.loop
         assert loop is not None
         for w in report.warnings:
@@ -136,14 +139,20 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
             st = loop.stats()
             stats = {"latency": percentiles(st["latency_ns"]), "compute": percentiles(st["compute_ns"])}
             recording = _recording_counters(session)
-            if rec and rec.is_dir():
-                (rec / "summary.json").write_text(json.dumps({
-                    "stopped_by": r.stopped_by, "cycles": r.cycles, "missed": r.missed,
-                    "overruns": r.overruns, "worst_lateness_ms": r.worst_lateness_ns / 1e6, "faults": r.faults,
-                    "wall_s": r.wall_s, "stats": stats, "recording": recording,
-                    "realtime_applied": report.applied, "realtime_warnings": report.warnings}, indent=2))
+            if session.dir is not None:
+                try:
+                    (rec / "summary.json").write_text(json.dumps({
+                        "stopped_by": r.stopped_by, "cycles": r.cycles, "missed": r.missed,
+                        "overruns": r.overruns, "worst_lateness_ms": r.worst_lateness_ns / 1e6, "faults": r.faults,
+                        "wall_s": r.wall_s, "stats": stats, "recording": recording,
+                        "realtime_applied": report.applied, "realtime_warnings": report.warnings}, indent=2))
+                except OSError as e:  # a full disk: the summary still goes to the console
+                    recording["summary_error"] = f"{rec / 'summary.json'}: {e.strerror or e}"
             stats["recording"] = recording
-    return RunSummary(res, stats, rec, report.warnings, report.applied)
+        if session is not None:
+            session.release()
+    return RunSummary(res, stats, rec if session is not None and session.dir is not None else None,
+                      report.warnings, report.applied)
 
 
 def _recording_counters(session: Session) -> dict:

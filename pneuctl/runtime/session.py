@@ -36,6 +36,7 @@ from pneuctl.config import Config
 from pneuctl.control.cycle import ControlCycle, safe_command_of
 from pneuctl.control.supervisor import STATE_NAMES
 from pneuctl.recording.direct import DirectRecorder
+from pneuctl.recording.directory import RecordingDir
 from pneuctl.recording.events import EventLog
 from pneuctl.recording.recorder import Recorder
 from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter
@@ -58,6 +59,8 @@ class Session:
         self.loop: ControlLoop | None = None
         self.recorder: Recorder | DirectRecorder | None = None
         self.record: Path | None = None
+        self.dir: RecordingDir | None = None
+        self.overwrite = False
         self.result: LoopResult | None = None
 
     @classmethod
@@ -66,14 +69,18 @@ class Session:
              trajectory: Trajectory | None = None, torque: TorqueProfile | None = None,
              before_cycle: CycleHook | None = None,
              progress: Callable[[int], None] | None = None, keep_stats: int = 0,
-             batch: int | None = None) -> Session:
-        """Build and configure everything; on any error, close what was opened and re-raise."""
+             batch: int | None = None, overwrite: bool = False) -> Session:
+        """Build and configure everything; on any error, close what was opened and re-raise.
+
+        `record`: a directory for the recording, locked for the whole run; one that holds a
+        recording already is refused unless `overwrite` (pneuctl.recording.directory)."""
         self = cls(cfg)
+        self.overwrite = overwrite
         try:
             self._open(realtime, record, console, meta or {}, trajectory, torque, before_cycle, progress,
                        keep_stats, batch)
         except BaseException:
-            self.close()
+            self.__exit__()
             raise
         return self
 
@@ -125,7 +132,7 @@ class Session:
         self.record = rec
         writer = None
         if rec is not None:
-            rec.mkdir(parents=True, exist_ok=True)
+            self.dir = RecordingDir.open(rec, self.overwrite)
             cfg_json = cfg.model_dump(mode="json")
             (rec / "config.json").write_text(json.dumps(cfg_json, indent=2))
             header = {"kind": "run" if realtime else "sim", "config": cfg_json, "pneuctl_version": __version__,
@@ -135,7 +142,6 @@ class Session:
             header.update(meta)
             # lockstep: a batch per 0.4 s simulated (~50 ms wall); the Recorder writes every 50 ms
             writer = TelemetryWriter(rec / FILE_NAME, chans, header, batch=batch or 1000)
-            (rec / "events.jsonl").unlink(missing_ok=True)
         if realtime:
             return Recorder(writer, rec / "events.jsonl" if rec else None, console,
                             capacity=max(RING_SECONDS * round(1 / Ts), 1000), cpus=_other_cpus(cfg))
@@ -152,7 +158,8 @@ class Session:
     def close(self) -> None:
         """The driver writes the safe command and closes; then the recording is closed (the
         background recorder drains what is queued; its `error` says if a write was still blocked
-        after RECORDER_CLOSE_TIMEOUT)."""
+        after RECORDER_CLOSE_TIMEOUT). Idempotent. The directory stays locked until `release()`,
+        so the caller can add its summary first."""
         try:
             if self.driver is not None:
                 self.driver.close()
@@ -163,11 +170,19 @@ class Session:
                 else:
                     self.recorder.close()
 
+    def release(self) -> None:
+        """Unlock the recording directory (after the last file of the run is written)."""
+        if self.dir is not None:
+            self.dir.close()
+
     def __enter__(self) -> Session:
         return self
 
     def __exit__(self, *exc: object) -> None:
-        self.close()
+        try:
+            self.close()
+        finally:
+            self.release()
 
 
 def _other_cpus(cfg: Config) -> list[int] | None:

@@ -1,0 +1,109 @@
+"""A recording directory owned by one run: locked for the whole run, never mixing two runs.
+
+Two runs into the same directory used to truncate each other's telemetry and interleave
+their events. Now a run takes an exclusive `flock` on `DIR/.pneuctl.lock` (which holds its
+pid) for as long as it runs; a second run into that directory is refused at once, naming the
+first one's pid. A directory that already holds a recording is refused unless the caller
+asks to overwrite it; overwriting first removes every file a run writes there (telemetry,
+events, config, summary, metrics, figures), so old and new files can never mix. The lock is
+released by the kernel when the process dies, so a crashed run never leaves a stale lock.
+"""
+
+from __future__ import annotations
+
+import errno
+import fcntl
+import os
+from pathlib import Path
+
+from hal.configfile import ConfigError
+
+LOCK_NAME = ".pneuctl.lock"
+# every file a run or `pneuctl plot` writes into a recording directory
+RECORDING_FILES = ("telemetry", "events.jsonl", "config.json", "summary.json", "metrics.json")
+FIGURE_SUFFIX = ".png"
+
+
+def holds_recording(path: Path) -> list[str]:
+    """The recording files already in `path` (empty: none)."""
+    if not path.is_dir():
+        return []
+    found = [n for n in RECORDING_FILES if (path / n).exists()]
+    return found + sorted(p.name for p in path.glob("*" + FIGURE_SUFFIX))
+
+
+def refuse_if_recorded(path: str | os.PathLike, overwrite: bool) -> None:
+    """The check `RecordingDir.open` makes, without taking the lock: for a command line that
+    wants to say no before it starts printing progress."""
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise ConfigError(f"{p}: is a file, not a directory for a recording")
+    old = holds_recording(p)
+    if old and not overwrite:
+        raise ConfigError(_holds(p, old))
+
+
+def _holds(p: Path, old: list[str]) -> str:
+    return (f"{p}: holds a recording already ({', '.join(old[:4])}" + (", ..." if len(old) > 4 else "")
+            + "); give --overwrite to replace it, or choose another directory")
+
+
+class RecordingDir:
+    """Open with `RecordingDir.open(path, overwrite)`; `close()` releases the lock."""
+
+    def __init__(self, path: Path, fd: int):
+        self.path = path
+        self._fd: int | None = fd
+
+    @classmethod
+    def open(cls, path: str | os.PathLike, overwrite: bool = False) -> RecordingDir:
+        p = Path(path)
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+        except FileExistsError:
+            raise ConfigError(f"{p}: is a file, not a directory for a recording") from None
+        except OSError as e:
+            raise ConfigError(f"{p}: cannot create the recording directory ({e.strerror})") from None
+        try:
+            fd = os.open(p / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            raise ConfigError(f"{p}: cannot write a recording there ({e.strerror})") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as e:
+            other = _read_pid(fd)
+            os.close(fd)
+            if e.errno in (errno.EWOULDBLOCK, errno.EAGAIN):
+                raise ConfigError(f"{p}: in use by another pneuctl run" + (f" (pid {other})" if other else "")
+                                  + "; choose another directory") from None
+            raise ConfigError(f"{p}: cannot lock the recording directory ({e.strerror})") from None
+        try:
+            old = holds_recording(p)
+            if old and not overwrite:
+                raise ConfigError(_holds(p, old))
+            for name in old:
+                (p / name).unlink()
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        except BaseException:
+            os.close(fd)  # closing releases the lock
+            raise
+        return cls(p, fd)
+
+    def close(self) -> None:
+        if self._fd is not None:
+            fd, self._fd = self._fd, None
+            os.close(fd)
+
+    def __enter__(self) -> RecordingDir:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _read_pid(fd: int) -> int | None:
+    try:
+        return int(os.pread(fd, 32, 0).decode().strip() or 0) or None
+    except (OSError, ValueError):
+        return None
