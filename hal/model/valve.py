@@ -68,3 +68,44 @@ def path_opening(area_eff, P):
 def cylinder_areas(x, P):
     """Effective areas (bore supply, bore exhaust, rod supply, rod exhaust) at spool position x."""
     return path_area(-x, P), path_area(x, P), path_area(x, P), path_area(-x, P)
+
+
+@jit
+def net_rate(x, g_plus, g_minus, P):
+    """Tension rate of one cylinder's four paths at spool position x, N/s (piston motion aside).
+
+    g_plus (> 0): tension rate per unit effective area of the paths that x > 0 opens (supply
+    -> rod side, bore side -> exhaust); g_minus (> 0): of the paths that x < 0 opens. Every
+    path carries its area from `path_area`, the closing ones their centre leak too, so at
+    x = 0 the rate is the centre leak's drift cfA_max leak (g_plus - g_minus), not zero.
+    """
+    return path_area(x, P) * g_plus - path_area(-x, P) * g_minus
+
+
+@jit
+def spool_for_rate(rate, g_plus, g_minus, P):
+    """Inverse of net_rate: the spool position in [-1, 1] that gives tension rate `rate`.
+
+    net_rate is continuous, piecewise linear and increasing in x (g_plus, g_minus > 0):
+    from the centre to +-leak_overlap the opening path grows while the closing path's leak
+    shuts, beyond that only the opening path grows. So the inverse has no dead zone and no
+    kink in gain at the centre, which the opening-path-only inverse `path_opening` has (it
+    ignores the closing paths' leak: demands below the leak give the centre, whose net rate
+    is the drift, and just above it the real gain is 1 + leak / ((1 - leak) leak_overlap),
+    1.3 with the shipped valve).
+    """
+    a = P.cfA_max
+    lk = P.leak
+    ov = P.leak_overlap
+    r0 = a * lk * (g_plus - g_minus)
+    if rate >= r0:
+        slope = a * (g_plus * (1.0 - lk) + g_minus * lk / ov)
+        x = (rate - r0) / slope if slope > 0.0 else 1.0
+        if x > ov:
+            x = (rate / (a * g_plus) - lk) / (1.0 - lk) if g_plus > 0.0 else 1.0
+        return 1.0 if x > 1.0 else x
+    slope = a * (g_minus * (1.0 - lk) + g_plus * lk / ov)
+    x = (r0 - rate) / slope if slope > 0.0 else 1.0
+    if x > ov:
+        x = (-rate / (a * g_minus) - lk) / (1.0 - lk) if g_minus > 0.0 else 1.0
+    return -1.0 if x > 1.0 else -x

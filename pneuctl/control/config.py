@@ -79,6 +79,12 @@ class ForceControlConfig(Strict):
     rate_filter: float = Field(0.002, ge=0, description="time constant of the dF_d/dt low-pass, s")
     integral_gain: float = Field(2000.0, ge=0, description="integral action on S, 1/s^2 (removes the steady "
                                  "error the centre leak leaves; 0 = the plain sliding-mode law)")
+    leak_model: bool = Field(True, description="invert the valve's net area with the closing paths' centre leak "
+                             "(no dead zone, no gain kink at the centre); false = opening paths only")
+    spool_model: bool = Field(True, description="Smith predictor with the valve's spool model: act on the tension "
+                              "the commands already sent will still deliver (false = the spool lag unmodelled)")
+    reference_lead: bool = Field(True, description="with spool_model: aim at F_d + (2 zeta / w_spool + Ts / 2) "
+                                 "dF_d/dt, the spool's equivalent delay, so the tension does not lag F_d by it")
 
 
 class ControllerConfig(Strict):

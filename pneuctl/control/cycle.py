@@ -57,10 +57,8 @@ class ControlCycle:
         tk = ctrl.tank
         self.tank = EnergyTank(tk.initial, tk.lower, tk.upper, Ts)
         fc = ctrl.force
-        self.fc1 = SlidingModeForceController(P, Ts, fc.surface_gain, fc.switching_gain, fc.boundary_layer,
-                                              fc.rate_filter, fc.integral_gain)
-        self.fc2 = SlidingModeForceController(P, Ts, fc.surface_gain, fc.switching_gain, fc.boundary_layer,
-                                              fc.rate_filter, fc.integral_gain)
+        self.fc1 = SlidingModeForceController.from_config(P, Ts, fc)
+        self.fc2 = SlidingModeForceController.from_config(P, Ts, fc)
         self.sup = Supervisor(sup)
         self.band = ctrl.shaping.band
         self.width = ctrl.shaping.width
