@@ -21,8 +21,16 @@ plant:
     dead_volume: 1.3e-6     # assumed: port + 0.2 m of 4 mm tube
     piston_mass: 0.015      # assumed
   valve:                    # assumed: like a Festo MPYE-5-M5
-    area_max: 2.5e-6        # assumed: with c_f 0.8 an effective 2 mm^2
-    discharge_coefficient: 0.8   # assumed
+    # c_f A_max from the MPYE-5-M5 datasheet: nominal flow 100 l/min (ANR) at 6 bar supply
+    # with a 1 bar drop. ANR (ISO 8778) is 100 kPa, 20 C: rho = 1e5 / (287 * 293.15) =
+    # 1.1886 kg/m^3, so m_dot = 100e-3 / 60 * 1.1886 = 1.981e-3 kg/s. Through the fully
+    # open path, (4) with P_u = 7.013e5, P_d = 6.013e5 Pa abs (ratio 0.857, subsonic):
+    # m_dot / (c_f A) = P_u / sqrt(T) * Psi(0.857) = 7.013e5 / sqrt(293) * 0.02902
+    # = 1188.8 kg/(s m^2), so c_f A_max = 1.981e-3 / 1188.8 = 1.666e-6 m^2 (1.688e-6 if
+    # ANR is read as 1.013 bar). The earlier guess of 2 mm^2 gave 120 l/min ANR.
+    # tests/test_flow.py computes the nominal flow through the model against the datasheet.
+    area_max: 2.083e-6      # with c_f 0.8: c_f A_max = 1.666 mm^2 (datasheet, above)
+    discharge_coefficient: 0.8   # assumed: only the product c_f A_max is known
     leak_fraction: 0.015    # assumed: 1.5 % of full area at the closed centre
     leak_overlap: 0.05      # assumed
     u_min: 0.0

@@ -201,3 +201,28 @@ def test_pressure_rate_physics(make_params):
     P = make_params(gas={"alpha": 1.2})
     p, dV = 3e5, -1e-6
     assert gas.pressure_rate(p, V, dV, 0.0, 0.0, P) / p == pytest.approx(-1.2 * dV / V, rel=1e-12)
+
+
+# --- the valve against its datasheet (issue 9) ----------------------------------------------
+
+ANR_PRESSURE = 1.0e5  # ISO 8778 standard reference atmosphere: 100 kPa, 20 C
+ANR_TEMPERATURE = 293.15
+
+
+def test_nominal_flow_of_the_shipped_valve_is_the_datasheets(repo_root):
+    """MPYE-5-M5: 100 l/min (ANR) at 6 bar supply with a 1 bar drop across the open valve.
+
+    The flow is computed through the model as the plant computes it: the fully open spool's
+    supply path into a chamber held at 6 bar gauge - 1 bar, from the shipped config."""
+    from hal.configfile import load_tree, validate
+    from hal.model.params import ModelParams, PlantConfig
+    from hal.model.valve import cylinder_areas
+
+    P = ModelParams.from_config(validate(PlantConfig, load_tree(repo_root / "config" / "joint.yaml"), "plant"))
+    assert P.P_sup == pytest.approx(6.0e5 + 1.013e5)  # 6 bar gauge
+    _, _, rod_supply, _ = cylinder_areas.py_func(1.0, P)  # x = +1 opens supply -> rod side fully
+    m_in, m_out = gas.chamber_flows.py_func(rod_supply, 0.0, P.P_sup - 1.0e5, P)
+    assert m_out == 0.0
+    rho_anr = ANR_PRESSURE / (R * ANR_TEMPERATURE)
+    litres_per_minute = m_in / rho_anr * 1e3 * 60.0
+    assert litres_per_minute == pytest.approx(100.0, rel=0.01)

@@ -55,7 +55,8 @@ class CylinderConfig(Strict):
 
 
 class ValveConfig(Strict):
-    area_max: float = Field(2.5e-6, gt=0, description="orifice area at full spool opening, m^2")
+    area_max: float = Field(2.083e-6, gt=0, description="orifice area at full spool opening, m^2 (with c_f 0.8: "
+                            "c_f A_max 1.666 mm^2, the MPYE-5-M5's 100 l/min ANR; config/joint.yaml)")
     discharge_coefficient: float = Field(0.8, gt=0, le=1.0, description="attenuation factor c_f in (4)")
     leak_fraction: float = Field(0.015, ge=0, lt=0.2,
                                  description="orifice area of every path at the centre, as a fraction of area_max")
