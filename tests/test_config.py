@@ -51,7 +51,7 @@ def test_sil_yaml_values():
     assert isinstance(cfg, Config)
     assert cfg.driver == "sil"
     assert cfg.name == "sil"
-    assert cfg.plant.valve.area_max == 2.5e-6
+    assert cfg.plant.valve.area_max == 2.083e-6  # c_f A_max 1.666 mm^2 from the datasheet (test_flow.py)
     assert cfg.loop.period == 4e-4
     assert isinstance(cfg.sil, SilConfig)
     assert cfg.sil.step == 1e-5

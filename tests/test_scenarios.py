@@ -154,9 +154,14 @@ def test_observer_reports_the_true_contact_torque_with_its_sign(runs):
 
 
 def test_contact_loss_targets(runs):
+    """Issue 9: travel no worse than before (0.144 rad), the return's overshoot past q_d at most
+    8 % of the travel (an ideal damping ratio of 0.7 gives 4.6 %; the plain force loop gave
+    16 %), settled within 0.01 rad of q_d for good by 0.20 s after the loss (0.23 s before)."""
     tel, m = runs["contact-loss"][2], runs["contact-loss"][1].metrics
     T0, T_l, T_u, Ts = tank_config(tel)
-    assert m["travel_rad"] <= 0.17
+    assert m["travel_rad"] <= 0.144
+    assert m["overshoot_ratio"] <= 0.08
+    assert m["settling_time_s"] is not None and m["settling_time_s"] <= 0.20
     assert m["rho_zero_before_pid_off"] is True
     assert m["tank_min_energy_J"] >= T_l
     assert m["tank_balance_error_J"] < 1e-14
@@ -167,19 +172,65 @@ def test_contact_loss_targets(runs):
     assert m["travel_rad"] == pytest.approx(np.max(np.abs(q[i0:hold[-1] + 1] - q[i0])), rel=1e-9)
 
 
-@pytest.mark.xfail(strict=True, reason="time_to_rest_s is ~0.39 s, not <= 0.13 s: the impedance that catches "
-                   "the link (k 0.25, damping ratio 0.7 on J_c 3.1e-4) decays at 20 1/s, too slow for "
-                   "0.05 rad/s within 0.13 s (README, Results)")
-def test_contact_loss_time_to_rest(runs):
-    assert runs["contact-loss"][1].metrics["time_to_rest_s"] <= 0.13
+def test_contact_loss_regain_and_settling_by_their_definitions(runs):
+    """The paper's measure ("130 ms after contact loss the angle q_c - eps is regained") and the
+    settling time, checked on the recording: at the regain time q is within 0.01 rad of q_d
+    for the first time since the largest excursion; after the settling time it never leaves."""
+    tel, m = runs["contact-loss"][2], runs["contact-loss"][1].metrics
+    t, q, q_d = tel["t"], tel["q_true"], tel["q_d"]
+    i0 = int(np.searchsorted(t, 6.0 - 1e-9))
+    hold = np.nonzero(tel["state"] == int(State.HOLD))[0]
+    e = (q - q_d)[i0:hold[-1] + 1]
+    i_peak = int(np.argmax(np.abs(q[i0:hold[-1] + 1] - q[i0])))
+    i_regain = int(round(m["time_to_regain_s"] / Ts_of(tel)))
+    assert i_regain > i_peak and abs(e[i_regain]) <= 0.01 and np.all(np.abs(e[i_peak:i_regain]) > 0.01)
+    i_settle = int(round(m["settling_time_s"] / Ts_of(tel)))
+    assert np.all(np.abs(e[i_settle:]) <= 0.01) and abs(e[i_settle - 1]) > 0.01
+    assert m["time_to_regain_s"] <= 0.15  # the paper: 0.13 s (its own plant and link)
 
 
-@pytest.mark.parametrize("name,lag,ratio", [("torque-sine-2hz", (-5.0, 5.0), (0.9, 1.1)),
-                                            ("torque-sine-5hz", (-15.0, 15.0), (0.8, 1.3))])
+def Ts_of(tel) -> float:
+    return tel.meta["period"]
+
+
+def test_contact_loss_reports_tank_limiting(runs):
+    """After the loss the torque controller asks for more than the tank holds: the tank cuts it,
+    the recording flags those cycles, the event log says when it started."""
+    ls, run, tel = runs["contact-loss"]
+    m = run.metrics
+    assert m["tank_limited_share"] > 0.0 and m["tank_limited_episodes"] >= 1
+    assert m["tank_limited_first_s"] >= 6.0
+    cut = tel["tank_limited"] == 1
+    assert np.array_equal(cut, tel["Gamma"] != tel["rho"] * tel["tau_trq"])
+    ev = [e for e in run.events if e["event"] == "tank limiting"]
+    assert ev and ev[0]["t"] == pytest.approx(m["tank_limited_first_s"])
+
+
+def test_tank_balance_is_checked_against_independent_channels(runs):
+    """metrics.tank_balance recomputes the energy form from q_dot, Gamma and d_imp: it holds
+    on the recording and catches a torque that the tank did not pay for."""
+    from pneuctl.experiments.metrics import tank_balance
+
+    tel = runs["contact-loss"][2]
+    T0, T_l, T_u, Ts = tank_config(tel)
+    assert tank_balance(tel, Ts, T0, T_u)["tank_balance_error_J"] < 1e-15
+    forged = dict(tel)
+    forged["Gamma"] = tel["Gamma"] * np.where(tel["t"] > 3.0, 1.02, 1.0)  # 2 % more torque than paid for
+    assert tank_balance(forged, Ts, T0, T_u)["tank_balance_error_J"] > 1e-6
+
+
+@pytest.mark.parametrize("name,lag,ratio", [("torque-sine-2hz", (-4.5, 4.5), (0.98, 1.02)),
+                                            ("torque-sine-5hz", (-14.1, 14.1), (0.9, 1.1))])
 def test_sine_tracking_targets(runs, name, lag, ratio):
+    """Issue 9, on the true contact torque: the residual after the fitted sine (the 71 Hz limit
+    cycle was 10.1 / 7.9 mN m rms at 2 / 5 Hz) at most 2 mN m, the tension ripple at most
+    0.15 N (was 0.3-0.4 N); amplitude and phase within the earlier 1.016 / 4.3 deg and
+    1.086 / 14.1 deg (5 Hz amplitude: see README, Results)."""
     m = runs[name][1].metrics
     assert "error" not in m
     assert m["periods"] >= 5
+    assert m["residual_rms_Nm"] <= 2.0e-3
+    assert m["tension_ripple_N"] <= 0.15
     assert lag[0] <= m["phase_lag_deg"] <= lag[1]
     assert ratio[0] <= m["amplitude_ratio"] <= ratio[1]
 
@@ -206,7 +257,8 @@ def test_step_target(runs):
     m = runs["torque-step"][1].metrics
     assert "error" not in m
     assert len(m["steps"]) == 6
-    assert m["overshoot_Nm"] <= 0.05
+    assert m["overshoot_Nm"] <= 0.026  # as good as before the force-loop models (0.026), paper ~0.05
+    assert m["rise_time_s"] <= 0.022
     for s in m["steps"]:
         assert abs(s["final_error_Nm"]) < 0.02
 

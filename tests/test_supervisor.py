@@ -244,8 +244,11 @@ def free_tracking(tmp_path_factory):
         "name": "free-fast", "duration": 4.0,
         "trajectory": {"start": 0.0, "segments": [
             {"hold": 0.3},
-            {"repeat": 3, "segments": [{"move_to": 0.9, "duration": 0.25}, {"move_to": -0.9, "duration": 0.4},
-                                       {"move_to": 0.0, "duration": 0.25}, {"hold": 0.1}]},
+            # with the datasheet valve (c_f A_max 1.67 mm^2, issue 9) a 1.8 rad swing in 0.4 s
+            # compresses a rod side past supply + 0.5 bar (the watchdog's bound) faster than the
+            # valve can vent it: 0.5 s is still > 5 rad/s
+            {"repeat": 3, "segments": [{"move_to": 0.9, "duration": 0.3}, {"move_to": -0.9, "duration": 0.5},
+                                       {"move_to": 0.0, "duration": 0.3}, {"hold": 0.1}]},
             {"move_to": 1.2, "duration": 0.3}, {"hold": 0.3}, {"move_to": -1.0, "duration": 0.4}]},
         "torque": {"offset": 0.3}})
     run = run_scenario(load_scenario(f), d / "out")

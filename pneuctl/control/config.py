@@ -30,7 +30,8 @@ class TorquePIDConfig(Strict):
     kp: float = Field(0.56, ge=0, description="K_p (paper 0.56)")
     kd: float = Field(0.03, ge=0, description="K_d, s (paper 0.03)")
     ki: float = Field(180.0, ge=0, description="K_i, 1/s (paper 180)")
-    derivative_filter: float = Field(0.01, ge=0, description="time constant of the derivative's low-pass, s")
+    derivative_filter: float = Field(0.02, ge=0, description="time constant of the derivative's low-pass, s "
+                                     "(0 = the paper's unfiltered derivative)")
     feedforward: float = Field(0.0, ge=0, le=1, description="fraction of -tau_d_f added to the output "
                                "(the static motor torque a contact torque needs); 0 = the paper's PID")
     reference_filter: bool = Field(True, description="pass tau_d_f through the observer's lag before the error, "
@@ -77,8 +78,9 @@ class ForceControlConfig(Strict):
     boundary_layer: float = Field(3.0, gt=0, description="Phi, N: wider than the force noise of the "
                                   "pressure sensors (~0.1 N rms), so the valves do not chatter on it")
     rate_filter: float = Field(0.002, ge=0, description="time constant of the dF_d/dt low-pass, s")
-    integral_gain: float = Field(2000.0, ge=0, description="integral action on S, 1/s^2 (removes the steady "
-                                 "error the centre leak leaves; 0 = the plain sliding-mode law)")
+    integral_gain: float = Field(15625.0, ge=0, description="integral action on S, 1/s^2: (lambda + K / Phi)^2 / 4 "
+                                 "makes the PI on the predicted loop critically damped (two poles at 125 1/s); "
+                                 "0 = the plain sliding-mode law")
     leak_model: bool = Field(True, description="invert the valve's net area with the closing paths' centre leak "
                              "(no dead zone, no gain kink at the centre); false = opening paths only")
     spool_model: bool = Field(True, description="Smith predictor with the valve's spool model: act on the tension "

@@ -180,6 +180,7 @@ class ControlCycle:
         valves hold the last command, and no tank power flows in this cycle."""
         self.t = k * self.Ts
         self.tank.power_in = self.tank.power_out = 0.0
+        self.tank.limited = False
         return self.cmd
 
     def fault_step(self, s: SensorSample, k: int) -> ValveCommand:
@@ -204,6 +205,7 @@ class ControlCycle:
         # the tank does not step here: no power flows (and the recorded powers must say so, or
         # the energy balance read from the telemetry would count the last cycle's again)
         self.tank.power_in = self.tank.power_out = 0.0
+        self.tank.limited = False
         self.tau_trq = self.Gamma = self.tau_d = 0.0
         self.F_d1 = self.F_d2 = 0.0
         self.rho = 1.0

@@ -42,6 +42,7 @@ class EnergyTank:
         self.Ts = Ts
         self.power_in = 0.0  # W, this cycle
         self.power_out = 0.0
+        self.limited = False  # this cycle the tank let through less torque than the controller asked
 
     def step(self, dq: float, gamma_wanted: float, d_imp: float) -> float:
         """Apply one cycle; returns the torque Gamma the tank lets the controller apply.
@@ -53,6 +54,7 @@ class EnergyTank:
         # finite only if all three are; all_finite settles an overflow of finite inputs (finite.py)
         if not isfinite(p + d_imp) and not all_finite(dq, gamma_wanted, d_imp):
             self.power_in = self.power_out = 0.0
+            self.limited = False
             return 0.0
         Ts = self.Ts
         beta = 1.0 if self.T < self.T_u else 0.0
@@ -79,6 +81,7 @@ class EnergyTank:
             self.T = self.T_l
         self.power_in = p_in
         self.power_out = p_out
+        self.limited = applied != gamma_wanted
         return applied
 
     def recover(self) -> None:
@@ -96,3 +99,4 @@ class EnergyTank:
             T = self.T_u
         self.T = T
         self.power_in = self.power_out = 0.0
+        self.limited = False

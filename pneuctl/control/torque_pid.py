@@ -8,10 +8,15 @@ is tau_d,trq = -(K_p e + K_d de/dt + K_i integral e): raising tau_d_f raises the
 `enabled` is the paper's alpha of (10); enabling resets the integral (t_1 = t_0). The
 integral does not wind up: it stops growing while the command it feeds is saturated in the
 direction the error pushes (conditional integration), and is clamped to the torque range.
-The derivative acts on the error through a first-order low-pass: tau_ext_hat is noisy, and
-through the observer the D path has a high-frequency loop gain of K_d K_O (1.2 with the
-paper's numbers), which with the lag of the pneumatic force loop sustains an ~80 Hz
-oscillation unless the derivative is filtered at ~10 ms (measured in SIL).
+The derivative acts on the error through a first-order low-pass (an addition to the paper).
+Through the observer the D path has a high-frequency loop gain of K_d K_O (1.2 with the
+paper's numbers). With the plain sliding-mode force loop, whose closed loop peaked at
+70-80 Hz (gain 2-5, issue 9), that sustained an ~80 Hz oscillation without the filter and a
+71 Hz limit cycle (10 mN m rms in the contact torque) with it at 10 ms. With the shipped force
+loop (leak and spool models, pneuctl/control/force_control.py) the paper's unfiltered
+derivative is stable too (residual 1.9 mN m rms, pressure noise through K_d); 20 ms is kept
+for what it buys, measured in SIL at 2 and 5 Hz and on the steps: residual 0.9 mN m, 5 Hz
+amplitude ratio 1.092 instead of 1.104 (10 ms) and 1.123 (none), step overshoot 11 mN m.
 
 Reference filter (an addition to the paper, `reference_gain`): the observer reports
 tau_ext through a first-order lag K_O / (s + K_O), so a PID that makes tau_ext_hat follow

@@ -97,7 +97,7 @@ def plot_run(path: str | Path) -> list[Path]:
         sub = ""
         if mfile.exists():
             m = json.loads(mfile.read_text())
-            keys = ["amplitude_ratio", "phase_lag_deg", "rms_error_Nm", "overshoot_Nm", "travel_rad", "time_to_rest_s"]
+            keys = ["amplitude_ratio", "phase_lag_deg", "rms_error_Nm", "overshoot_Nm", "travel_rad", "settling_time_s"]
             sub = ", ".join(f"{k} {m[k]:.3g}" for k in keys if isinstance(m.get(k), (int, float)))
         fig.suptitle(f"{title}: contact torque tracking" + (f"\n{sub}" if sub else ""), fontsize=10)
         fig.tight_layout()

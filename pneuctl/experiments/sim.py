@@ -46,17 +46,28 @@ class ScenarioScript:
         self.timeline = timeline
         self.next = 0
         self.session: Session | None = None
+        self.tank_limited = False
 
     def attach(self, session: Session) -> None:
         self.session = session
 
     def __call__(self, k: int, t: float) -> None:
+        session = self.session
+        assert session is not None and session.loop is not None
+        tank = session.cycle.tank  # type: ignore[union-attr]
+        if tank.limited != self.tank_limited:
+            # the last cycle's tank state, reported between cycles (never inside one); the
+            # loop has no per-cycle notice from the chain yet, so `pneuctl run` does not log it
+            self.tank_limited = tank.limited
+            Ts = session.cycle.Ts  # type: ignore[union-attr]
+            if tank.limited:
+                session.loop.event(t - Ts, "tank limiting", energy_J=tank.T, lower_J=tank.T_l)
+            else:
+                session.loop.event(t - Ts, "tank limiting ended", energy_J=tank.T)
         tl = self.timeline
         i = self.next
         if i >= len(tl) or tl[i][0] > k:
             return
-        session = self.session
-        assert session is not None and session.loop is not None
         loop = session.loop
         plant = session.driver.plant  # type: ignore[union-attr]
         while i < len(tl) and tl[i][0] <= k:
@@ -103,7 +114,9 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
 def compute_metrics(ls: LoadedScenario, tel, events: list[dict]) -> dict:
     sc, Ts = ls.scenario, ls.config.loop.period
     m: dict = {"scenario": sc.name, "duration_s": float(tel["t"][-1] + Ts), "cycles": int(len(tel["t"]))}
-    m.update(metrics.tank_balance(tel, Ts))
+    tk = ls.config.controller.tank
+    m.update(metrics.tank_balance(tel, Ts, tk.initial, tk.upper))
+    m.update(metrics.tank_limited(tel))
     kind = sc.metrics.kind
     contact_on = [e["t"] for e in events if e.get("to") == State.CONTACT.name]
     m["torque_control_start_s"] = contact_on[0] if contact_on else None

@@ -45,6 +45,8 @@ CONTROL_CHANNELS: tuple[Channel, ...] = (
     _ch("tank_energy", "J", "tank energy T after this cycle", "c.tank.T"),
     _ch("tank_power_in", "W", "power stored in the tank this cycle", "c.tank.power_in"),
     _ch("tank_power_out", "W", "power drawn from the tank this cycle", "c.tank.power_out"),
+    _ch("tank_limited", "", "the tank cut the torque controller's torque this cycle (T at T_l)",
+        "c.tank.limited", "i1"),
     _ch("d_imp", "N m s/rad", "impedance damping used this cycle", "c.setpoints.damping"),
     _ch("k_imp", "N m/rad", "impedance stiffness used this cycle", "c.setpoints.stiffness"),
     _ch("pid_enabled", "", "torque PID active (the paper's alpha of (10))", "c.pid.enabled", "i1"),
