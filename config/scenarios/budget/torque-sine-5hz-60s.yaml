@@ -1,0 +1,19 @@
+# The tank's budget over a long task (issue 9): 60 s of contact-torque tracking at 5 Hz
+# (tau_d_f = 0.3 + 0.1 sin(2 pi 5 t) N m) against the paper's contact (k_c 50, d_c 50).
+# Long runs live in budget/: the test suite runs a short part of them (tests/test_tank_budget.py).
+name: torque-sine-5hz-60s
+config: ../../sil.yaml
+overrides:
+  controller:
+    impedance: {stiffness: 0.25, damping_ratio: 0.7}
+duration: 60.0
+seed: 1
+trajectory:
+  start: 0.0
+  segments:
+    - {hold: 0.5}
+    - {move_to: -0.8, duration: 1.0}
+torque: {offset: 0.3, amplitude: 0.1, frequency: 5.0}
+environment:
+  - {at: 0.0, contact_angle_deg: -0.57}
+metrics: {kind: tracking, settle: 1.0}
