@@ -42,35 +42,44 @@ def plot_run(path: str | Path) -> list[Path]:
 
     fig, ax = plt.subplots(5, 1, figsize=(10, 11), sharex=True,
                            gridspec_kw={"height_ratios": [3, 3, 1.5, 1.5, 1]})
-    ax[0].plot(t, tel["q_d2"], label="$q_{d2}$", color="tab:blue", lw=1)
-    ax[0].plot(t, tel["q_d"], label="$q_d$", color="tab:orange", lw=1)
     ax[0].plot(t, tel["q"], label="$q$", color="k", lw=1)
+    ax[0].plot(t, tel["q_d2"], label="$q_{d2}$ desired trajectory", color="tab:blue", lw=1.2, ls="--", zorder=3)
+    ax[0].plot(t, tel["q_d"], label="$q_d$ set point", color="tab:orange", lw=1.2, ls="--", zorder=4)
     qc = _contact_angle(meta)
     if qc is not None:
         ax[0].axhline(qc, color="0.3", ls="--", lw=0.8, label="$q_c$")
     ax[0].set_ylabel("angle / rad")
     ax[0].legend(loc="upper right", ncol=4, fontsize=8)
-    ax[1].plot(t, tel["tau_d_f"], label=r"$\tau_{d,f}$", color="tab:blue", lw=1)
-    ax[1].plot(t, tel["tau_ext_hat"], label=r"$\hat\tau_{ext}$", color="tab:red", lw=1)
+    ax[1].plot(t, tel["tau_d"], label=r"$\tau_d$ joint command", color="tab:green", lw=0.6, alpha=0.6)
     if truth:
         ax[1].plot(t, tel["tau_contact"], label=r"$\tau_{contact}$ (true)", color="k", lw=0.8, alpha=0.7)
-    ax[1].plot(t, tel["tau_d"], label=r"$\tau_d$", color="tab:green", lw=0.6, alpha=0.6)
+    ax[1].plot(t, tel["tau_ext_hat"], label=r"$\hat\tau_{ext}$ observed (lags: observer)", color="tab:red", lw=1)
+    ax[1].plot(t, tel["tau_d_f"], label=r"$\tau_{d,f}$ desired", color="tab:blue", lw=1.2, ls="--", zorder=5)
     ax[1].set_ylabel("torque / N m")
     ax[1].legend(loc="upper right", ncol=4, fontsize=8)
     ax[2].plot(t, tel["rho"], label=r"$\rho$", color="tab:purple", lw=1)
     ax[2].plot(t, tel["pid_enabled"], label="PID on", color="tab:gray", lw=1, ls="--")
     ax[2].set_ylim(-0.1, 1.1)
+    ax[2].set_ylabel("shaping / PID")
     ax[2].legend(loc="upper right", ncol=2, fontsize=8)
-    ax[3].plot(t, tel["tank_energy"] * 1e3, color="tab:brown", lw=1)
+    ax[3].plot(t, tel["tank_energy"] * 1e3, color="tab:brown", lw=1, label="tank energy T")
     tank = (meta.get("config") or {}).get("controller", {}).get("tank", {})
     if "lower" in tank:
-        ax[3].axhline(tank["lower"] * 1e3, color="tab:brown", ls=":", lw=0.8)
+        ax[3].axhline(tank["lower"] * 1e3, color="tab:brown", ls=":", lw=0.8, label=r"lower bound $T_l$")
+    if "upper" in tank:
+        ax[3].axhline(tank["upper"] * 1e3, color="tab:gray", ls=":", lw=0.8, label=r"upper bound $T_u$")
     ax[3].set_ylabel("tank / mJ")
-    ax[4].step(t, tel["state"], where="post", color="k", lw=1)
-    ax[4].set_yticks(sorted(names), [names[k] for k in sorted(names)], fontsize=7)
+    ax[3].legend(loc="upper right", ncol=3, fontsize=8)
+    # only the states the run visits, evenly spaced, so FAULT (9) does not squeeze the rest
+    seen = sorted(set(int(v) for v in np.unique(tel["state"])))
+    pos = {v: i for i, v in enumerate(seen)}
+    ax[4].step(t, [pos[int(v)] for v in tel["state"]], where="post", color="k", lw=1)
+    ax[4].set_yticks(range(len(seen)), [names.get(k, str(k)) for k in seen], fontsize=7)
+    ax[4].set_ylim(-0.5, len(seen) - 0.5)
+    ax[4].set_ylabel("state")
     ax[4].set_xlabel("time / s")
     title = (meta.get("scenario") or {}).get("name", d.name)
-    fig.suptitle(f"{title}: position, torques, shaping, tank, state")
+    fig.suptitle(f"{title}: angle, torques, shaping function, energy tank and supervisor state")
     fig.tight_layout()
     p = d / "overview.png"
     fig.savefig(p, dpi=110)
@@ -98,7 +107,10 @@ def plot_run(path: str | Path) -> list[Path]:
         if mfile.exists():
             m = json.loads(mfile.read_text())
             keys = ["amplitude_ratio", "phase_lag_deg", "rms_error_Nm", "overshoot_Nm", "travel_rad", "settling_time_s"]
-            sub = ", ".join(f"{k} {m[k]:.3g}" for k in keys if isinstance(m.get(k), (int, float)))
+            words = {"amplitude_ratio": "amplitude ratio", "phase_lag_deg": "phase lag / deg",
+                     "rms_error_Nm": "rms error / N m", "overshoot_Nm": "step overshoot / N m",
+                     "travel_rad": "travel / rad", "settling_time_s": "settling time / s"}
+            sub = ", ".join(f"{words[k]} {m[k]:.3g}" for k in keys if isinstance(m.get(k), (int, float)))
         fig.suptitle(f"{title}: contact torque tracking" + (f"\n{sub}" if sub else ""), fontsize=10)
         fig.tight_layout()
         p = d / "torque.png"
@@ -106,14 +118,40 @@ def plot_run(path: str | Path) -> list[Path]:
         plt.close(fig)
         out.append(p)
 
+    lost = [e["at"] for e in (meta.get("scenario") or {}).get("environment", []) if e.get("remove_contact")]
+    if lost:
+        t_l = float(lost[0])
+        sel = (t >= t_l - 0.1) & (t <= t_l + 0.1)
+        if np.any(sel):
+            fig, ax = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+            ax[0].plot(t[sel], tel["q"][sel], color="k", lw=1, label="$q$")
+            ax[0].plot(t[sel], tel["q_d"][sel], color="tab:orange", lw=1.2, ls="--", label="$q_d$ set point")
+            ax[0].axvline(t_l, color="0.4", ls=":", lw=0.8, label="contact removed")
+            ax[0].set_ylabel("angle / rad")
+            ax[0].legend(fontsize=8, loc="lower left")
+            ax[1].plot(t[sel], tel["rho"][sel], color="tab:purple", lw=1.2, label=r"$\rho$ shaping")
+            ax[1].step(t[sel], tel["pid_enabled"][sel], where="post", color="tab:gray", ls="--", lw=1,
+                       label="PID on")
+            ax[1].axvline(t_l, color="0.4", ls=":", lw=0.8)
+            ax[1].set_ylim(-0.1, 1.1)
+            ax[1].set_ylabel("shaping / PID on")
+            ax[1].set_xlabel("time / s")
+            ax[1].legend(fontsize=8, loc="lower left")
+            fig.suptitle(f"{title}: contact loss, 0.1 s either side (paper Fig. 12)")
+            fig.tight_layout()
+            p = d / "contact-loss-zoom.png"
+            fig.savefig(p, dpi=110)
+            plt.close(fig)
+            out.append(p)
+
     fig, ax = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
     for k, (a, c) in enumerate([("F_d1", "F_t1"), ("F_d2", "F_t2")]):
-        ax[k].plot(t, tel[a], label=f"$F_{{d{k + 1}}}$ desired", color="tab:blue", lw=1)
-        ax[k].plot(t, tel[c], label=f"$F_{{t{k + 1}}}$ from pressures", color="k", lw=0.6, alpha=0.8)
+        ax[k].plot(t, tel[c], label=f"$F_{{t{k + 1}}}$ from pressures", color="0.5", lw=0.6)
+        ax[k].plot(t, tel[a], label=f"$F_{{d{k + 1}}}$ desired", color="tab:red", lw=1.0, ls="--", zorder=5)
         ax[k].set_ylabel("tension / N")
         ax[k].legend(fontsize=8, loc="upper right")
     ax[1].set_xlabel("time / s")
-    fig.suptitle(f"{title}: cylinder force control")
+    fig.suptitle(f"{title}: cylinder tensions, desired and measured")
     fig.tight_layout()
     p = d / "forces.png"
     fig.savefig(p, dpi=110)
