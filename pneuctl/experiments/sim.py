@@ -46,7 +46,6 @@ class ScenarioScript:
         self.timeline = timeline
         self.next = 0
         self.session: Session | None = None
-        self.tank_limited = False
 
     def attach(self, session: Session) -> None:
         self.session = session
@@ -54,16 +53,6 @@ class ScenarioScript:
     def __call__(self, k: int, t: float) -> None:
         session = self.session
         assert session is not None and session.loop is not None
-        tank = session.cycle.tank  # type: ignore[union-attr]
-        if tank.limited != self.tank_limited:
-            # the last cycle's tank state, reported between cycles (never inside one); the
-            # loop has no per-cycle notice from the chain yet, so `pneuctl run` does not log it
-            self.tank_limited = tank.limited
-            Ts = session.cycle.Ts  # type: ignore[union-attr]
-            if tank.limited:
-                session.loop.event(t - Ts, "tank limiting", energy_J=tank.T, lower_J=tank.T_l)
-            else:
-                session.loop.event(t - Ts, "tank limiting ended", energy_J=tank.T)
         tl = self.timeline
         i = self.next
         if i >= len(tl) or tl[i][0] > k:

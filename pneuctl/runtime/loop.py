@@ -163,6 +163,8 @@ class ControlLoop:
         Ts = cycle.Ts
         truth = driver.truth if self.caps.ground_truth else None
         transitions = cycle.sup.transitions
+        tank = cycle.tank
+        tank_limited = False
         row = self.row
         s = self.sample
         L = self.stats_row
@@ -261,6 +263,12 @@ class ControlLoop:
                         g = truth()
                     if not rec.append(row(cycle, s, L, g)):
                         L.rows_dropped += 1
+                if tank.limited is not tank_limited:  # the tank starts or stops cutting the torque
+                    tank_limited = tank.limited
+                    if tank_limited:
+                        self.event(t, "tank limiting", energy_J=tank.T, lower_J=tank.T_l)
+                    else:
+                        self.event(t, "tank limiting ended", energy_J=tank.T)
                 if transitions:
                     for tr in transitions:
                         res.transitions.append(tr)
