@@ -124,7 +124,9 @@ class CycleInfo:
     loop's clock (monotonic ns in real time; simulated ns, index * period_ns, in lockstep). A
     driver's blocking calls end by `deadline_ns` plus its own receive timeout. `missed`
     cycles were skipped just before this one (an overrun): a simulated plant advances
-    through them.
+    through them. `lockstep`: the loop runs on simulated time, where nothing may block; a
+    simulated driver that models a hung call advances its own time instead (its sample then
+    comes from a later cycle slot, and the loop counts the slots in between as missed).
     """
 
     index: int = 0
@@ -132,6 +134,7 @@ class CycleInfo:
     start_ns: int = 0
     period_ns: int = 0
     missed: int = 0
+    lockstep: bool = False
 
 
 @dataclass(slots=True)

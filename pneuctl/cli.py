@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 
 import click
@@ -9,6 +10,43 @@ import click
 from hal.configfile import ConfigError
 
 EXIT_USAGE = 2
+
+
+class _Seconds(click.ParamType):
+    """A finite, positive duration in seconds (click's FloatRange lets nan and inf through)."""
+
+    name = "SECONDS"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, float):
+            v = value
+        else:
+            try:
+                v = float(value)
+            except ValueError:
+                self.fail(f"must be a number of seconds (got {_cut(value)!r})", param, ctx)
+        if not math.isfinite(v) or v <= 0:
+            self.fail(f"must be a finite number of seconds > 0 (got {_cut(value)})", param, ctx)
+        return v
+
+
+SECONDS = _Seconds()
+
+
+def _cut(value, n: int = 40) -> str:
+    t = str(value)
+    return t if len(t) <= n else t[:n] + "..."
+
+
+def _check_duration(duration: float | None, period: float, longest: float | None = None) -> None:
+    """--duration against the config: at least one cycle, and no longer than a scenario."""
+    if duration is None:
+        return
+    if duration < period:
+        _fail([f"--duration: must be at least one cycle, {period * 1e3:g} ms (got {duration:g} s)"])
+    if longest is not None and duration > longest + 1e-12:
+        _fail([f"--duration: the scenario lasts {longest:g} s; {duration:g} s would run past its end "
+               f"(give at most {longest:g})"])
 
 
 def _fail(lines: list[str]) -> None:
@@ -103,8 +141,8 @@ class _Progress:
 @click.option("--out", "out_dir", required=True, type=click.Path(), help="output directory")
 @click.option("--plot", is_flag=True, help="also write paper-style figures (PNG)")
 @click.option("--seed", type=click.IntRange(min=0), default=None, help="override the scenario's seed")
-@click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), default=None,
-              help="run only this many seconds of the scenario")
+@click.option("--duration", type=SECONDS, default=None,
+              help="run only this many seconds of the scenario (at most its duration)")
 @click.option("--overwrite", is_flag=True, help="replace a recording already in --out (default: refuse)")
 def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: float | None, overwrite: bool) -> None:
     """Run SCENARIO in SIL (lockstep, faster than real time); write telemetry, metrics, figures."""
@@ -119,6 +157,7 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
         refuse_if_recorded(out_dir, overwrite)
     except ConfigError as e:
         _fail(e.lines)
+    _check_duration(duration, ls.config.loop.period, ls.scenario.duration)
     T = duration or ls.scenario.duration
     click.echo(f"scenario {ls.scenario.name}: {T:g} s, seed {ls.config.sil.seed}, -> {out_dir}")
     try:
@@ -152,7 +191,7 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
 @main.command("run")
 @click.option("--config", "config_file", required=True, type=click.Path(dir_okay=False),
               help="rig or SIL config (driver: sil runs the simulated plant in real time)")
-@click.option("--duration", type=click.FloatRange(min=0.0, min_open=True), default=None,
+@click.option("--duration", type=SECONDS, default=None,
               help="stop after this many seconds (default: until Ctrl-C / SIGTERM)")
 @click.option("--record", "record_dir", type=click.Path(), default=None,
               help="write a crash-safe recording (telemetry, events, config) into this directory")
@@ -170,6 +209,7 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None, ov
             refuse_if_recorded(record_dir, overwrite)
     except ConfigError as e:
         _fail(e.lines)
+    _check_duration(duration, cfg.loop.period)
     try:
         summary = run(cfg, duration, record_dir, config_file=config_file, overwrite=overwrite)
     except (RealtimeError, ConfigError) as e:
@@ -199,12 +239,15 @@ def export_cmd(recording: str, csv_file: str | None, mat_file: str | None) -> No
 
     if not csv_file and not mat_file:
         _fail(["export: give --csv FILE and/or --mat FILE"])
+    _require_rows(recording)
     try:
         if csv_file:
             click.echo(f"{csv_file}: {to_csv(recording, csv_file)} rows")
         if mat_file:
             click.echo(f"{mat_file}: {to_mat(recording, mat_file)} rows")
-    except (ValueError, OSError) as e:
+    except OSError as e:
+        _fail([f"{e.filename or recording}: {e.strerror or e}"])
+    except ValueError as e:
         _fail([f"{recording}: {e}"])
 
 
@@ -214,11 +257,28 @@ def plot_cmd(recording: str) -> None:
     """Write paper-style figures (PNG) of a recording into its directory."""
     from pneuctl.experiments.plots import plot_run
 
+    _require_rows(recording)
     try:
         for p in plot_run(recording):
             click.echo(f"figure: {p}")
-    except (ValueError, OSError) as e:
+    except OSError as e:
+        _fail([f"{e.filename or recording}: {e.strerror or e}"])
+    except ValueError as e:
         _fail([f"{recording}: {e}"])
+
+
+def _require_rows(recording: str) -> None:
+    """A readable recording with at least one row, or one line saying what is wrong with it."""
+    from pneuctl.recording.telemetry import load
+
+    try:
+        n = len(load(recording)["t"])
+    except OSError as e:
+        _fail([f"{recording}: {e.strerror or e}"])
+    except (ValueError, KeyError) as e:
+        _fail([f"{recording}: {e}"])
+    if n == 0:
+        _fail([f"{recording}: the recording holds no rows yet (nothing to plot or export)"])
 
 
 if __name__ == "__main__":

@@ -52,17 +52,31 @@ class Stop:
 
 Command = SetTorque | SetImpedance | SetPosition | Reset | Stop
 
+MAX_LENGTH = 256  # characters: the longest command is well under 100; anything longer is refused unread
+ECHO = 40  # characters of a bad value echoed back in a message
+
+
+def _echo(text: str) -> str:
+    """A value as it goes into an error message: repr, cut to ECHO characters."""
+    r = repr(text)
+    return r if len(r) <= ECHO else r[:ECHO] + f"... ({len(text)} characters)"
+
+
 USAGE = ("set torque NM | set impedance [--stiffness K] [--damping-ratio Z | --damping D] | "
          "set position RAD | reset | stop")
+
+
+def _cut(text: str) -> str:
+    return text if len(text) <= ECHO else text[:ECHO] + "..."
 
 
 def _number(field: str, text: str, lo: float | None = None, hi: float | None = None) -> float:
     try:
         v = float(text)
     except ValueError:
-        raise CommandError(f"{field}: must be a number (got {text!r})") from None
+        raise CommandError(f"{field}: must be a number (got {_echo(text)})") from None
     if not math.isfinite(v):
-        raise CommandError(f"{field}: must be finite (got {text!r})")
+        raise CommandError(f"{field}: must be finite (got {_echo(text)})")
     if lo is not None and v < lo:
         raise CommandError(f"{field}: must be >= {lo:g} (got {v:g})")
     if hi is not None and v > hi:
@@ -72,23 +86,25 @@ def _number(field: str, text: str, lo: float | None = None, hi: float | None = N
 
 def parse(text: str, tau_max: float | None = None) -> Command:
     """Parse one command line; `tau_max` bounds torque set points when given."""
+    if len(text) > MAX_LENGTH:  # before anything looks at it: a huge line costs nothing
+        raise CommandError(f"command: longer than {MAX_LENGTH} characters (got {len(text)})")
     try:
         words = shlex.split(text)
     except ValueError as e:
-        raise CommandError(f"command: {e} (got {text!r})") from None
+        raise CommandError(f"command: {e} (got {_echo(text)})") from None
     if words in (["reset"], ["stop"]):
         return Reset() if words[0] == "reset" else Stop()
     if len(words) < 2 or words[0] != "set":
-        raise CommandError(f"command: unknown command {text!r}; use: {USAGE}")
+        raise CommandError(f"command: unknown command {_echo(text)}; use: {USAGE}")
     what, args = words[1], words[2:]
     if what == "torque":
         if len(args) != 1:
-            raise CommandError(f"set torque: needs one value in N m (got {' '.join(args) or 'nothing'})")
+            raise CommandError(f"set torque: needs one value in N m (got {_cut(' '.join(args)) or 'nothing'})")
         lim = tau_max
         return SetTorque(_number("torque", args[0], -lim if lim else None, lim))
     if what == "position":
         if len(args) != 1:
-            raise CommandError(f"set position: needs one value in rad (got {' '.join(args) or 'nothing'})")
+            raise CommandError(f"set position: needs one value in rad (got {_cut(' '.join(args)) or 'nothing'})")
         return SetPosition(_number("position", args[0], -math.pi, math.pi))
     if what == "impedance":
         opts: dict[str, float] = {}
@@ -97,7 +113,7 @@ def parse(text: str, tau_max: float | None = None) -> Command:
         while i < len(args):
             key = args[i]
             if key not in names:
-                raise CommandError(f"set impedance: unknown option {key!r}; allowed: {', '.join(names)}")
+                raise CommandError(f"set impedance: unknown option {_echo(key)}; allowed: {', '.join(names)}")
             if i + 1 >= len(args):
                 raise CommandError(f"set impedance: {key} needs a value")
             opts[names[key]] = _number(key.lstrip("-"), args[i + 1], 0.0)
@@ -107,4 +123,4 @@ def parse(text: str, tau_max: float | None = None) -> Command:
         if "damping_ratio" in opts and "damping" in opts:
             raise CommandError("set impedance: give one of --damping-ratio and --damping, not both")
         return SetImpedance(**opts)
-    raise CommandError(f"command: unknown setting {what!r}; use: {USAGE}")
+    raise CommandError(f"command: unknown setting {_echo(what)}; use: {USAGE}")

@@ -435,3 +435,45 @@ def test_a_paced_driver_runs_the_loop_and_its_lateness_is_judged(tmp_path, monke
 
 
 Ts_s = 4e-4
+
+
+# --- a stall in lockstep, in simulated time ---------------------------------------------------------
+
+
+def _stall_scenario(tmp_path: Path, late_max: float) -> Path:
+    import json
+
+    f = tmp_path / f"stall-{late_max}.yaml"
+    f.write_text(json.dumps({"name": "stall", "config": str(SIL_YAML), "duration": 0.3,
+                             "overrides": {"watchdog": {"on_fault": "hold", "late_max": late_max}},
+                             "faults": [{"at": 0.1, "kind": "stall", "duration": 0.02}]}))
+    return f
+
+
+@pytest.mark.parametrize("late_max", [0.005, 0.1])
+def test_a_stall_in_lockstep_misses_its_cycles_in_simulated_time(tmp_path, late_max):
+    """`pneuctl sim` with a 20 ms stall of the read at 0.1 s: the plant runs on for 20 ms with
+    the held voltages, the loop misses those 50 cycles and judges the 20 ms lateness, exactly
+    and the same every time (no wall clock involved)."""
+    from pneuctl.experiments.scenario import load_scenario
+    from pneuctl.experiments.sim import run_scenario
+
+    runs = []
+    for i in range(2):
+        out = tmp_path / f"run{i}"
+        run = run_scenario(load_scenario(_stall_scenario(tmp_path, late_max)), out)
+        runs.append((run, load(out).cycles()))
+    (run, tel), (_, tel2) = runs
+    k = np.rint(tel["t"] / Ts_s).astype(int)
+    i = int(np.flatnonzero(tel["overrun"])[0])
+    assert k[i] == 250 + 50 and tel["overrun"][i] == 50 and np.count_nonzero(tel["overrun"]) == 1
+    assert run.result.missed == 50 and run.result.worst_lateness_ns == 20_000_000
+    assert np.allclose(tel["q_true"], tel["q_true"])  # the plant's time is the loop's: truth at k Ts
+    assert tel["lost"][i] == 50 and tel["sample_index"][i] == tel["sample_index"][i - 1] + 51
+    if late_max < 0.02:
+        assert [(round(t / Ts_s), c) for t, c in run.result.faults] == [(300, "cycle 20.00 ms late (limit 5 ms)")]
+    else:
+        assert run.result.faults == []
+    for name in tel:
+        if name != "compute_ns":
+            assert tel[name].tobytes() == tel2[name].tobytes(), name

@@ -89,8 +89,29 @@ class SilDriver(Driver):
         s.index = self._index
         s.host_ns = cycle.start_ns  # the sample exists as soon as the cycle starts
         s.lost = self._lost
-        if self.faults is not None:
-            self.faults.apply(s, self.plant.t)
+        f = self.faults
+        if f is not None:
+            f.simulate_stalls = cycle.lockstep
+            f.apply(s, self.plant.t)
+            if f.pending_stall:
+                s = self._hang(f, cycle)
+        return s
+
+    def _hang(self, f: FaultInjector, cycle: CycleInfo) -> SensorSample:
+        """A read that hangs in lockstep: the plant runs on with the held voltages for the stall
+        (whole periods), and the sample returned is the one of the slot the read returns in,
+        so the loop sees the cycles in between as missed and the sample as late."""
+        n = max(1, round(f.pending_stall / self.loop_period))
+        f.pending_stall = 0.0
+        self.plant.advance(self._u1, self._u2, n * self.loop_period)
+        self._last_index = cycle.index + n
+        self._index += n
+        self._lost += n
+        s = self.plant.measure(self._sample)
+        s.index = self._index
+        s.host_ns = cycle.start_ns + n * cycle.period_ns
+        s.lost = self._lost
+        f.apply(s, self.plant.t)
         return s
 
     def write(self, cmd: ValveCommand, cycle: CycleInfo) -> None:

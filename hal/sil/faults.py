@@ -11,7 +11,9 @@ omitted = until the end):
     timeout       the sample arrives flagged as timed out
     driver_error  read() raises DriverError (a fault: it latches)
     transient_error  read() raises TransientDriverError (counted; latches by the watchdog's policy)
-    stall         read() blocks for `duration` seconds of wall-clock time, once (a hung I/O call)
+    stall         read() hangs for `duration` seconds, once (a hung I/O call): in real time it
+                  blocks that long; in lockstep the plant runs on for that long with the held
+                  voltages and the loop misses those cycles, in simulated time (deterministic)
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ class FaultEvent(Strict):
     kind: Literal["drop", "freeze", "spike", "nan", "stale", "timeout", "driver_error", "transient_error", "stall"]
     channel: Channel | None = Field(None, description="sensor channel for drop, freeze, spike, nan")
     duration: float | None = Field(None, ge=0, description="s; 0 = one sample; omitted = to the end "
-                                   "(stall: how long read() blocks, wall clock)")
+                                   "(stall: how long read() hangs)")
     value: float = Field(0.0, description="spike: added to the channel (Pa or m)")
 
     @model_validator(mode="after")
@@ -53,6 +55,8 @@ class FaultInjector:
         self.events = sorted(events, key=lambda e: e.at)
         self._frozen: dict[int, float] = {}
         self._stalled: set[int] = set()
+        self.simulate_stalls = False  # lockstep: report a stall in pending_stall instead of sleeping
+        self.pending_stall = 0.0  # s of a stall the driver must simulate (consumed by the driver)
         self._fired_once: set[int] = set()
         self.prev = SensorSample()
 
@@ -78,7 +82,10 @@ class FaultInjector:
             if k == "stall":
                 if i not in self._stalled:
                     self._stalled.add(i)
-                    time.sleep(e.duration or 0.0)
+                    if self.simulate_stalls:
+                        self.pending_stall += e.duration or 0.0
+                    else:
+                        time.sleep(e.duration or 0.0)
             elif k == "driver_error":
                 raise DriverError(f"injected driver error at t = {t:.4f} s")
             elif k == "transient_error":

@@ -162,17 +162,43 @@ class Telemetry(dict):
         return out
 
 
+class TelemetryFormatError(ValueError):
+    """A file that is not a readable recording (one line, without the path: callers add it)."""
+
+
+MAX_HEADER = 16 << 20  # bytes: a header holds a config and the channel list, never megabytes
+
+
 def read_header(path: str | os.PathLike) -> tuple[dict[str, Any], int]:
+    """The header of a telemetry file (or recording directory) and the offset of its rows.
+    TelemetryFormatError when the file is not a recording; every size is checked against the
+    file before anything is read or allocated."""
     p = resolve(path)
+    size = p.stat().st_size
     with open(p, "rb") as f:
         head = f.read(16)
         if len(head) < 16 or head[:8] != MAGIC:
-            raise ValueError(f"{p}: not a pneuctl telemetry file")
+            raise TelemetryFormatError("not a pneuctl telemetry file")
         n = int.from_bytes(head[8:16], "little")
+        if n > min(size - 16, MAX_HEADER):
+            raise TelemetryFormatError(f"telemetry header is truncated or corrupt (it claims {n} bytes, the file "
+                                       f"holds {size} bytes)")
         blob = f.read(n)
-        if len(blob) < n:
-            raise ValueError(f"{p}: telemetry header is truncated")
-    return json.loads(blob), 16 + n
+    try:
+        meta = json.loads(blob)
+        channels = meta.get("channels") if isinstance(meta, dict) else None
+        if not isinstance(channels, list) or not channels:
+            raise TelemetryFormatError("telemetry header is corrupt (no channel list)")
+        np.dtype([(c["name"], c["dtype"]) for c in channels])
+    except TelemetryFormatError:
+        raise
+    except (ValueError, TypeError, KeyError) as e:
+        raise TelemetryFormatError(f"telemetry header is corrupt ({type(e).__name__}: {_cut(str(e))})") from None
+    return meta, 16 + n
+
+
+def _cut(text: str, n: int = 80) -> str:
+    return text if len(text) <= n else text[:n] + "..."
 
 
 def resolve(path: str | os.PathLike) -> Path:

@@ -77,17 +77,24 @@ class RealtimeClock:
 
 class LockstepClock:
     """No waiting: the next cycle starts when the previous one is done, on simulated time
-    (cycle k is due and starts at k Ts)."""
+    (cycle k is due and starts at k Ts).
+
+    With a driver on the simulated timebase (`follow_samples`), the sample's own time can
+    say that the read returned later: a simulated hang. The cycle then continues in the slot
+    the sample belongs to, the slots in between are missed, and the lateness is how far the
+    sample is past cycle k's deadline: lateness handling is deterministic and testable in
+    lockstep."""
 
     realtime = False
-    missed = 0
-    latency_ns = 0
-    lateness_ns = 0
-    total_missed = 0
 
-    def __init__(self, period: float):
+    def __init__(self, period: float, follow_samples: bool = False):
         self.Ts_ns = int(round(period * 1e9))
+        self.follow = follow_samples
         self.start_ns = 0
+        self.missed = 0
+        self.latency_ns = 0
+        self.lateness_ns = 0
+        self.total_missed = 0
 
     def start(self) -> None:
         pass
@@ -99,8 +106,17 @@ class LockstepClock:
         self.start_ns = k * self.Ts_ns
         return k
 
-    def after_read(self, s: object, k: int) -> int:
-        return k
+    def after_read(self, s, k: int) -> int:
+        late = s.t_ns - k * self.Ts_ns if self.follow else 0
+        if late < self.Ts_ns:
+            self.missed = self.lateness_ns = self.latency_ns = 0
+            return k
+        j = s.t_ns // self.Ts_ns
+        self.missed = j - k
+        self.total_missed += j - k
+        self.lateness_ns = late
+        self.latency_ns = s.t_ns - j * self.Ts_ns
+        return j
 
 
 class DriverPacedClock:

@@ -168,7 +168,7 @@ class ControlLoop:
         row = self.row
         s = self.sample
         L = self.stats_row
-        info = CycleInfo(period_ns=int(round(Ts * 1e9)))
+        info = CycleInfo(period_ns=int(round(Ts * 1e9)), lockstep=not clock.realtime)
         perf_ns = time.perf_counter_ns
         n_limit = n_cycles if n_cycles is not None else 1 << 62
         stop_on_fault = self.on_fault == "stop"

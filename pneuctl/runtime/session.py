@@ -104,7 +104,7 @@ class Session:
                               f"loop.period is {Ts * 1e3:.6g} ms (the device cannot run at the configured rate; "
                               f"set loop.period to a rate it can)")
         if not realtime:
-            clock: Any = LockstepClock(Ts)
+            clock: Any = LockstepClock(Ts, follow_samples=caps.timebase == "simulated")
         elif caps.paces_loop:
             clock = DriverPacedClock(Ts)
         else:
