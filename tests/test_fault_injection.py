@@ -84,7 +84,7 @@ def test_randomised_faults_and_resets_leave_every_control_state_finite(tmp_path,
     for kind in KINDS * 3:  # every kind, three times, in random order and places
         ev = {"at": round(rng.uniform(0.3, duration - 0.1), 4), "kind": kind}
         if kind == "stall":
-            ev["duration"] = 0.001  # lockstep: a wall-clock stall of 1 ms changes nothing simulated
+            ev["duration"] = 0.001  # lockstep: the plant runs on 1 ms while the loop misses ~2 cycles
         else:
             ev["duration"] = rng.choice([0.0, 0.0, round(rng.uniform(0.001, 0.05), 4)])
         if kind in ("drop", "freeze", "spike", "nan"):
@@ -97,7 +97,7 @@ def test_randomised_faults_and_resets_leave_every_control_state_finite(tmp_path,
     ls = load_scenario(f)
     run = run_scenario(ls, tmp_path / "run")
     tel = load(tmp_path / "run").cycles()
-    assert len(tel["t"]) == round(duration / Ts)
+    assert len(tel["t"]) + run.result.missed == round(duration / Ts) and run.result.missed > 0
     check_control_state(tel, ls.config.controller.tank.lower)
     # the run exercised what it claims to: many faults, accepted and refused resets, recoveries
     accepted = [e for e in run.events if e["event"] == "command" and e["accepted"]]
