@@ -8,6 +8,14 @@ Every leaf remembers the file and line it came from, so a validation error in a 
 inherited from `joint.yaml` is reported against `joint.yaml`, not against the rig file
 that extends it.
 
+Every input is bounded before it can cost much: a config file is a regular file named
+`*.yaml` or `*.yml` of at most 256 KiB (checked with `os.stat` before it is opened, and opened
+non-blocking, so a FIFO or a device never blocks or streams forever); its YAML may nest at
+most 32 levels and expand (aliases, merge keys) to at most 50000 values; an `extends` tree
+reads at most 64 files. Values a message echoes are cut to 40 characters, and a file none of
+whose top-level keys belongs in the schema is refused as "not a config" without echoing any
+of its content, so a file that is not a config (`extends: /etc/shadow`) is never printed.
+
 This lives in `hal` (not `pneuctl`) because the SIL plant's public API
 (`hal.sil.Plant.from_config`) reads config files and `hal` never imports `pneuctl`.
 """
@@ -15,6 +23,7 @@ This lives in `hal` (not `pneuctl`) because the SIL plant's public API
 from __future__ import annotations
 
 import os
+import stat
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,6 +32,18 @@ import pydantic
 import yaml
 
 Origin = tuple[str, int]  # (file as shown to the user, 1-based line)
+
+# 256 KiB: joint.yaml is 3 kB, the longest shipped scenario 2 kB. PyYAML's pure-Python parser
+# (kept for its precise error messages) reads ~150 kB/s here, so the worst file costs ~2 s
+MAX_FILE_BYTES = 256 << 10
+MAX_NODES = 50_000  # values after alias and merge-key expansion, all files of one load together
+MAX_DEPTH = 32  # nesting levels (a config needs 4, a scenario with nested repeats about 10)
+MAX_FILES = 64  # files read for one `extends` tree (bases named twice count twice)
+CONFIG_SUFFIXES = (".yaml", ".yml")
+ECHO_MAX = 40  # characters of a value or key that an error message echoes
+
+_SPECIAL = ((stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISCHR, "a character device"),
+            (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
 
 
 class ConfigError(Exception):
@@ -33,6 +54,20 @@ class ConfigError(Exception):
         super().__init__("\n".join(self.lines))
 
 
+class FieldProblems(ValueError):
+    """Cross-field problems raised by a validator, each blamed on a field, not on the model.
+
+    `problems` holds (locs, message) pairs; `locs` is one path relative to the model that
+    raises, or a list of candidate paths of which the one written closest to the file the user
+    named is blamed (an inherited default should not be blamed for a value set on top of it).
+    `validation_lines` turns each pair into its own `file: dotted.path: message` line.
+    """
+
+    def __init__(self, problems: list[tuple[tuple | list[tuple], str]]):
+        self.problems = [(locs if isinstance(locs, list) else [locs], msg) for locs, msg in problems]
+        super().__init__("; ".join(f"{'.'.join(map(str, locs[0]))}: {msg}" for locs, msg in self.problems))
+
+
 @dataclass
 class ConfigTree:
     """The merged, not yet validated content of a config file and its bases."""
@@ -40,7 +75,8 @@ class ConfigTree:
     data: dict[str, Any]
     origins: dict[tuple, Origin] = field(default_factory=dict)
     file: str = ""  # the root file, as the user named it
-    files: list[str] = field(default_factory=list)  # every file read, bases first
+    files: list[str] = field(default_factory=list)  # every file read, the named file first
+    keys: dict[str, list[str]] = field(default_factory=dict)  # top-level keys each file wrote
 
     def origin(self, loc: tuple) -> Origin | None:
         """Where the value at `loc` (or its closest defined parent) was written."""
@@ -62,19 +98,122 @@ def display_path(path: Path) -> str:
     return rel
 
 
+def shorten(text: str, limit: int = ECHO_MAX) -> str:
+    """`text` cut to `limit` characters, saying how long it was: error messages echo values
+    and keys from files, and must not echo a whole file."""
+    if len(text) <= limit:
+        return text
+    return f"{text[:limit - 3]}... ({len(text)} characters)"
+
+
+def _key_text(key: Any) -> str:
+    return shorten(str(key))
+
+
+def _dotted(loc: tuple) -> str:
+    return ".".join(_key_text(p) for p in loc)
+
+
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that refuses, while composing, nesting deeper than MAX_DEPTH (the composer
+    recurses per level, so a deep file would otherwise end in a RecursionError) and more than
+    `budget` nodes (so a large file is refused before all of it is held in memory)."""
+
+    def __init__(self, text: str, budget: int):
+        super().__init__(text)
+        self._depth = 0
+        self._nodes = 0
+        self._budget = budget
+
+    def compose_node(self, parent, index):
+        self._depth += 1
+        self._nodes += 1
+        try:
+            if self._depth > MAX_DEPTH:
+                raise _TooDeep(self.peek_event().start_mark.line + 1)
+            if self._nodes > self._budget:
+                raise _TooMany(self.peek_event().start_mark.line + 1)
+            return super().compose_node(parent, index)
+        finally:
+            self._depth -= 1
+
+
+class _TooMany(Exception):
+    def __init__(self, line: int):
+        self.line = line
+
+
+class _TooDeep(Exception):
+    def __init__(self, line: int):
+        self.line = line
+
+
+_MERGE_TAG = "tag:yaml.org,2002:merge"
+
+
+def _expanded_size(root: yaml.Node, budget: int) -> int:
+    """Number of values `root` constructs to, aliases and merge keys multiplied out.
+
+    Aliases make the node graph a DAG whose expansion can be exponential in the file's size
+    ("billion laughs"): size and height are memoised per node, so this costs one visit per
+    distinct node, and it stops as soon as the count passes `budget`. Expanded nesting (an
+    alias adds a level without indenting) is held to MAX_DEPTH; a node inside itself is refused.
+    """
+    memo: dict[int, tuple[int, int]] = {}  # id -> (values, levels) of the expanded node
+    active: set[int] = set()
+
+    def visit(node: yaml.Node, depth: int) -> tuple[int, int]:
+        key = id(node)
+        if key in active:
+            raise _Recursive(node.start_mark.line + 1)
+        if key not in memo:
+            if depth > MAX_DEPTH:
+                raise _TooDeep(node.start_mark.line + 1)
+            active.add(key)
+            n, h = 1, 0
+            if isinstance(node, yaml.SequenceNode):
+                children = node.value
+            elif isinstance(node, yaml.MappingNode):
+                children = [c for k, v in node.value for c in ((v,) if k.tag == _MERGE_TAG else (k, v))]
+            else:
+                children = []
+            for c in children:
+                cn, ch = visit(c, depth + 1)
+                n += cn
+                h = max(h, ch)
+                if n > budget:
+                    break
+            active.discard(key)
+            memo[key] = (n, h + 1)
+        n, h = memo[key]
+        if depth + h - 1 > MAX_DEPTH:
+            raise _TooDeep(node.start_mark.line + 1)
+        return n, h
+
+    return visit(root, 1)[0]
+
+
+class _Recursive(Exception):
+    def __init__(self, line: int):
+        self.line = line
+
+
 def _construct(loader: yaml.SafeLoader, node: yaml.Node, fname: str, prefix: tuple,
                origins: dict[tuple, Origin]) -> Any:
     if isinstance(node, yaml.MappingNode):
         loader.flatten_mapping(node)
         out: dict[Any, Any] = {}
         for knode, vnode in node.value:
+            where = f"{fname}: line {knode.start_mark.line + 1}: {_dotted(prefix) or 'top level'}"
+            if not isinstance(knode, yaml.ScalarNode):
+                kind = "a mapping" if isinstance(knode, yaml.MappingNode) else "a list"
+                raise ConfigError(f"{where}: keys must be text (got {kind})")
             key = loader.construct_object(knode, deep=True)
             if not isinstance(key, str):
-                raise ConfigError(f"{fname}: line {knode.start_mark.line + 1}: "
-                                  f"{'.'.join(map(str, prefix)) or 'top level'}: keys must be text (got {key!r})")
+                raise ConfigError(f"{where}: keys must be text (got {shorten(repr(key))})")
             if key in out:
                 raise ConfigError(f"{fname}: line {knode.start_mark.line + 1}: "
-                                  f"{'.'.join(prefix + (key,))}: duplicate key (first given on line "
+                                  f"{_dotted(prefix + (key,))}: duplicate key (first given on line "
                                   f"{origins[prefix + (key,)][1]})")
             origins[prefix + (key,)] = (fname, knode.start_mark.line + 1)
             out[key] = _construct(loader, vnode, fname, prefix + (key,), origins)
@@ -84,30 +223,91 @@ def _construct(loader: yaml.SafeLoader, node: yaml.Node, fname: str, prefix: tup
     return loader.construct_object(node, deep=True)
 
 
-def _read_one(path: Path, fname: str, via: str | None = None) -> tuple[dict, dict[tuple, Origin]]:
+def _read_text(path: Path, fname: str, via: str | None) -> str:
+    """The text of a config file, after checking what the path names without opening it."""
+    where = f"{via}: extends: {fname}" if via is not None else fname
     try:
-        text = path.read_text(encoding="utf-8")
+        st = os.stat(path)
     except FileNotFoundError:
-        if via is not None:  # blame the file whose `extends` names it
-            raise ConfigError(f"{via}: extends: {fname}: file not found") from None
-        raise ConfigError(f"{fname}: file not found") from None
-    except IsADirectoryError:
-        raise ConfigError(f"{fname}: is a directory, not a config file") from None
+        raise ConfigError(f"{where}: file not found") from None
     except OSError as e:
-        raise ConfigError(f"{fname}: cannot read ({e.strerror})") from None
+        raise ConfigError(f"{where}: cannot read ({e.strerror})") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise ConfigError(f"{where}: is a directory, not a config file")
+    _refuse_special(st.st_mode, where)
+    real = Path(os.path.realpath(path))
+    for name in {Path(path).name, real.name}:
+        if not name.lower().endswith(CONFIG_SUFFIXES):
+            shown = "" if name == Path(path).name else f" (it is {shorten(str(real), 80)})"
+            raise ConfigError(f"{where}: not a config file{shown}: a config file's name ends in .yaml or .yml")
+    if st.st_size > MAX_FILE_BYTES:
+        raise ConfigError(f"{where}: {st.st_size} bytes is too large for a config file "
+                          f"(at most 256 KiB = {MAX_FILE_BYTES} bytes)")
+    try:
+        # non-blocking: if the path was swapped for a FIFO since the stat, open must not wait
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
+    except OSError as e:
+        raise ConfigError(f"{where}: cannot read ({e.strerror})") from None
+    try:
+        _refuse_special(os.fstat(fd).st_mode, where)
+        chunks, n = [], 0
+        while n <= MAX_FILE_BYTES:
+            b = os.read(fd, MAX_FILE_BYTES + 1 - n)
+            if not b:
+                break
+            chunks.append(b)
+            n += len(b)
+    except OSError as e:
+        raise ConfigError(f"{where}: cannot read ({e.strerror})") from None
+    finally:
+        os.close(fd)
+    if n > MAX_FILE_BYTES:
+        raise ConfigError(f"{where}: more than {MAX_FILE_BYTES} bytes is too large for a config file "
+                          f"(at most 256 KiB)")
+    try:
+        return b"".join(chunks).decode("utf-8")
     except UnicodeDecodeError as e:
         raise ConfigError(f"{fname}: not a UTF-8 text file (byte {e.start})") from None
+
+
+def _refuse_special(mode: int, where: str) -> None:
+    for test, what in _SPECIAL:
+        if test(mode):
+            raise ConfigError(f"{where}: is {what}, not a config file")
+    if not stat.S_ISREG(mode):
+        raise ConfigError(f"{where}: is not a regular file, not a config file")
+
+
+def _read_one(path: Path, fname: str, via: str | None = None,
+              budget: list[int] | None = None) -> tuple[dict, dict[tuple, Origin]]:
+    text = _read_text(path, fname, via)
     origins: dict[tuple, Origin] = {}
-    loader = yaml.SafeLoader(text)
+    budget = budget if budget is not None else [MAX_NODES]
+    loader = _Loader(text, budget[0])
+    too_many = (f"holds more than {MAX_NODES} values" + ("" if budget[0] == MAX_NODES else
+                " together with the files read before it") + " (YAML aliases and merge keys multiplied out); "
+                "a config has a few hundred")
     try:
         node = loader.get_single_node()
+        if node is not None:
+            n = _expanded_size(node, budget[0])
+            if n > budget[0]:
+                raise ConfigError(f"{fname}: {too_many}")
+            budget[0] -= n
         data = {} if node is None else _construct(loader, node, fname, (), origins)
+    except _TooMany as e:
+        raise ConfigError(f"{fname}: line {e.line}: {too_many}") from None
+    except _TooDeep as e:
+        raise ConfigError(f"{fname}: line {e.line}: nested more than {MAX_DEPTH} levels deep "
+                          f"(aliases included); a config needs fewer than 10") from None
+    except _Recursive as e:
+        raise ConfigError(f"{fname}: line {e.line}: a YAML alias that contains itself") from None
     except yaml.MarkedYAMLError as e:
         mark = e.problem_mark or e.context_mark
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        raise ConfigError(f"{fname}: {where}YAML syntax error: {_yaml_problem(e)}") from None
+        raise ConfigError(f"{fname}: {where}YAML syntax error: {shorten(_yaml_problem(e), 200)}") from None
     except yaml.YAMLError as e:
-        raise ConfigError(f"{fname}: YAML error: {e}") from None
+        raise ConfigError(f"{fname}: YAML error: {shorten(str(e), 200)}") from None
     finally:
         loader.dispose()
     if not isinstance(data, dict):
@@ -138,36 +338,49 @@ def deep_merge(base: dict, over: dict) -> dict:
     return out
 
 
-def _drop_below(origins: dict[tuple, Origin], data: dict, prefix: tuple = ()) -> None:
-    """Forget inherited origins under keys that the overriding file replaced wholesale."""
+def _leaf_paths(data: dict, prefix: tuple = ()) -> set[tuple]:
+    out: set[tuple] = set()
     for k, v in data.items():
-        if not isinstance(v, dict):
-            key = prefix + (k,)
-            for o in [o for o in origins if len(o) > len(key) and o[: len(key)] == key]:
-                del origins[o]
+        if isinstance(v, dict):
+            out |= _leaf_paths(v, prefix + (k,))
         else:
-            _drop_below(origins, v, prefix + (k,))
+            out.add(prefix + (k,))
+    return out
 
 
-def _load(path: Path, stack: list[Path], files: list[str],
+def _drop_below(origins: dict[tuple, Origin], data: dict) -> None:
+    """Forget inherited origins under keys that the overriding file replaced wholesale."""
+    replaced = _leaf_paths(data)
+    if not replaced:
+        return
+    for o in [o for o in origins if any(o[:n] in replaced for n in range(1, len(o)))]:
+        del origins[o]
+
+
+def _load(path: Path, stack: list[Path], files: list[str], keys: dict[str, list[str]], budget: list[int],
           via: str | None = None) -> tuple[dict, dict[tuple, Origin]]:
     real = path.resolve()
     fname = display_path(path)
     if real in stack:
         chain = " -> ".join(display_path(p) for p in stack + [real])
         raise ConfigError(f"{display_path(stack[-1])}: extends: loop {chain}")
-    data, origins = _read_one(path, fname, via)
+    if len(files) >= MAX_FILES:
+        raise ConfigError(f"{via}: extends: more than {MAX_FILES} files to read for one config "
+                          f"(bases named more than once count each time)")
+    data, origins = _read_one(path, fname, via, budget)
     files.append(fname)
+    keys[fname] = [k for k in data if k != "extends"]
     ext = data.pop("extends", None)
     if ext is None:
         return data, origins
     bases = [ext] if isinstance(ext, str) else ext
     if not isinstance(bases, list) or not all(isinstance(b, str) for b in bases):
-        raise ConfigError(f"{fname}: extends: must be a file name or a list of file names (got {ext!r})")
+        raise ConfigError(f"{fname}: extends: must be a file name or a list of file names "
+                          f"(got {_fmt_value(ext)})")
     merged: dict = {}
     merged_origins: dict[tuple, Origin] = {}
     for b in bases:
-        bdata, borigins = _load(path.parent / b, stack + [real], files, via=fname)
+        bdata, borigins = _load(path.parent / b, stack + [real], files, keys, budget, via=fname)
         merged = deep_merge(merged, bdata)
         _drop_below(merged_origins, bdata)
         merged_origins.update(borigins)
@@ -181,16 +394,18 @@ def load_tree(path: str | os.PathLike) -> ConfigTree:
     """Read `path` and its `extends` chain into one merged mapping with origins."""
     p = Path(path)
     files: list[str] = []
-    data, origins = _load(p, [], files)
-    return ConfigTree(data=data, origins=origins, file=display_path(p), files=files)
+    keys: dict[str, list[str]] = {}
+    data, origins = _load(p, [], files, keys, [MAX_NODES])
+    return ConfigTree(data=data, origins=origins, file=display_path(p), files=files, keys=keys)
 
 
 def _fmt_value(v: Any) -> str:
+    """A value as an error message echoes it: containers by kind, scalars cut to ECHO_MAX."""
     if isinstance(v, dict):
         return "a mapping"
     if isinstance(v, list):
         return "a list"
-    return repr(v) if isinstance(v, str) else str(v)
+    return shorten(repr(v) if isinstance(v, str) else str(v))
 
 
 def _fmt_bound(v: Any) -> str:
@@ -215,6 +430,8 @@ def _message(err: dict) -> str:
     if t == "missing":
         return "required but not given"
     if t == "extra_forbidden":
+        if isinstance(err.get("input"), str):  # a key that is not ours may hold anything: say only its kind
+            return "unknown key (got text)"
         return f"unknown key{got}"
     if t == "finite_number":
         return f"must be a finite number{got}"
@@ -257,12 +474,31 @@ def _allowed_keys(model: type[pydantic.BaseModel], loc: tuple) -> list[str] | No
     return None
 
 
+def _blame(tree: ConfigTree, candidates: list[tuple]) -> tuple:
+    """Of several fields a cross-field problem involves, the one written closest to the file
+    the user named (tree.files lists that file first); the first candidate when none is written."""
+    rank = {f: i for i, f in enumerate(tree.files)}
+    best, best_rank = candidates[0], len(rank) + 1
+    for loc in candidates:
+        o = tree.origins.get(loc)
+        if o is not None and rank.get(o[0], len(rank)) < best_rank:
+            best, best_rank = loc, rank.get(o[0], len(rank))
+    return best
+
+
 def validation_lines(exc: pydantic.ValidationError, tree: ConfigTree,
                      model: type[pydantic.BaseModel], prefix: tuple = ()) -> list[str]:
     """One line per validation error: `file: dotted.path: message`."""
     lines = []
     for err in exc.errors(include_url=False):
         loc = prefix + tuple(p for p in err["loc"] if p != "__root__")
+        problem = (err.get("ctx") or {}).get("error")
+        if isinstance(problem, FieldProblems):
+            for locs, msg in problem.problems:
+                at = _blame(tree, [loc + tuple(c) for c in locs])
+                origin = tree.origin(at)
+                lines.append(f"{origin[0] if origin else tree.file}: {_dotted(at) or 'top level'}: {msg}")
+            continue
         origin = tree.origin(loc)
         if err["type"] == "missing" and origin is not None and len(loc) > 1:
             origin = tree.origin(loc[:-1])
@@ -272,15 +508,32 @@ def validation_lines(exc: pydantic.ValidationError, tree: ConfigTree,
             allowed = _allowed_keys(model, tuple(err["loc"][:-1]))
             if allowed:
                 msg += f"; allowed here: {', '.join(allowed)}"
-        path = ".".join(str(p) for p in loc) or "top level"
+        path = _dotted(loc) or "top level"
         lines.append(f"{fname}: {path}: {msg}")
     return lines
+
+
+def _not_this_kind(model: type[pydantic.BaseModel], tree: ConfigTree) -> list[str]:
+    """Files none of whose top-level keys the schema knows: not a file of this kind at all.
+
+    Such a file (a key file, an unrelated YAML document) is refused as a whole, naming none of
+    its keys or values, so a config never prints the content of a file that is not one.
+    """
+    known = set(model.model_fields)
+    kind = model.__name__.lower()
+    return [f"{f}: not a {kind} file: none of its {len(keys)} top-level keys is one a {kind} has "
+            f"({', '.join(sorted(known))})"
+            for f, keys in tree.keys.items() if keys and not known & set(keys)]
 
 
 def validate(model: type[pydantic.BaseModel], tree: ConfigTree, section: str | None = None):
     """Validate the whole tree (or one top-level `section`) into `model`, or raise ConfigError."""
     data = tree.data if section is None else tree.data.get(section, {})
     prefix = () if section is None else (section,)
+    if section is None:
+        foreign = _not_this_kind(model, tree)
+        if foreign:
+            raise ConfigError(foreign)
     if data is None:
         data = {}
     try:

@@ -18,7 +18,7 @@ from functools import lru_cache
 from pydantic import Field, create_model, field_validator, model_validator
 
 from hal import registry
-from hal.configfile import ConfigError, ConfigTree, deep_merge, load_tree, validate
+from hal.configfile import ConfigError, ConfigTree, deep_merge, load_tree, shorten, validate
 from hal.model.params import ModelParams, PlantConfig, Strict
 from hal.sil.config import SilConfig
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
@@ -57,7 +57,7 @@ class Config(Strict):
     def _known_driver(cls, v: str) -> str:
         names = registry.available()
         if v not in names:
-            raise ValueError(f"must be one of {', '.join(names)} (got {v!r})")
+            raise ValueError(f"must be one of {', '.join(names)} (got {shorten(repr(v))})")
         return v
 
     @model_validator(mode="after")
