@@ -447,6 +447,10 @@ def _message(err: dict) -> str:
         return f"must be a mapping of keys{got}"
     if t in ("list_type", "tuple_type"):
         return f"must be a list{got}"
+    if t == "too_long":
+        return f"must have at most {ctx.get('max_length')} items (got {ctx.get('actual_length')})"
+    if t == "too_short":
+        return f"must have at least {ctx.get('min_length')} items (got {ctx.get('actual_length')})"
     if t == "literal_error":
         return f"must be {ctx.get('expected')}{got}"
     if t in ("value_error", "assertion_error"):

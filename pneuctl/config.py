@@ -141,8 +141,47 @@ def validate_config(tree: ConfigTree) -> Config:
     return cfg
 
 
+# Top-level keys that only a scenario has (pneuctl.experiments.scenario.Scenario; a test keeps
+# the two in step). A file with some of them and no key only a config has is a scenario.
+SCENARIO_ONLY_KEYS = frozenset({"config", "duration", "overrides", "seed", "trajectory", "torque",
+                                "environment", "commands", "faults", "metrics", "notes"})
+
+
+def config_only_keys() -> frozenset:
+    """Top-level keys only a config has: its sections, the registered drivers' included."""
+    return frozenset(config_model().model_fields) - {"name", "description"}
+
+
+def file_kind(keys) -> str | None:
+    """"config" or "scenario" when a file's top-level keys say which it is, else None."""
+    keys = set(keys)
+    scenario, config = keys & SCENARIO_ONLY_KEYS, keys & config_only_keys()
+    if scenario and not config:
+        return "scenario"
+    if config and not scenario:
+        return "config"
+    return None
+
+
+def has_keys(keys, which: frozenset, first: tuple = ()) -> str:
+    """Up to three of `keys` that are in `which` (those in `first` first), for a message."""
+    found = [k for k in first if k in keys] + [k for k in keys if k in which and k not in first]
+    return ", ".join(found[:3]) + (", ..." if len(found) > 3 else "")
+
+
+def refuse_scenario_files(tree: ConfigTree, sim_hint: bool = True) -> None:
+    """ConfigError (one line) when a file of a config's tree is a scenario, not a config."""
+    for f, keys in tree.keys.items():
+        if file_kind(keys) == "scenario":
+            hint = (f"; run a scenario with `pneuctl sim {f}`" if sim_hint and f == tree.file else
+                    "; a config names its driver and sets sections such as plant and sil")
+            has = has_keys(keys, SCENARIO_ONLY_KEYS, ("config", "duration"))
+            raise ConfigError(f"{f}: this is a scenario (it has {has}), but a config file is expected here{hint}")
+
+
 def load_tree_and_config(path: str | os.PathLike) -> tuple[ConfigTree, Config]:
     tree = load_tree(path)
+    refuse_scenario_files(tree)
     return tree, validate_config(tree)
 
 

@@ -527,3 +527,49 @@ def test_check_config_on_a_bad_scenario_names_the_scenario_field(tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "commands.0.command" in lines[0] and "'torqe'" in lines[0], lines
     assert "Traceback" not in r.stderr
+
+
+# --- a config where a scenario is expected, and the reverse: one line that says which ------
+
+
+SCENARIO = ROOT / "config" / "scenarios" / "contact-loss.yaml"
+
+
+def test_scenario_only_keys_follow_the_scenario_schema():
+    from pneuctl.config import SCENARIO_ONLY_KEYS
+    from pneuctl.experiments.scenario import Scenario
+
+    assert SCENARIO_ONLY_KEYS == set(Scenario.model_fields) - set(Config.model_fields)
+
+
+def test_sim_given_a_config_says_a_scenario_was_expected(monkeypatch, tmp_path):
+    monkeypatch.chdir(ROOT)
+    r = CliRunner().invoke(main, ["sim", "config/sil.yaml", "--out", str(tmp_path / "out")])
+    assert_fails(r, ["config/sil.yaml: this is a config file (it has driver, plant, loop, ...), but a scenario "
+                     "is expected here (a scenario names its config and a duration, see config/scenarios); run a "
+                     "config with `pneuctl run --config config/sil.yaml`"])
+
+
+@pytest.mark.parametrize("command", [["run", "--config"], ["demo", "--config"]])
+def test_run_given_a_scenario_says_a_config_was_expected(monkeypatch, command):
+    monkeypatch.chdir(ROOT)
+    name = "config/scenarios/contact-loss.yaml"
+    r = CliRunner().invoke(main, [*command, name])
+    assert_fails(r, [f"{name}: this is a scenario (it has config, duration, overrides, ...), but a config file "
+                     f"is expected here; run a scenario with `pneuctl sim {name}`"])
+
+
+def test_extends_or_scenario_config_naming_a_scenario_says_a_config_was_expected(in_tmp):
+    write(in_tmp, "rig.yaml", f"extends: {SCENARIO}\ndriver: sil\n")
+    assert_fails(check("rig.yaml"), [
+        f"{SCENARIO}: this is a scenario (it has config, duration, overrides, ...), but a config file is "
+        f"expected here; a config names its driver and sets sections such as plant and sil"])
+    write(in_tmp, "s.yaml", f"name: s\nconfig: {SCENARIO}\nduration: 1.0\n")
+    assert_fails(check("s.yaml"), [
+        f"{SCENARIO}: this is a scenario (it has config, duration, overrides, ...), but a config file is "
+        f"expected here; a config names its driver and sets sections such as plant and sil"])
+
+
+def test_scenario_missing_its_duration_is_still_checked_as_a_scenario(in_tmp):
+    write(in_tmp, "s.yaml", f"name: s\nconfig: {SIL}\n")
+    assert_fails(check("s.yaml"), ["s.yaml: duration: required but not given"])

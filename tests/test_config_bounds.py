@@ -26,6 +26,8 @@ from click.testing import CliRunner
 
 from hal.configfile import ECHO_MAX, MAX_DEPTH, MAX_FILE_BYTES, MAX_FILES, MAX_NODES, ConfigError, load_tree
 from pneuctl.cli import main
+from pneuctl.experiments.scenario import MAX_DURATION, MAX_FAULTS, MAX_PIECES, expanded_duration, expanded_pieces
+from pneuctl.runtime.setpoints import Trajectory, TrajectoryProfile
 
 ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "config" / "sil.yaml"
@@ -307,3 +309,89 @@ def test_yml_suffix_and_symlinked_configs_are_fine(in_tmp):
     write(in_tmp, "rig.yaml", "extends: alias.yaml\n")
     r = check("rig.yaml")
     assert r.exit_code == 0, r.output
+
+
+# --- scenarios: expanded trajectory length, duration, fault count -----------------------
+
+
+def scenario(directory: Path, body: str, name: str = "s.yaml") -> Path:
+    return write(directory, name, f"name: s\nconfig: {SIL}\n" + textwrap.dedent(body).lstrip("\n"))
+
+
+def sim(*args: str):
+    with deadline():
+        return CliRunner().invoke(main, ["sim", *args])
+
+
+NESTED = """
+    duration: 1.0
+    trajectory:
+      segments:
+        - {hold: 0.1}
+        - repeat: 100000
+          segments:
+            - repeat: 100000
+              segments: [{move_to: 0.1, duration: 0.1}]
+    """
+
+
+def test_nested_repeat_is_refused_with_the_arithmetic_by_check_config_and_sim(in_tmp):
+    # today: check-config said ok, then sim grew past 2 GB expanding 1e10 pieces
+    scenario(in_tmp, NESTED)
+    expected = ("s.yaml: trajectory.segments: expands to 1 + 100000 x 100000 x 1 = 10000000001 pieces lasting "
+                f"1e+09 s, more than the {MAX_PIECES} pieces a run may hold (nested repeats multiply)")
+    assert one_error(check("s.yaml")) == expected
+    assert one_error(sim("s.yaml", "--out", "out")) == expected
+    assert not (in_tmp / "out").exists()
+
+
+def test_piece_count_formula_with_sums_and_nesting(in_tmp):
+    scenario(in_tmp, """
+        duration: 1.0
+        trajectory:
+          segments:
+            - {hold: 0.5}
+            - repeat: 400
+              segments:
+                - {move_to: 0.1, duration: 0.25}
+                - repeat: 300
+                  segments: [{hold: 0.01}, {move_to: 0.0, duration: 0.02}]
+        """)
+    assert one_error(check("s.yaml")) == (
+        "s.yaml: trajectory.segments: expands to 1 + 400 x (1 + 300 x 2) = 240401 pieces lasting 3700.5 s, "
+        f"more than the {MAX_PIECES} pieces a run may hold (nested repeats multiply)")
+
+
+def test_expansion_arithmetic_matches_the_expanded_profile():
+    tr = Trajectory.model_validate({"start": 0.1, "segments": [
+        {"hold": 0.5}, {"repeat": 3, "segments": [{"move_to": 0.2, "duration": 0.25},
+                                                  {"repeat": 4, "segments": [{"hold": 0.125}]}]}]})
+    prof = TrajectoryProfile(tr)
+    assert expanded_pieces(tr.segments) == len(prof.pieces) == 1 + 3 * (1 + 4)
+    assert expanded_duration(tr.segments) == prof.pieces[-1][1] == 0.5 + 3 * (0.25 + 4 * 0.125)
+
+
+def test_trajectory_at_the_piece_limit_is_accepted(in_tmp):
+    scenario(in_tmp, f"""
+        duration: 1.0
+        trajectory:
+          segments:
+            - repeat: {MAX_PIECES // 2}
+              segments: [{{hold: 0.001}}, {{move_to: 0.0, duration: 0.001}}]
+        """)
+    r = check("s.yaml")
+    assert r.exit_code == 0, r.output
+
+
+def test_scenario_duration_is_bounded(in_tmp):
+    scenario(in_tmp, "duration: 1.0e+9\n")
+    assert one_error(check("s.yaml")) == f"s.yaml: duration: must be <= {MAX_DURATION:g} (got 1000000000.0)"
+
+
+def test_fault_count_and_stall_length_are_bounded(in_tmp):
+    faults = "".join(f"  - {{at: {i * 0.001}, kind: timeout, duration: 0}}\n" for i in range(MAX_FAULTS + 1))
+    scenario(in_tmp, "duration: 1.0\nfaults:\n" + faults)
+    assert one_error(check("s.yaml")) == f"s.yaml: faults: must have at most {MAX_FAULTS} items (got {MAX_FAULTS + 1})"
+    scenario(in_tmp, "duration: 1.0\nfaults:\n  - {at: 0.1, kind: stall, duration: 1.0e+300}\n")
+    assert one_error(check("s.yaml")) == ("s.yaml: faults.0: a stall blocks read() for at most 60 s (got 1e+300); "
+                                         "a driver that stops answering for good is a driver_error")

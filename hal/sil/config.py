@@ -64,4 +64,5 @@ class SilConfig(Strict):
     initial: InitialState = InitialState()
     sensors: SensorConfig = SensorConfig()
     contact: ContactConfig = ContactConfig()
-    faults: list[FaultEvent] = Field([], description="injected sensor / driver faults (hal.sil.faults)")
+    faults: list[FaultEvent] = Field([], max_length=100, description="injected sensor / driver faults "
+                                     "(hal.sil.faults); at most 100, as every sample is checked against each")

@@ -25,6 +25,8 @@ from pydantic import Field, model_validator
 from hal.contract import CHANNEL_BIT, DriverError, SensorSample, SensorStatus, TransientDriverError
 from hal.model.params import Strict
 
+MAX_STALL = 60.0  # s of wall clock a stall fault may block read()
+
 Channel = Literal["p11", "p12", "p21", "p22", "x1", "x2"]
 _BIT = {"p11": SensorStatus.PRESSURE_INVALID, "p12": SensorStatus.PRESSURE_INVALID,
         "p21": SensorStatus.PRESSURE_INVALID, "p22": SensorStatus.PRESSURE_INVALID,
@@ -45,6 +47,9 @@ class FaultEvent(Strict):
             raise ValueError(f"a {self.kind} fault needs a channel (p11, p12, p21, p22, x1, x2)")
         if self.kind == "stall" and not self.duration:
             raise ValueError("a stall fault needs a duration > 0 (seconds the read blocks)")
+        if self.kind == "stall" and self.duration > MAX_STALL:
+            raise ValueError(f"a stall blocks read() for at most {MAX_STALL:g} s (got {self.duration:g}); "
+                             f"a driver that stops answering for good is a driver_error")
         return self
 
 

@@ -35,12 +35,52 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from hal import registry
-from hal.configfile import ConfigError, ConfigTree, deep_merge, display_path, load_tree, validate
+from hal.configfile import ConfigError, ConfigTree, FieldProblems, deep_merge, display_path, load_tree, validate
 from hal.model.params import Strict
 from hal.sil.faults import FaultEvent
 from pneuctl import commands
-from pneuctl.config import Config, validate_config
-from pneuctl.runtime.setpoints import TorqueProfile, Trajectory
+from pneuctl.config import Config, config_only_keys, file_kind, has_keys, refuse_scenario_files, validate_config
+from pneuctl.runtime.setpoints import Segment, TorqueProfile, Trajectory
+
+MAX_PIECES = 100_000  # expanded trajectory pieces: a tuple of 4 floats each, ~20 MB at the limit
+
+
+def expanded_pieces(segs: list[Segment]) -> int:
+    """Pieces the segments expand to, repeats multiplied out (without expanding them)."""
+    return sum(s.repeat * expanded_pieces(s.segments) if s.repeat is not None else 1 for s in segs)
+
+
+def expanded_duration(segs: list[Segment]) -> float:
+    """Duration of the segments, repeats multiplied out (without expanding them), s."""
+    out = 0.0
+    for s in segs:
+        if s.repeat is not None:
+            out += s.repeat * expanded_duration(s.segments)
+        else:
+            out += s.hold if s.hold is not None else s.duration
+    return out
+
+
+def _pieces_formula(segs: list[Segment]) -> str:
+    """How the piece count of `segs` arises, e.g. `100000 x 100000 x 1` or `2 + 3 x (1 + 2)`."""
+    plain = sum(1 for s in segs if s.repeat is None)
+    terms = [str(plain)] if plain else []
+    for s in segs:
+        if s.repeat is not None:
+            inner = _pieces_formula(s.segments)
+            terms.append(f"{s.repeat} x " + (f"({inner})" if " + " in inner else inner))
+    return " + ".join(terms)
+
+
+def trajectory_problems(tr: Trajectory) -> list[tuple[tuple, str]]:
+    """The trajectory's expansion against MAX_PIECES, counted without expanding it."""
+    n = expanded_pieces(tr.segments)
+    if n <= MAX_PIECES:
+        return []
+    formula = _pieces_formula(tr.segments)
+    formula = f"{formula} = {n}" if len(formula) <= 120 and formula != str(n) else str(n)
+    return [(("trajectory", "segments"), f"expands to {formula} pieces lasting {expanded_duration(tr.segments):.6g} "
+             f"s, more than the {MAX_PIECES} pieces a run may hold (nested repeats multiply)")]
 
 
 class EnvEvent(Strict):
@@ -76,20 +116,33 @@ class MetricsSpec(Strict):
     settle: float = Field(1.0, ge=0, description="tracking: time after torque control starts before fitting, s")
 
 
+MAX_DURATION = 600.0  # s: 1.5e6 cycles at 0.4 ms, ~0.5 GB of telemetry (43 channels) read back whole
+MAX_FAULTS = 100  # every sample is checked against every fault
+
+
 class Scenario(Strict):
     name: str
     description: str | None = None
     config: str = Field(description="base config file, relative to the scenario file")
     overrides: dict = {}
-    duration: float = Field(gt=0)
+    duration: float = Field(gt=0, le=MAX_DURATION, description="simulated time, s; at most 10 min (the "
+                            "telemetry of a run is read back whole for its metrics: ~0.5 GB at 0.4 ms)")
     seed: int | None = Field(None, ge=0)
     trajectory: Trajectory = Trajectory()
     torque: TorqueProfile = TorqueProfile()
     environment: list[EnvEvent] = []
     commands: list[TimedCommand] = []
-    faults: list[FaultEvent] = Field([], description="sensor / driver faults injected into the SIL driver")
+    faults: list[FaultEvent] = Field([], max_length=MAX_FAULTS,
+                                     description="sensor / driver faults injected into the SIL driver")
     metrics: MetricsSpec = MetricsSpec()
     notes: str | None = None
+
+    @model_validator(mode="after")
+    def _bounded(self):
+        problems = trajectory_problems(self.trajectory)
+        if problems:
+            raise FieldProblems(problems)
+        return self
 
 
 @dataclass
@@ -101,16 +154,23 @@ class LoadedScenario:
 
 
 def is_scenario(data: dict) -> bool:
-    """A scenario file names its base config and a duration; a config file names neither."""
-    return "config" in data and "duration" in data
+    """A scenario has keys only a scenario has (config, duration, trajectory, ...) and none
+    that only a config has (driver, plant, ...)."""
+    return file_kind(data) == "scenario"
 
 
 def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedScenario:
     """Load a scenario and its config (with overrides and seed applied); ConfigError on bad input."""
     tree = load_tree(path)
+    if file_kind(tree.data) == "config":
+        raise ConfigError(f"{tree.file}: this is a config file (it has "
+                          f"{has_keys(tree.data, config_only_keys(), ('driver', 'plant'))}), but a scenario is "
+                          f"expected here (a scenario names its config and a duration, see config/scenarios); "
+                          f"run a config with `pneuctl run --config {tree.file}`")
     sc = validate(Scenario, tree)
     base = Path(path).parent / sc.config
     ctree = load_tree(base)
+    refuse_scenario_files(ctree, sim_hint=False)
     data = deep_merge(ctree.data, sc.overrides)
     if sc.faults:
         sil = dict(data.get("sil") or {})
@@ -121,7 +181,7 @@ def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedSce
     for k in _paths(sc.overrides):
         ctree.origins[k] = (display_path(Path(path)), tree.origin(("overrides",) + k)[1]
                             if tree.origin(("overrides",) + k) else 0)
-    ctree = ConfigTree(data=data, origins=ctree.origins, file=ctree.file, files=ctree.files)
+    ctree = ConfigTree(data=data, origins=ctree.origins, file=ctree.file, files=ctree.files, keys=ctree.keys)
     cfg = validate_config(ctree)
     if not registry.spec(cfg.driver).simulated:
         raise ConfigError(f"{tree.file}: config: a scenario runs the simulated plant; {sc.config} has "
