@@ -415,7 +415,8 @@ def _fmt_bound(v: Any) -> str:
     return str(v)
 
 
-def _message(err: dict) -> str:
+def error_message(err: dict) -> str:
+    """One pydantic error as the house-style message: `must be > 0 (got -1)`."""
     t = err["type"]
     ctx = err.get("ctx") or {}
     got = f" (got {_fmt_value(err['input'])})" if "input" in err and t != "missing" else ""
@@ -490,6 +491,16 @@ def _blame(tree: ConfigTree, candidates: list[tuple]) -> tuple:
     return best
 
 
+def problem_lines(tree: ConfigTree, problems: list[tuple[tuple | list[tuple], str]]) -> list[str]:
+    """`file: dotted.path: message` for (candidate fields, message) pairs, as FieldProblems holds."""
+    lines = []
+    for locs, msg in FieldProblems(problems).problems:
+        at = _blame(tree, [tuple(c) for c in locs])
+        origin = tree.origin(at)
+        lines.append(f"{origin[0] if origin else tree.file}: {_dotted(at) or 'top level'}: {msg}")
+    return lines
+
+
 def validation_lines(exc: pydantic.ValidationError, tree: ConfigTree,
                      model: type[pydantic.BaseModel], prefix: tuple = ()) -> list[str]:
     """One line per validation error: `file: dotted.path: message`."""
@@ -498,16 +509,13 @@ def validation_lines(exc: pydantic.ValidationError, tree: ConfigTree,
         loc = prefix + tuple(p for p in err["loc"] if p != "__root__")
         problem = (err.get("ctx") or {}).get("error")
         if isinstance(problem, FieldProblems):
-            for locs, msg in problem.problems:
-                at = _blame(tree, [loc + tuple(c) for c in locs])
-                origin = tree.origin(at)
-                lines.append(f"{origin[0] if origin else tree.file}: {_dotted(at) or 'top level'}: {msg}")
+            lines += problem_lines(tree, [([loc + tuple(c) for c in locs], msg) for locs, msg in problem.problems])
             continue
         origin = tree.origin(loc)
         if err["type"] == "missing" and origin is not None and len(loc) > 1:
             origin = tree.origin(loc[:-1])
         fname = origin[0] if origin else tree.file
-        msg = _message(dict(err))
+        msg = error_message(dict(err))
         if err["type"] == "extra_forbidden":
             allowed = _allowed_keys(model, tuple(err["loc"][:-1]))
             if allowed:

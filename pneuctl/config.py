@@ -15,12 +15,22 @@ import math
 import os
 from functools import lru_cache
 
+import pydantic
 from pydantic import Field, create_model, field_validator, model_validator
 
 from hal import registry
-from hal.configfile import ConfigError, ConfigTree, deep_merge, load_tree, shorten, validate
-from hal.model.params import ModelParams, PlantConfig, Strict
-from hal.sil.config import SilConfig
+from hal.configfile import (
+    ConfigError,
+    ConfigTree,
+    FieldProblems,
+    deep_merge,
+    error_message,
+    load_tree,
+    shorten,
+    validate,
+)
+from hal.model.params import ModelParams, PlantConfig, Strict, plausible
+from hal.sil.config import SilConfig, plant_problems
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.runtime.realtime import RealtimeConfig
 from pneuctl.runtime.watchdog import WatchdogConfig
@@ -29,7 +39,8 @@ __all__ = ["Config", "ConfigError", "LoopConfig", "config_model", "load_config"]
 
 
 class LoopConfig(Strict):
-    period: float = Field(4.0e-4, gt=0, le=0.1, description="control cycle time Ts, s (paper: 0.4 ms)")
+    period: plausible(5.0e-5, None, "one control cycle computes for ~20 us in Python") = Field(
+        4.0e-4, gt=0, le=0.1, description="control cycle time Ts, s (paper: 0.4 ms); 50 us .. 0.1 s")
     realtime: RealtimeConfig = RealtimeConfig()
 
 
@@ -81,6 +92,42 @@ class Config(Strict):
         _ = self.controller_plant  # validate the overrides now, not at start-up of a run
         return self
 
+    @model_validator(mode="after")
+    def _can_start(self):
+        """Cross-field checks, so that every config that validates can start and run."""
+        problems: list = []
+        P = self.model
+        wd = self.watchdog
+        if self.sil is not None and self.driver == "sil":
+            problems += plant_problems(self.plant, self.sil, (wd.pressure_min, "watchdog.pressure_min"))
+            sn = self.sil.sensors
+            if P.P_sup + wd.pressure_margin > sn.pressure_max:
+                problems.append(([("watchdog", "pressure_margin"), ("sil", "sensors", "pressure_max")],
+                                 f"the watchdog's upper pressure limit p_supply + pressure_margin = "
+                                 f"{P.P_sup + wd.pressure_margin:g} Pa is above what the sensors read "
+                                 f"({sn.pressure_max:g} Pa): it could never trip"))
+            if wd.pressure_min <= sn.pressure_min:
+                problems.append(([("watchdog", "pressure_min"), ("sil", "sensors", "pressure_min")],
+                                 f"the watchdog's lower pressure limit {wd.pressure_min:g} Pa is not above what "
+                                 f"the sensors read ({sn.pressure_min:g} Pa): it could never trip"))
+        if wd.pressure_min >= P.P_atm:
+            problems.append(([("watchdog", "pressure_min"), ("plant", "gas", "p_atm")],
+                             f"must be below the ambient p_atm = {P.P_atm:g} Pa, or a vented chamber is a fault "
+                             f"(got {wd.pressure_min:g})"))
+        if wd.pressure_margin > P.P_sup:
+            problems.append(([("watchdog", "pressure_margin")],
+                             f"must be at most p_supply = {P.P_sup:g} Pa: a limit above twice the supply is no "
+                             f"plausibility check (got {wd.pressure_margin:g})"))
+        F_P = self.controller.allocation.pretension
+        C = self.controller_model
+        if F_P is not None and not C.F_min < F_P < C.F_max:
+            problems.append(([("controller", "allocation", "pretension")],
+                             f"must lie inside (F_min, F_max) = ({C.F_min:g}, {C.F_max:g}) N of the controller's "
+                             f"model (got {F_P:g})"))
+        if problems:
+            raise FieldProblems(problems)
+        return self
+
     @property
     def model(self) -> ModelParams:
         """The plant's physical parameters in the form the model equations take."""
@@ -94,13 +141,16 @@ class Config(Strict):
             return self.plant
         try:
             return PlantConfig.model_validate(deep_merge(self.plant.model_dump(), over))
-        except Exception as e:  # pydantic.ValidationError: report under controller.model
-            errs = getattr(e, "errors", None)
-            if errs is None:
-                raise
-            first = errs()[0]
-            where = ".".join(str(x) for x in first["loc"])
-            raise ValueError(f"controller.model.{where}: {first['msg']} (got {first.get('input')!r})") from None
+        except pydantic.ValidationError as e:  # report under controller.model, each error on its field
+            problems: list = []
+            for err in e.errors(include_url=False):
+                loc = ("controller", "model") + tuple(err["loc"])
+                inner = (err.get("ctx") or {}).get("error")
+                if isinstance(inner, FieldProblems):
+                    problems += [([loc + tuple(c) for c in locs], msg) for locs, msg in inner.problems]
+                else:
+                    problems.append((loc, error_message(err)))
+            raise FieldProblems(problems) from None
 
     @property
     def controller_model(self) -> ModelParams:

@@ -35,8 +35,18 @@ from typing import Literal
 from pydantic import Field, model_validator
 
 from hal import registry
-from hal.configfile import ConfigError, ConfigTree, FieldProblems, deep_merge, display_path, load_tree, validate
-from hal.model.params import Strict
+from hal.configfile import (
+    ConfigError,
+    ConfigTree,
+    FieldProblems,
+    deep_merge,
+    display_path,
+    load_tree,
+    problem_lines,
+    validate,
+)
+from hal.model.params import Strict, plausible
+from hal.model.stability import step_problems
 from hal.sil.faults import FaultEvent
 from pneuctl import commands
 from pneuctl.config import Config, config_only_keys, file_kind, has_keys, refuse_scenario_files, validate_config
@@ -87,8 +97,10 @@ class EnvEvent(Strict):
     at: float = Field(ge=0)
     contact_angle: float | None = None
     contact_angle_deg: float | None = None
-    stiffness: float | None = Field(None, ge=0)
-    damping: float | None = Field(None, ge=0)
+    stiffness: plausible(None, 1.0e6, "at most 1e6, like sil.contact.stiffness") | None = Field(
+        None, ge=0, description="contact stiffness k_c, N m/rad; default: the config's sil.contact.stiffness")
+    damping: plausible(None, 1.0e4, "at most 1e4, like sil.contact.damping") | None = Field(
+        None, ge=0, description="contact damping d_c, N m s/rad; default: the config's sil.contact.damping")
     remove_contact: bool = False
 
     @model_validator(mode="after")
@@ -193,12 +205,38 @@ def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedSce
             commands.parse(c.command, tau_max)
         except commands.CommandError as e:
             lines.append(f"{tree.file}: commands.{i}.command: {e}")
+    lines += _environment_problems(sc, cfg, tree, ctree)
     for name, t in [("environment", e.at) for e in sc.environment] + [("commands", c.at) for c in sc.commands]:
         if t > sc.duration:
             lines.append(f"{tree.file}: {name}: event at {t:g} s is after the end of the run ({sc.duration:g} s)")
     if lines:
         raise ConfigError(lines)
     return LoadedScenario(sc, cfg, tree.file, ctree)
+
+
+def _environment_problems(sc: Scenario, cfg: Config, tree: ConfigTree, ctree: ConfigTree) -> list[str]:
+    """Every contact the scenario places lies inside the stroke and is resolved by the plant's step."""
+    P = cfg.model
+    lines = []
+    for i, e in enumerate(sc.environment):
+        if e.remove_contact:
+            continue
+        if abs(e.angle) > P.q_limit:
+            key = "contact_angle" if e.contact_angle is not None else "contact_angle_deg"
+            lines += problem_lines(tree, [(("environment", i, key), f"the contact must lie within the stroke, "
+                                           f"|q_c| <= {P.q_limit:.4g} rad (got {e.angle:.4g} rad)")])
+        c = cfg.sil.contact
+        k = e.stiffness if e.stiffness is not None else c.stiffness
+        d = e.damping if e.damping is not None else c.damping
+        for locs, msg in step_problems(P, cfg.sil.step, k, d):
+            own = [("environment", i, loc[-1]) for loc in locs
+                   if loc[:2] == ("sil", "contact") and getattr(e, loc[-1]) is not None]
+            if own:
+                lines += problem_lines(tree, [(own, msg)])
+            else:  # the config's contact, or its step, placed by this event
+                lines += [f"{line} (for the contact placed by {tree.file}: environment.{i})"
+                          for line in problem_lines(ctree, [(locs, msg)])]
+    return lines
 
 
 def _paths(d: dict, prefix: tuple = ()) -> list[tuple]:
