@@ -30,6 +30,7 @@ from hal.configfile import (
     validate,
 )
 from hal.model.params import ModelParams, PlantConfig, Strict, plausible
+from hal.model.stability import RK4_LIMIT, modes
 from hal.sil.config import SilConfig, plant_problems
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.runtime.realtime import RealtimeConfig
@@ -267,4 +268,12 @@ def summary(cfg: Config, tree: ConfigTree) -> list[str]:
         f"T {P.T:g} K, alpha {pl.gas.alpha:g} / in {pl.gas.alpha_in:g} / out {pl.gas.alpha_out:g}",
     ]
     lines += check_driver(cfg, tree)
+    if cfg.driver == "sil" and cfg.sil is not None:
+        s = cfg.sil
+        c = s.contact
+        free = max(modes(P, 0.0, 0.0), key=lambda m: m.lam)
+        touch = max(modes(P, c.stiffness, c.damping), key=lambda m: m.lam)
+        lines.append(f"stability   |lambda h| <= {free.lam * s.step:.2g} ({free.name.removeprefix('the ')}), "
+                     f"{touch.lam * s.step:.2g} in contact (k_c {c.stiffness:g}, d_c {c.damping:g}); "
+                     f"RK4 needs < {RK4_LIMIT}")
     return lines

@@ -23,13 +23,13 @@ from pydantic import BaseModel
 
 import hal
 from hal.configfile import ConfigError
+from hal.contract import CycleInfo
 from hal.model.params import ModelParams, PlantConfig, Plausible
 from hal.model.stability import RK4_LIMIT, modes
 from hal.sil.config import SilConfig
 from pneuctl.cli import main
 from pneuctl.config import Config, load_config
-from pneuctl.control.cycle import ControlCycle
-from pneuctl.runtime.loop import safe_command
+from pneuctl.control.cycle import ControlCycle, safe_command_of
 
 ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "config" / "sil.yaml"
@@ -62,14 +62,16 @@ def run_cycles(cfg: Config, n: int = 200) -> None:
     """Build the SIL plant and the control chain as `pneuctl sim` does; run n lockstep cycles."""
     cycle = ControlCycle.from_config(cfg)
     driver = hal.create_driver("sil", cfg)
-    driver.configure(safe_command(cfg.controller.safe_voltage))
+    driver.configure(safe_command_of(cfg.plant))
     driver.activate()
+    period_ns = round(cfg.loop.period * 1e9)
     try:
         for k in range(n):
-            s = driver.read()
+            info = CycleInfo(index=k, deadline_ns=k * period_ns, start_ns=k * period_ns, period_ns=period_ns)
+            s = driver.read(info)
             cmd = cycle.step(s, k)
             assert math.isfinite(cmd.u1) and math.isfinite(cmd.u2), (k, cmd)
-            driver.write(cmd)
+            driver.write(cmd, info)
     finally:
         driver.close()
 
@@ -423,3 +425,20 @@ def test_model_params_of_every_accepted_bound_are_finite(tmp_path):
                 continue
             P = ModelParams.from_config(pc)
             assert all(math.isfinite(x) for x in P if isinstance(x, float)), (name, v)
+
+
+def test_check_config_shows_the_stability_margin(monkeypatch):
+    monkeypatch.chdir(ROOT)
+    r = check("config/sil.yaml")
+    assert r.exit_code == 0, r.output
+    assert ("  stability   |lambda h| <= 0.29 (chamber pressure at dead volume), 1.7 in contact (k_c 50, d_c 50); "
+            "RK4 needs < 2.5") in r.stdout.splitlines()
+
+
+def test_plant_from_config_makes_the_same_checks(in_tmp):
+    from hal.sil import Plant
+
+    over_sil(in_tmp, "sil: {initial: {pretension: 2.0}}\n")
+    with pytest.raises(ConfigError) as ei:
+        Plant.from_config("x.yaml")
+    assert ei.value.lines == [REPRODUCED["initial-pretension-below-the-tension-range"][1][0]]

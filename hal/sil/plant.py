@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hal.configfile import ConfigError, load_tree, validate
+from hal.configfile import ConfigError, load_tree, problem_lines, validate
 from hal.contract import DriverError, GroundTruth, SensorSample
 from hal.model import cylinder, joint
 from hal.model.dynamics import (
@@ -48,7 +48,7 @@ from hal.model.dynamics import (
     rk4,
 )
 from hal.model.params import ModelParams, PlantConfig
-from hal.sil.config import SilConfig
+from hal.sil.config import SilConfig, plant_problems
 from hal.sil.sensors import SensorModel
 
 
@@ -137,6 +137,9 @@ class Plant:
         tree = load_tree(path)
         plant_cfg = validate(PlantConfig, tree, "plant")
         sil_cfg = validate(SilConfig, tree, "sil")
+        problems = plant_problems(plant_cfg, sil_cfg)
+        if problems:
+            raise ConfigError(problem_lines(tree, problems))
         return cls(ModelParams.from_config(plant_cfg), sil_cfg)
 
     def _warm_up(self) -> None:
