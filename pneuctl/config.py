@@ -98,14 +98,15 @@ class Config(Strict):
         """Cross-field checks, so that every config that validates can start and run."""
         problems: list = []
         P = self.model
+        C = self.controller_model  # the watchdog's limits come from the controller's copy
         wd = self.watchdog
         if self.sil is not None and self.driver == "sil":
             problems += plant_problems(self.plant, self.sil, (wd.pressure_min, "watchdog.pressure_min"))
             sn = self.sil.sensors
-            if P.P_sup + wd.pressure_margin > sn.pressure_max:
+            if C.P_sup + wd.pressure_margin > sn.pressure_max:
                 problems.append(([("watchdog", "pressure_margin"), ("sil", "sensors", "pressure_max")],
                                  f"the watchdog's upper pressure limit p_supply + pressure_margin = "
-                                 f"{P.P_sup + wd.pressure_margin:g} Pa is above what the sensors read "
+                                 f"{C.P_sup + wd.pressure_margin:g} Pa is above what the sensors read "
                                  f"({sn.pressure_max:g} Pa): it could never trip"))
             if wd.pressure_min <= sn.pressure_min:
                 problems.append(([("watchdog", "pressure_min"), ("sil", "sensors", "pressure_min")],
@@ -115,12 +116,11 @@ class Config(Strict):
             problems.append(([("watchdog", "pressure_min"), ("plant", "gas", "p_atm")],
                              f"must be below the ambient p_atm = {P.P_atm:g} Pa, or a vented chamber is a fault "
                              f"(got {wd.pressure_min:g})"))
-        if wd.pressure_margin > P.P_sup:
+        if wd.pressure_margin > C.P_sup:
             problems.append(([("watchdog", "pressure_margin")],
-                             f"must be at most p_supply = {P.P_sup:g} Pa: a limit above twice the supply is no "
+                             f"must be at most p_supply = {C.P_sup:g} Pa: a limit above twice the supply is no "
                              f"plausibility check (got {wd.pressure_margin:g})"))
         F_P = self.controller.allocation.pretension
-        C = self.controller_model
         if F_P is not None and not C.F_min < F_P < C.F_max:
             problems.append(([("controller", "allocation", "pretension")],
                              f"must lie inside (F_min, F_max) = ({C.F_min:g}, {C.F_max:g}) N of the controller's "
