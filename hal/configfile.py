@@ -236,7 +236,7 @@ def _read_text(path: Path, fname: str, via: str | None) -> str:
         raise ConfigError(f"{where}: is a directory, not a config file")
     _refuse_special(st.st_mode, where)
     real = Path(os.path.realpath(path))
-    for name in {Path(path).name, real.name}:
+    for name in (Path(path).name, real.name):  # the name given, then (through symlinks) the file's own
         if not name.lower().endswith(CONFIG_SUFFIXES):
             shown = "" if name == Path(path).name else f" (it is {shorten(str(real), 80)})"
             raise ConfigError(f"{where}: not a config file{shown}: a config file's name ends in .yaml or .yml")
@@ -480,8 +480,9 @@ def _allowed_keys(model: type[pydantic.BaseModel], loc: tuple) -> list[str] | No
 
 
 def _blame(tree: ConfigTree, candidates: list[tuple]) -> tuple:
-    """Of several fields a cross-field problem involves, the one written closest to the file
-    the user named (tree.files lists that file first); the first candidate when none is written."""
+    """Of several fields a cross-field problem involves, the one written in the file read first
+    (tree.files: the named file, then its bases as `extends` reads them); the first candidate
+    when none is written anywhere."""
     rank = {f: i for i, f in enumerate(tree.files)}
     best, best_rank = candidates[0], len(rank) + 1
     for loc in candidates:

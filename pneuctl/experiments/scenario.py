@@ -65,10 +65,15 @@ def expanded_duration(segs: list[Segment]) -> float:
     out = 0.0
     for s in segs:
         if s.repeat is not None:
-            out += s.repeat * expanded_duration(s.segments)
+            inner = expanded_duration(s.segments)
+            out += inner * min(s.repeat, 10 ** 300) if inner else 0.0  # an int beyond 1e308 is no float
         else:
             out += s.hold if s.hold is not None else s.duration
     return out
+
+
+def _count(n: int) -> str:
+    return str(n) if n < 10 ** 15 else f"about 1e{len(str(n)) - 1}"
 
 
 def _pieces_formula(segs: list[Segment]) -> str:
@@ -88,7 +93,7 @@ def trajectory_problems(tr: Trajectory) -> list[tuple[tuple, str]]:
     if n <= MAX_PIECES:
         return []
     formula = _pieces_formula(tr.segments)
-    formula = f"{formula} = {n}" if len(formula) <= 120 and formula != str(n) else str(n)
+    formula = f"{formula} = {_count(n)}" if len(formula) <= 120 and formula != str(n) else _count(n)
     return [(("trajectory", "segments"), f"expands to {formula} pieces lasting {expanded_duration(tr.segments):.6g} "
              f"s, more than the {MAX_PIECES} pieces a run may hold (nested repeats multiply)")]
 
