@@ -172,6 +172,19 @@ def test_cross_field_check(in_tmp, body, expected):
     assert errors(check("x.yaml")) == [expected]
 
 
+def test_initial_velocity_the_end_stops_cannot_take_is_refused(in_tmp):
+    # found by sampling: accepted, then the link left its stroke 67 ms into the run
+    over_sil(in_tmp, "plant: {link: {inertia: 0.44}}\nsil: {initial: {dq: 26.6}}\n")
+    assert errors(check("x.yaml")) == [
+        "x.yaml: sil.initial.dq: the link starts with 0.5 J_c dq^2 = 156 J, more than the end stops take before "
+        "the stroke end against the cylinders' largest torque: 0.5 k_stop (margin / r)^2 - 1.61 N m x margin / r "
+        "= 1.06 J (got dq 26.6 rad/s, J_c 0.44 kg m2)"]
+    over_sil(in_tmp, "plant: {link: {inertia: 0.44}}\nsil: {initial: {dq: 2.0}}\n")
+    r = check("x.yaml")
+    assert r.exit_code == 0, r.output
+    run_cycles(load_config("x.yaml"), 2500)  # 1 s: into the end stop and back
+
+
 def test_watchdog_limit_cannot_be_lifted_out_of_reach(in_tmp):
     over_sil(in_tmp, "watchdog: {pressure_margin: 1.0e+300}\n")
     assert errors(check("x.yaml")) == [

@@ -91,10 +91,11 @@ def plant_problems(plant: PlantConfig, sil: SilConfig, p_floor: tuple[float, str
                    ) -> list[tuple[list[tuple], str]]:
     """Cross-field problems of a SIL plant, as (candidate fields from the root, message) pairs.
 
-    So that every accepted config can start: the initial angle lies inside the stroke, both
-    initial tensions inside [F_min, F_max], every initial chamber pressure in (p_floor,
-    p_supply] (p_floor: the lowest a run accepts, with its name), the sensors cover the range
-    the chambers can reach, the contact lies inside the stroke, and RK4 is stable at `step`
+    So that every accepted config can start: the initial angle lies inside the stroke, the
+    end stops take the initial kinetic energy, both initial tensions lie inside [F_min, F_max],
+    every initial chamber pressure in [p_floor, p_supply] and above 0 (p_floor: the lowest a
+    run accepts, with its name), the sensors cover the range the chambers can reach, the
+    contact lies inside the stroke, and RK4 is stable at `step`
     (with the contact's stiffness and damping when it is enabled at the start).
     """
     from hal.model.stability import step_problems
@@ -108,6 +109,18 @@ def plant_problems(plant: PlantConfig, sil: SilConfig, p_floor: tuple[float, str
         out.append(([INI + ("q",)], f"must lie within the stroke, |q| <= L / (2 r) = {P.q_limit:.4g} rad "
                     f"(got {ini.q:g})"))
         return out  # the rest depends on the angle
+    # the end stops must take the link's initial kinetic energy before a piston reaches its
+    # stroke end, against the largest torque of cylinders and gravity (PlantConfig checks they
+    # hold that torque at all): measured, a 0.44 kg m2 link started at 27 rad/s left the stroke
+    travel = P.q_limit - P.q_stop
+    tau = P.r * (P.F_pull_max + (P.P_sup - P.P_atm) * P.A1) + P.gml
+    absorbed = 0.5 * P.k_stop * travel ** 2 - tau * travel
+    kinetic = 0.5 * P.J_c * ini.dq ** 2
+    if kinetic > absorbed:
+        out.append(([INI + ("dq",), ("plant", "link", "inertia"), ("plant", "end_stop", "stiffness")],
+                    f"the link starts with 0.5 J_c dq^2 = {kinetic:.3g} J, more than the end stops take before the "
+                    f"stroke end against the cylinders' largest torque: 0.5 k_stop (margin / r)^2 - {tau:.3g} N m "
+                    f"x margin / r = {max(absorbed, 0.0):.3g} J (got dq {ini.dq:g} rad/s, J_c {P.J_c:.3g} kg m2)"))
     if ini.pressures is None:
         half = P.gml * math.cos(ini.q) / (2.0 * P.r)
         F = (ini.pretension + half, ini.pretension - half)
