@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import os
 import stat
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -63,7 +64,7 @@ class FieldProblems(ValueError):
     `validation_lines` turns each pair into its own `file: dotted.path: message` line.
     """
 
-    def __init__(self, problems: list[tuple[tuple | list[tuple], str]]):
+    def __init__(self, problems: Sequence[tuple[tuple | list[tuple], str]]):
         self.problems = [(locs if isinstance(locs, list) else [locs], msg) for locs, msg in problems]
         super().__init__("; ".join(f"{'.'.join(map(str, locs[0]))}: {msg}" for locs, msg in self.problems))
 
@@ -492,7 +493,7 @@ def _blame(tree: ConfigTree, candidates: list[tuple]) -> tuple:
     return best
 
 
-def problem_lines(tree: ConfigTree, problems: list[tuple[tuple | list[tuple], str]]) -> list[str]:
+def problem_lines(tree: ConfigTree, problems: Sequence[tuple[tuple | list[tuple], str]]) -> list[str]:
     """`file: dotted.path: message` for (candidate fields, message) pairs, as FieldProblems holds."""
     lines = []
     for locs, msg in FieldProblems(problems).problems:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import math
 import os
 from functools import lru_cache
+from typing import Annotated
 
 import pydantic
 from pydantic import Field, create_model, field_validator, model_validator
@@ -40,7 +41,7 @@ __all__ = ["Config", "ConfigError", "LoopConfig", "config_model", "load_config"]
 
 
 class LoopConfig(Strict):
-    period: plausible(5.0e-5, None, "one control cycle computes for ~20 us in Python") = Field(
+    period: Annotated[float, plausible(5.0e-5, None, "one control cycle computes for ~20 us in Python")] = Field(
         4.0e-4, gt=0, le=0.1, description="control cycle time Ts, s (paper: 0.4 ms); 50 us .. 0.1 s")
     realtime: RealtimeConfig = RealtimeConfig()
 
@@ -100,9 +101,10 @@ class Config(Strict):
         P = self.model
         C = self.controller_model  # the watchdog's limits come from the controller's copy
         wd = self.watchdog
-        if self.sil is not None and self.driver == "sil":
-            problems += plant_problems(self.plant, self.sil, (wd.pressure_min, "watchdog.pressure_min"))
-            sn = self.sil.sensors
+        sil = self.driver_section
+        if isinstance(sil, SilConfig):  # the driver runs the simulated plant: it must start and stay stable
+            problems += plant_problems(self.plant, sil, (wd.pressure_min, "watchdog.pressure_min"))
+            sn = sil.sensors
             if C.P_sup + wd.pressure_margin > sn.pressure_max:
                 problems.append(([("watchdog", "pressure_margin"), ("sil", "sensors", "pressure_max")],
                                  f"the watchdog's upper pressure limit p_supply + pressure_margin = "
@@ -268,8 +270,8 @@ def summary(cfg: Config, tree: ConfigTree) -> list[str]:
         f"T {P.T:g} K, alpha {pl.gas.alpha:g} / in {pl.gas.alpha_in:g} / out {pl.gas.alpha_out:g}",
     ]
     lines += check_driver(cfg, tree)
-    if cfg.driver == "sil" and cfg.sil is not None:
-        s = cfg.sil
+    s = cfg.driver_section
+    if isinstance(s, SilConfig):
         c = s.contact
         free = max(modes(P, 0.0, 0.0), key=lambda m: m.lam)
         touch = max(modes(P, c.stiffness, c.damping), key=lambda m: m.lam)

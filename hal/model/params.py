@@ -42,9 +42,10 @@ def _num(v: float) -> str:
     return str(int(v)) if float(v).is_integer() and abs(v) < 1e15 else f"{v:g}"
 
 
-def plausible(lo: float | None, hi: float | None, why: str):
-    """`float` limited to [lo, hi] as the plausible range (see Plausible)."""
-    return Annotated[float, AfterValidator(Plausible(lo, hi, why))]
+def plausible(lo: float | None, hi: float | None, why: str) -> AfterValidator:
+    """[lo, hi] as the plausible range of a float field (see Plausible):
+    `bore: Annotated[float, plausible(1e-3, 0.2, "...")] = Field(0.01, gt=0)`."""
+    return AfterValidator(Plausible(lo, hi, why))
 
 
 class Strict(BaseModel):
@@ -57,23 +58,27 @@ _VOLTS = "valve inputs are 0..10 V or +-10 V and 24 V is the supply: beyond +-24
 
 
 class GasConfig(Strict):
-    p_supply: plausible(None, 1.2e6, "cylinders and proportional valves are rated to 10 bar gauge") = Field(
+    p_supply: Annotated[float, plausible(None, 1.2e6,
+            "cylinders and proportional valves are rated to 10 bar gauge")] = Field(
         7.013e5, gt=0, description="supply pressure, Pa absolute; above p_atm, at most 12 bar abs: cylinders "
         "and proportional valves (DSNU, MPYE) are rated to 10 bar gauge")
-    p_atm: plausible(5.0e4, 1.1e5, "0.5 bar (5500 m altitude) .. 1.1 bar (above any weather high)") = Field(
+    p_atm: Annotated[float, plausible(5.0e4, 1.1e5,
+            "0.5 bar (5500 m altitude) .. 1.1 bar (above any weather high)")] = Field(
         1.013e5, gt=0, description="ambient pressure, Pa absolute; 0.5 bar (5500 m altitude) .. 1.1 bar")
-    temperature: plausible(233.0, 373.0, "-40 .. 100 C, beyond what pneumatic seals are rated for") = Field(
+    temperature: Annotated[float, plausible(233.0, 373.0,
+            "-40 .. 100 C, beyond what pneumatic seals are rated for")] = Field(
         293.0, gt=0, description="ambient temperature T_atm, K; 233 .. 373 K (-40 .. 100 C)")
-    gas_constant: plausible(50.0, 4200.0, "SF6 (57) .. hydrogen (4124); air 287") = Field(
+    gas_constant: Annotated[float, plausible(50.0, 4200.0, "SF6 (57) .. hydrogen (4124); air 287")] = Field(
         287.0, gt=0, description="specific gas constant R, J/(kg K); 50 .. 4200 (SF6 .. hydrogen)")
-    kappa: plausible(1.05, None, "real gases have 1.05 .. 1.67; near 1 the flow constant C2 ~ 1/sqrt(k - 1) "
-                     "loses its precision") = Field(
+    kappa: Annotated[float, plausible(1.05, None,
+            "real gases have 1.05 .. 1.67; near 1 the flow constant C2 ~ 1/sqrt(k - 1) "
+                     "loses its precision")] = Field(
         1.4, gt=1.0, lt=2.0, description="ratio of specific heats k; 1.05 .. 1.67 for real gases (air 1.4)")
-    alpha: plausible(1.0, None, "between isothermal (1) and adiabatic (k)") = Field(
+    alpha: Annotated[float, plausible(1.0, None, "between isothermal (1) and adiabatic (k)")] = Field(
         1.2, gt=0, le=2.0, description="polytropic coefficient for piston motion in (3); 1 (isothermal) .. k")
-    alpha_in: plausible(1.0, None, "between isothermal (1) and adiabatic (k)") = Field(
+    alpha_in: Annotated[float, plausible(1.0, None, "between isothermal (1) and adiabatic (k)")] = Field(
         1.4, gt=0, le=2.0, description="coefficient for inflow in (3); 1 .. k")
-    alpha_out: plausible(1.0, None, "between isothermal (1) and adiabatic (k)") = Field(
+    alpha_out: Annotated[float, plausible(1.0, None, "between isothermal (1) and adiabatic (k)")] = Field(
         1.0, gt=0, le=2.0, description="coefficient for outflow in (3); 1 .. k")
 
     @model_validator(mode="after")
@@ -84,16 +89,17 @@ class GasConfig(Strict):
 
 
 class CylinderConfig(Strict):
-    bore: plausible(1.0e-3, 0.2, "catalogue cylinders have 1 mm .. 200 mm") = Field(
+    bore: Annotated[float, plausible(1.0e-3, 0.2, "catalogue cylinders have 1 mm .. 200 mm")] = Field(
         0.010, gt=0, description="piston diameter, m; 1 mm .. 200 mm (2.5 mm micro cylinders .. ISO 15552)")
-    rod: plausible(None, 0.1, "thinner than the bore, at most 100 mm") = Field(
+    rod: Annotated[float, plausible(None, 0.1, "thinner than the bore, at most 100 mm")] = Field(
         0.004, gt=0, description="rod diameter, m; thinner than the bore, at most 100 mm")
-    stroke: plausible(5.0e-3, 1.0, "catalogue strokes are 5 mm .. 1 m") = Field(
+    stroke: Annotated[float, plausible(5.0e-3, 1.0, "catalogue strokes are 5 mm .. 1 m")] = Field(
         0.050, gt=0, description="stroke L, m; 5 mm .. 1 m")
-    dead_volume: plausible(1.0e-8, 1.0e-3, "0.01 cm3 (a port drilled into the cylinder) .. 1 l (long hoses, a "
-                           "tank)") = Field(
+    dead_volume: Annotated[float, plausible(1.0e-8, 1.0e-3,
+            "0.01 cm3 (a port drilled into the cylinder) .. 1 l (long hoses, a "
+                           "tank)")] = Field(
         1.3e-6, gt=0, description="dead volume V0 per chamber, m^3; 0.01 cm3 (a drilled port) .. 1 l (long hoses)")
-    piston_mass: plausible(None, 10.0, "a 200 mm piston with a long rod weighs less") = Field(
+    piston_mass: Annotated[float, plausible(None, 10.0, "a 200 mm piston with a long rod weighs less")] = Field(
         0.015, ge=0, description="moving mass of piston and rod M_p, kg; at most 10 kg")
 
     @model_validator(mode="after")
@@ -104,23 +110,31 @@ class CylinderConfig(Strict):
 
 
 class ValveConfig(Strict):
-    area_max: plausible(1.0e-8, 1.0e-4, "0.01 mm2 (micro valves) .. 100 mm2 (1/2 inch valves)") = Field(
+    area_max: Annotated[float, plausible(1.0e-8, 1.0e-4,
+            "0.01 mm2 (micro valves) .. 100 mm2 (1/2 inch valves)")] = Field(
         2.5e-6, gt=0, description="orifice area at full spool opening, m^2; 0.01 mm2 .. 100 mm2 (micro valves "
         ".. 1/2 inch valves)")
-    discharge_coefficient: plausible(0.1, None, "real orifices have 0.1 .. 1 (sharp-edged: about 0.6)") = Field(
+    discharge_coefficient: Annotated[float, plausible(0.1, None,
+            "real orifices have 0.1 .. 1 (sharp-edged: about 0.6)")] = Field(
         0.8, gt=0, le=1.0, description="attenuation factor c_f in (4); 0.1 .. 1")
     leak_fraction: float = Field(0.015, ge=0, lt=0.2,
                                  description="orifice area of every path at the centre, as a fraction of area_max")
-    leak_overlap: plausible(0.001, None, "a spool overlap below 0.1 % of its travel is below machining "
-                            "tolerance") = Field(
+    leak_overlap: Annotated[float, plausible(0.001, None,
+            "a spool overlap below 0.1 % of its travel is below machining "
+                            "tolerance")] = Field(
         0.05, gt=0, le=0.5, description="spool travel (fraction of full) over which a closing path's leak "
         "vanishes; 0.001 .. 0.5")
-    u_min: plausible(-24.0, 24.0, _VOLTS) = Field(0.0, description="lowest valve voltage, V; within +-24 V")
-    u_max: plausible(-24.0, 24.0, _VOLTS) = Field(10.0, description="highest valve voltage, V; within +-24 V")
-    u_center: plausible(-24.0, 24.0, _VOLTS) = Field(5.0, description="voltage of the closed centre position, V")
-    spool_frequency: plausible(1.0, 2000.0, "1 Hz .. 2 kHz (fast servo valves reach a few hundred Hz)") = Field(
+    u_min: Annotated[float, plausible(-24.0, 24.0,
+            _VOLTS)] = Field(0.0, description="lowest valve voltage, V; within +-24 V")
+    u_max: Annotated[float, plausible(-24.0, 24.0,
+            _VOLTS)] = Field(10.0, description="highest valve voltage, V; within +-24 V")
+    u_center: Annotated[float, plausible(-24.0, 24.0,
+            _VOLTS)] = Field(5.0, description="voltage of the closed centre position, V")
+    spool_frequency: Annotated[float, plausible(1.0, 2000.0,
+            "1 Hz .. 2 kHz (fast servo valves reach a few hundred Hz)")] = Field(
         100.0, gt=0, description="spool natural frequency, Hz; 1 Hz .. 2 kHz; the plant's step must resolve it")
-    spool_damping: plausible(0.05, 10.0, "a spool is damped between 0.05 and 10 times critically") = Field(
+    spool_damping: Annotated[float, plausible(0.05, 10.0,
+            "a spool is damped between 0.05 and 10 times critically")] = Field(
         0.7, gt=0, description="spool damping ratio; 0.05 .. 10")
     flow_linear_above: float = Field(0.999, gt=0.5283, lt=1.0,
                                      description="pressure ratio above which the flow function is linearised to 0 at 1")
@@ -154,15 +168,17 @@ class ValveConfig(Strict):
 
 
 class LinkConfig(Strict):
-    pulley_radius: plausible(1.0e-3, 0.5, "1 mm .. 0.5 m") = Field(
+    pulley_radius: Annotated[float, plausible(1.0e-3, 0.5, "1 mm .. 0.5 m")] = Field(
         0.018, gt=0, description="tendon radius r on the pulley, m; 1 mm .. 0.5 m")
-    inertia: plausible(1.0e-7, 10.0, "1e-7 (a bare 10 mm pulley) .. 10 kg m^2 (a 1 m arm of 10 kg)") = Field(
+    inertia: Annotated[float, plausible(1.0e-7, 10.0,
+            "1e-7 (a bare 10 mm pulley) .. 10 kg m^2 (a 1 m arm of 10 kg)")] = Field(
         3.0e-4, gt=0, description="inertia J of pulley and link about the axis, kg m^2; 1e-7 (a bare 10 mm "
         "pulley) .. 10 (a 1 m arm of 10 kg); the plant's step must resolve contact and end stop on it")
-    mass: plausible(None, 100.0, "at most 100 kg") = Field(0.10, ge=0, description="link mass M_j, kg; <= 100 kg")
-    com_distance: plausible(None, 2.0, "at most 2 m") = Field(
+    mass: Annotated[float, plausible(None, 100.0,
+            "at most 100 kg")] = Field(0.10, ge=0, description="link mass M_j, kg; <= 100 kg")
+    com_distance: Annotated[float, plausible(None, 2.0, "at most 2 m")] = Field(
         0.05, ge=0, description="distance l_CM of the centre of mass from the axis, m; at most 2 m")
-    gravity: plausible(None, 30.0, "at most 3 g") = Field(
+    gravity: Annotated[float, plausible(None, 30.0, "at most 3 g")] = Field(
         G_STANDARD, ge=0, description="gravitational acceleration, m/s^2 (0 disables gravity; at most 3 g)")
 
 
@@ -173,10 +189,10 @@ class TendonConfig(Strict):
 
 
 class EndStopConfig(Strict):
-    stiffness: plausible(None, 1.0e6, "at most 1e6") = Field(
+    stiffness: Annotated[float, plausible(None, 1.0e6, "at most 1e6")] = Field(
         200.0, ge=0, description="end stop stiffness at the stroke ends, N m/rad; stiff enough to hold the full "
         "cylinder torque within the margin (checked), at most 1e6, resolved by the plant's step (checked)")
-    damping: plausible(None, 1.0e4, "at most 1e4") = Field(
+    damping: Annotated[float, plausible(None, 1.0e4, "at most 1e4")] = Field(
         2.0, ge=0, description="end stop damping, N m s/rad; at most 1e4, resolved by the plant's step (checked)")
     margin: float = Field(0.002, ge=0, description="piston travel before the stroke end where the stop engages, m")
 

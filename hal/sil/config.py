@@ -15,7 +15,7 @@ _STIFF = "the plant's step must resolve it on the link's inertia (checked)"
 
 class InitialState(Strict):
     q: float = Field(0.0, description="initial joint angle, rad; within the stroke, |q| <= L / (2 r) (checked)")
-    dq: plausible(-50.0, 50.0, "the cylinders move the link at most ~1 m/s of piston speed") = Field(
+    dq: Annotated[float, plausible(-50.0, 50.0, "the cylinders move the link at most ~1 m/s of piston speed")] = Field(
         0.0, description="initial joint velocity, rad/s; |dq| <= 50")
     pretension: float = Field(15.0, gt=0, description="initial tendon tension, N, split to hold the link; both "
                               "tensions within [F_min, F_max] (checked)")
@@ -31,17 +31,18 @@ class InitialState(Strict):
 
 
 class SensorConfig(Strict):
-    pressure_noise: plausible(None, 1.0e5, "1 bar is 10 % of a 10 bar sensor's range") = Field(
+    pressure_noise: Annotated[float, plausible(None, 1.0e5, "1 bar is 10 % of a 10 bar sensor's range")] = Field(
         1000.0, ge=0, description="pressure noise std, Pa (0.1 % of 10 bar FS); at most 1 bar")
     pressure_min: float = Field(0.0, ge=0, description="lowest pressure the sensor reads, Pa abs; below p_atm "
                                 "(checked)")
-    pressure_max: plausible(None, 1.0e7, "transducers for pneumatics read up to tens of bar, not more") = Field(
+    pressure_max: Annotated[float, plausible(None, 1.0e7,
+            "transducers for pneumatics read up to tens of bar, not more")] = Field(
         1.0e6, gt=0, description="highest pressure the sensor reads, Pa abs; at least p_supply (checked), at "
         "most 100 bar")
     pressure_bits: int = Field(16, ge=1, le=32, description="ADC resolution over the pressure range")
-    encoder_resolution: plausible(1.0e-9, 1.0e-3, "1 nm .. 1 mm per count") = Field(
+    encoder_resolution: Annotated[float, plausible(1.0e-9, 1.0e-3, "1 nm .. 1 mm per count")] = Field(
         1.0e-6, gt=0, description="encoder count, m; 1 nm .. 1 mm")
-    encoder_noise: plausible(None, 1.0e-3, "at most 1 mm") = Field(
+    encoder_noise: Annotated[float, plausible(None, 1.0e-3, "at most 1 mm")] = Field(
         0.0, ge=0, description="encoder noise std before quantisation, m; at most 1 mm")
 
     @model_validator(mode="after")
@@ -57,9 +58,9 @@ class ContactConfig(Strict):
     angle: float | None = Field(None, description="contact angle q_c, rad: the link is blocked below it; "
                                 "within the stroke (checked)")
     angle_deg: float | None = Field(None, description="the same in degrees (give one of angle, angle_deg)")
-    stiffness: plausible(None, 1.0e6, "at most 1e6; " + _STIFF) = Field(
+    stiffness: Annotated[float, plausible(None, 1.0e6, "at most 1e6; " + _STIFF)] = Field(
         50.0, ge=0, description="contact stiffness k_c, N m/rad; at most 1e6, " + _STIFF)
-    damping: plausible(None, 1.0e4, "at most 1e4; " + _STIFF) = Field(
+    damping: Annotated[float, plausible(None, 1.0e4, "at most 1e4; " + _STIFF)] = Field(
         50.0, ge=0, description="contact damping d_c, N m s/rad; at most 1e4, " + _STIFF)
 
     @model_validator(mode="after")
@@ -76,7 +77,7 @@ class ContactConfig(Strict):
 
 
 class SilConfig(Strict):
-    step: plausible(1.0e-6, None, "below 1 us a simulated second costs minutes of CPU") = Field(
+    step: Annotated[float, plausible(1.0e-6, None, "below 1 us a simulated second costs minutes of CPU")] = Field(
         1.0e-5, gt=0, le=1.0e-3, description="Runge-Kutta step of the plant, s; 1 us .. 1 ms, short enough for "
         "the plant's fastest dynamics (checked, hal.model.stability)")
     seed: int = Field(1, ge=0, description="seed of the sensor noise")

@@ -30,7 +30,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
@@ -102,9 +102,9 @@ class EnvEvent(Strict):
     at: float = Field(ge=0)
     contact_angle: float | None = None
     contact_angle_deg: float | None = None
-    stiffness: plausible(None, 1.0e6, "at most 1e6, like sil.contact.stiffness") | None = Field(
+    stiffness: Annotated[float, plausible(None, 1.0e6, "at most 1e6, like sil.contact.stiffness")] | None = Field(
         None, ge=0, description="contact stiffness k_c, N m/rad; default: the config's sil.contact.stiffness")
-    damping: plausible(None, 1.0e4, "at most 1e4, like sil.contact.damping") | None = Field(
+    damping: Annotated[float, plausible(None, 1.0e4, "at most 1e4, like sil.contact.damping")] | None = Field(
         None, ge=0, description="contact damping d_c, N m s/rad; default: the config's sil.contact.damping")
     remove_contact: bool = False
 
