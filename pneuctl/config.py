@@ -14,13 +14,25 @@ from __future__ import annotations
 import math
 import os
 from functools import lru_cache
+from typing import Annotated
 
+import pydantic
 from pydantic import Field, create_model, field_validator, model_validator
 
 from hal import registry
-from hal.configfile import ConfigError, ConfigTree, deep_merge, load_tree, validate
-from hal.model.params import ModelParams, PlantConfig, Strict
-from hal.sil.config import SilConfig
+from hal.configfile import (
+    ConfigError,
+    ConfigTree,
+    FieldProblems,
+    deep_merge,
+    error_message,
+    load_tree,
+    shorten,
+    validate,
+)
+from hal.model.params import ModelParams, PlantConfig, Strict, plausible
+from hal.model.stability import RK4_LIMIT, modes
+from hal.sil.config import SilConfig, plant_problems
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.runtime.realtime import RealtimeConfig
 from pneuctl.runtime.watchdog import WatchdogConfig
@@ -29,7 +41,8 @@ __all__ = ["Config", "ConfigError", "LoopConfig", "config_model", "load_config"]
 
 
 class LoopConfig(Strict):
-    period: float = Field(4.0e-4, gt=0, le=0.1, description="control cycle time Ts, s (paper: 0.4 ms)")
+    period: Annotated[float, plausible(5.0e-5, None, "one control cycle computes for ~20 us in Python")] = Field(
+        4.0e-4, gt=0, le=0.1, description="control cycle time Ts, s (paper: 0.4 ms); 50 us .. 0.1 s")
     realtime: RealtimeConfig = RealtimeConfig()
 
 
@@ -57,7 +70,7 @@ class Config(Strict):
     def _known_driver(cls, v: str) -> str:
         names = registry.available()
         if v not in names:
-            raise ValueError(f"must be one of {', '.join(names)} (got {v!r})")
+            raise ValueError(f"must be one of {', '.join(names)} (got {shorten(repr(v))})")
         return v
 
     @model_validator(mode="after")
@@ -81,6 +94,43 @@ class Config(Strict):
         _ = self.controller_plant  # validate the overrides now, not at start-up of a run
         return self
 
+    @model_validator(mode="after")
+    def _can_start(self):
+        """Cross-field checks, so that every config that validates can start and run."""
+        problems: list = []
+        P = self.model
+        C = self.controller_model  # the watchdog's limits come from the controller's copy
+        wd = self.watchdog
+        sil = self.driver_section
+        if isinstance(sil, SilConfig):  # the driver runs the simulated plant: it must start and stay stable
+            problems += plant_problems(self.plant, sil, (wd.pressure_min, "watchdog.pressure_min"))
+            sn = sil.sensors
+            if C.P_sup + wd.pressure_margin > sn.pressure_max:
+                problems.append(([("watchdog", "pressure_margin"), ("sil", "sensors", "pressure_max")],
+                                 f"the watchdog's upper pressure limit p_supply + pressure_margin = "
+                                 f"{C.P_sup + wd.pressure_margin:g} Pa is above what the sensors read "
+                                 f"({sn.pressure_max:g} Pa): it could never trip"))
+            if wd.pressure_min <= sn.pressure_min:
+                problems.append(([("watchdog", "pressure_min"), ("sil", "sensors", "pressure_min")],
+                                 f"the watchdog's lower pressure limit {wd.pressure_min:g} Pa is not above what "
+                                 f"the sensors read ({sn.pressure_min:g} Pa): it could never trip"))
+        if wd.pressure_min >= P.P_atm:
+            problems.append(([("watchdog", "pressure_min"), ("plant", "gas", "p_atm")],
+                             f"must be below the ambient p_atm = {P.P_atm:g} Pa, or a vented chamber is a fault "
+                             f"(got {wd.pressure_min:g})"))
+        if wd.pressure_margin > C.P_sup:
+            problems.append(([("watchdog", "pressure_margin")],
+                             f"must be at most p_supply = {C.P_sup:g} Pa: a limit above twice the supply is no "
+                             f"plausibility check (got {wd.pressure_margin:g})"))
+        F_P = self.controller.allocation.pretension
+        if F_P is not None and not C.F_min < F_P < C.F_max:
+            problems.append(([("controller", "allocation", "pretension")],
+                             f"must lie inside (F_min, F_max) = ({C.F_min:g}, {C.F_max:g}) N of the controller's "
+                             f"model (got {F_P:g})"))
+        if problems:
+            raise FieldProblems(problems)
+        return self
+
     @property
     def model(self) -> ModelParams:
         """The plant's physical parameters in the form the model equations take."""
@@ -94,13 +144,16 @@ class Config(Strict):
             return self.plant
         try:
             return PlantConfig.model_validate(deep_merge(self.plant.model_dump(), over))
-        except Exception as e:  # pydantic.ValidationError: report under controller.model
-            errs = getattr(e, "errors", None)
-            if errs is None:
-                raise
-            first = errs()[0]
-            where = ".".join(str(x) for x in first["loc"])
-            raise ValueError(f"controller.model.{where}: {first['msg']} (got {first.get('input')!r})") from None
+        except pydantic.ValidationError as e:  # report under controller.model, each error on its field
+            problems: list = []
+            for err in e.errors(include_url=False):
+                loc = ("controller", "model") + tuple(err["loc"])
+                inner = (err.get("ctx") or {}).get("error")
+                if isinstance(inner, FieldProblems):
+                    problems += [([loc + tuple(c) for c in locs], msg) for locs, msg in inner.problems]
+                else:
+                    problems.append((loc, error_message(err)))
+            raise FieldProblems(problems) from None
 
     @property
     def controller_model(self) -> ModelParams:
@@ -141,8 +194,47 @@ def validate_config(tree: ConfigTree) -> Config:
     return cfg
 
 
+# Top-level keys that only a scenario has (pneuctl.experiments.scenario.Scenario; a test keeps
+# the two in step). A file with some of them and no key only a config has is a scenario.
+SCENARIO_ONLY_KEYS = frozenset({"config", "duration", "overrides", "seed", "trajectory", "torque",
+                                "environment", "commands", "faults", "metrics", "notes"})
+
+
+def config_only_keys() -> frozenset:
+    """Top-level keys only a config has: its sections, the registered drivers' included."""
+    return frozenset(config_model().model_fields) - {"name", "description"}
+
+
+def file_kind(keys) -> str | None:
+    """"config" or "scenario" when a file's top-level keys say which it is, else None."""
+    keys = set(keys)
+    scenario, config = keys & SCENARIO_ONLY_KEYS, keys & config_only_keys()
+    if scenario and not config:
+        return "scenario"
+    if config and not scenario:
+        return "config"
+    return None
+
+
+def has_keys(keys, which: frozenset, first: tuple = ()) -> str:
+    """Up to three of `keys` that are in `which` (those in `first` first), for a message."""
+    found = [k for k in first if k in keys] + [k for k in keys if k in which and k not in first]
+    return ", ".join(found[:3]) + (", ..." if len(found) > 3 else "")
+
+
+def refuse_scenario_files(tree: ConfigTree, sim_hint: bool = True) -> None:
+    """ConfigError (one line) when a file of a config's tree is a scenario, not a config."""
+    for f, keys in tree.keys.items():
+        if file_kind(keys) == "scenario":
+            hint = (f"; run a scenario with `pneuctl sim {f}`" if sim_hint and f == tree.file else
+                    "; a config names its driver and sets sections such as plant and sil")
+            has = has_keys(keys, SCENARIO_ONLY_KEYS, ("config", "duration"))
+            raise ConfigError(f"{f}: this is a scenario (it has {has}), but a config file is expected here{hint}")
+
+
 def load_tree_and_config(path: str | os.PathLike) -> tuple[ConfigTree, Config]:
     tree = load_tree(path)
+    refuse_scenario_files(tree)
     return tree, validate_config(tree)
 
 
@@ -178,4 +270,12 @@ def summary(cfg: Config, tree: ConfigTree) -> list[str]:
         f"T {P.T:g} K, alpha {pl.gas.alpha:g} / in {pl.gas.alpha_in:g} / out {pl.gas.alpha_out:g}",
     ]
     lines += check_driver(cfg, tree)
+    s = cfg.driver_section
+    if isinstance(s, SilConfig):
+        c = s.contact
+        free = max(modes(P, 0.0, 0.0), key=lambda m: m.lam)
+        touch = max(modes(P, c.stiffness, c.damping), key=lambda m: m.lam)
+        lines.append(f"stability   |lambda h| <= {free.lam * s.step:.2g} ({free.name.removeprefix('the ')}), "
+                     f"{touch.lam * s.step:.2g} in contact (k_c {c.stiffness:g}, d_c {c.damping:g}); "
+                     f"RK4 needs < {RK4_LIMIT}")
     return lines

@@ -442,6 +442,6 @@ def test_cycle_info_and_sample_copy_are_complete():
     d = s.copy()
     assert d is not s and dataclasses.astuple(d) == dataclasses.astuple(s) == tuple(range(1, 13))
     assert {f.name for f in dataclasses.fields(CycleInfo)} == {"index", "deadline_ns", "start_ns", "period_ns",
-                                                               "missed"}
+                                                               "missed", "lockstep"}
     assert ValveCommand().u1 == 5.0 and math.isfinite(ValveCommand().u2)
     assert State.STOPPED.name == "STOPPED"
