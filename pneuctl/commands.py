@@ -18,6 +18,8 @@ import math
 import shlex
 from dataclasses import dataclass
 
+from pneuctl.control.limits import JointLimits, LimitError
+
 
 class CommandError(ValueError):
     pass
@@ -84,8 +86,10 @@ def _number(field: str, text: str, lo: float | None = None, hi: float | None = N
     return v
 
 
-def parse(text: str, tau_max: float | None = None) -> Command:
-    """Parse one command line; `tau_max` bounds torque set points when given."""
+def parse(text: str, limits: JointLimits | None = None) -> Command:
+    """Parse one command line. With the joint's `limits` (pneuctl.control.limits), every value
+    is checked against them (a value at a limit, as the limit is shown, is accepted); without,
+    only the syntax and the signs are (for a command that has no joint to go to yet)."""
     if len(text) > MAX_LENGTH:  # before anything looks at it: a huge line costs nothing
         raise CommandError(f"command: longer than {MAX_LENGTH} characters (got {len(text)})")
     try:
@@ -97,30 +101,47 @@ def parse(text: str, tau_max: float | None = None) -> Command:
     if len(words) < 2 or words[0] != "set":
         raise CommandError(f"command: unknown command {_echo(text)}; use: {USAGE}")
     what, args = words[1], words[2:]
-    if what == "torque":
-        if len(args) != 1:
-            raise CommandError(f"set torque: needs one value in N m (got {_cut(' '.join(args)) or 'nothing'})")
-        lim = tau_max
-        return SetTorque(_number("torque", args[0], -lim if lim else None, lim))
-    if what == "position":
-        if len(args) != 1:
-            raise CommandError(f"set position: needs one value in rad (got {_cut(' '.join(args)) or 'nothing'})")
-        return SetPosition(_number("position", args[0], -math.pi, math.pi))
-    if what == "impedance":
-        opts: dict[str, float] = {}
-        names = {"--stiffness": "stiffness", "--damping-ratio": "damping_ratio", "--damping": "damping"}
-        i = 0
-        while i < len(args):
-            key = args[i]
-            if key not in names:
-                raise CommandError(f"set impedance: unknown option {_echo(key)}; allowed: {', '.join(names)}")
-            if i + 1 >= len(args):
-                raise CommandError(f"set impedance: {key} needs a value")
-            opts[names[key]] = _number(key.lstrip("-"), args[i + 1], 0.0)
-            i += 2
-        if not opts:
-            raise CommandError(f"set impedance: give at least one of {', '.join(names)}")
-        if "damping_ratio" in opts and "damping" in opts:
-            raise CommandError("set impedance: give one of --damping-ratio and --damping, not both")
-        return SetImpedance(**opts)
+    try:
+        if what == "torque":
+            if len(args) != 1:
+                raise CommandError(f"set torque: needs one value in N m (got {_cut(' '.join(args)) or 'nothing'})")
+            v = _number("torque", args[0])
+            return SetTorque(limits.torque("torque", v) if limits else v)
+        if what == "position":
+            if len(args) != 1:
+                raise CommandError(f"set position: needs one value in rad (got {_cut(' '.join(args)) or 'nothing'})")
+            v = _number("position", args[0])
+            return SetPosition(limits.angle("position", v) if limits else v)
+        if what == "impedance":
+            return _impedance(args, limits)
+    except LimitError as e:
+        raise CommandError(str(e)) from None
     raise CommandError(f"command: unknown setting {_echo(what)}; use: {USAGE}")
+
+
+def _impedance(args: list[str], limits: JointLimits | None) -> SetImpedance:
+    opts: dict[str, float] = {}
+    names = {"--stiffness": "stiffness", "--damping-ratio": "damping_ratio", "--damping": "damping"}
+    i = 0
+    while i < len(args):
+        key = args[i]
+        if key not in names:
+            raise CommandError(f"set impedance: unknown option {_echo(key)}; allowed: {', '.join(names)}")
+        if i + 1 >= len(args):
+            raise CommandError(f"set impedance: {key} needs a value")
+        opts[names[key]] = _number(key.lstrip("-"), args[i + 1], 0.0)
+        i += 2
+    if not opts:
+        raise CommandError(f"set impedance: give at least one of {', '.join(names)}")
+    if "damping_ratio" in opts and "damping" in opts:
+        raise CommandError("set impedance: give one of --damping-ratio and --damping, not both")
+    if limits is not None:
+        if "stiffness" in opts:
+            opts["stiffness"] = limits.stiffness("stiffness", opts["stiffness"])
+        if "damping" in opts:
+            opts["damping"] = limits.damping("damping", opts["damping"])
+        if "damping_ratio" in opts:
+            # with the stiffness given, or the stiffest allowed one (the ratio then holds on any)
+            opts["damping_ratio"] = limits.damping_ratio("damping-ratio", opts["damping_ratio"],
+                                                         opts.get("stiffness", limits.k_max))
+    return SetImpedance(**opts)

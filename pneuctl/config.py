@@ -34,6 +34,7 @@ from hal.model.params import ModelParams, PlantConfig, Strict, plausible
 from hal.model.stability import RK4_LIMIT, modes
 from hal.sil.config import SilConfig, plant_problems
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
+from pneuctl.control.limits import JointLimits, LimitError, LimitsConfig
 from pneuctl.runtime.realtime import RealtimeConfig
 from pneuctl.runtime.watchdog import WatchdogConfig
 
@@ -64,6 +65,7 @@ class Config(Strict):
     supervisor: SupervisorConfig = SupervisorConfig()
     watchdog: WatchdogConfig = WatchdogConfig()
     setpoints: SetpointConfig = SetpointConfig()
+    limits: LimitsConfig = LimitsConfig()
 
     @field_validator("driver")
     @classmethod
@@ -127,9 +129,31 @@ class Config(Strict):
             problems.append(([("controller", "allocation", "pretension")],
                              f"must lie inside (F_min, F_max) = ({C.F_min:g}, {C.F_max:g}) N of the controller's "
                              f"model (got {F_P:g})"))
+        else:
+            problems += self._limit_problems()
         if problems:
             raise FieldProblems(problems)
         return self
+
+    def _limit_problems(self) -> list:
+        """Set points and impedance against the joint's limits (pneuctl.control.limits)."""
+        lim = JointLimits.from_config(self)
+        out = []
+        imp = self.controller.impedance
+        checks = [(("setpoints", "position"), lambda f: lim.angle(f, self.setpoints.position)),
+                  (("setpoints", "torque"), lambda f: lim.torque(f, self.setpoints.torque)),
+                  (("controller", "impedance", "stiffness"), lambda f: lim.stiffness(f, imp.stiffness))]
+        if imp.damping is not None:
+            checks.append((("controller", "impedance", "damping"), lambda f: lim.damping(f, imp.damping)))
+        if imp.damping_ratio is not None:
+            checks.append((("controller", "impedance", "damping_ratio"),
+                           lambda f: lim.damping_ratio(f, imp.damping_ratio, min(imp.stiffness, lim.k_max))))
+        for loc, check in checks:
+            try:
+                check(loc[-1])
+            except LimitError as e:
+                out.append(([loc], str(e).split(": ", 1)[1]))
+        return out
 
     @property
     def model(self) -> ModelParams:
@@ -269,6 +293,7 @@ def summary(cfg: Config, tree: ConfigTree) -> list[str]:
         f"gas         supply {P.P_sup / 1e5:.3f} bar abs ({(P.P_sup - P.P_atm) / 1e5:.2f} bar gauge), "
         f"T {P.T:g} K, alpha {pl.gas.alpha:g} / in {pl.gas.alpha_in:g} / out {pl.gas.alpha_out:g}",
     ]
+    lines += JointLimits.from_config(cfg).lines()
     lines += check_driver(cfg, tree)
     s = cfg.driver_section
     if isinstance(s, SilConfig):

@@ -249,7 +249,7 @@ def free_tracking(tmp_path_factory):
             # valve can vent it: 0.5 s is still > 5 rad/s
             {"repeat": 3, "segments": [{"move_to": 0.9, "duration": 0.3}, {"move_to": -0.9, "duration": 0.5},
                                        {"move_to": 0.0, "duration": 0.3}, {"hold": 0.1}]},
-            {"move_to": 1.2, "duration": 0.3}, {"hold": 0.3}, {"move_to": -1.0, "duration": 0.4}]},
+            {"move_to": 1.15, "duration": 0.3}, {"hold": 0.3}, {"move_to": -1.0, "duration": 0.55}]},
         "torque": {"offset": 0.3}})
     run = run_scenario(load_scenario(f), d / "out")
     return run, load(d / "out").cycles()

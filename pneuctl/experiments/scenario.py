@@ -50,6 +50,7 @@ from hal.model.stability import step_problems
 from hal.sil.faults import FaultEvent
 from pneuctl import commands
 from pneuctl.config import Config, config_only_keys, file_kind, has_keys, refuse_scenario_files, validate_config
+from pneuctl.control.limits import JointLimits, LimitError
 from pneuctl.runtime.setpoints import Segment, TorqueProfile, Trajectory
 
 MAX_PIECES = 100_000  # expanded trajectory pieces: a tuple of 4 floats each, ~20 MB at the limit
@@ -203,20 +204,68 @@ def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedSce
     if not registry.spec(cfg.driver).simulated:
         raise ConfigError(f"{tree.file}: config: a scenario runs the simulated plant; {sc.config} has "
                           f"driver {cfg.driver!r}")
-    tau_max = cfg.model.tau_max
+    limits = JointLimits.from_config(cfg)
     lines = []
     for i, c in enumerate(sc.commands):
         try:
-            commands.parse(c.command, tau_max)
+            commands.parse(c.command, limits)
         except commands.CommandError as e:
             lines.append(f"{tree.file}: commands.{i}.command: {e}")
     lines += _environment_problems(sc, cfg, tree, ctree)
-    for name, t in [("environment", e.at) for e in sc.environment] + [("commands", c.at) for c in sc.commands]:
-        if t > sc.duration:
-            lines.append(f"{tree.file}: {name}: event at {t:g} s is after the end of the run ({sc.duration:g} s)")
+    lines += problem_lines(tree, setpoint_problems(sc, limits))
+    timed = ([("environment", i, e.at) for i, e in enumerate(sc.environment)]
+             + [("commands", i, c.at) for i, c in enumerate(sc.commands)]
+             + [("faults", i, f.at) for i, f in enumerate(sc.faults)]
+             + [("torque.steps", i, st.at) for i, st in enumerate(sc.torque.steps)])
+    for name, i, t in timed:
+        if t >= sc.duration:
+            lines.append(f"{tree.file}: {name}.{i}.at: at {t:g} s it would never happen: the run ends at "
+                         f"{sc.duration:g} s")
     if lines:
         raise ConfigError(lines)
     return LoadedScenario(sc, cfg, tree.file, ctree)
+
+
+def setpoint_problems(sc: Scenario, limits: JointLimits) -> list:
+    """The trajectory and the torque profile against the joint's limits: every move's end
+    inside the soft angle limits and its peak speed at most max_speed, and the desired torque
+    (offset or step value, plus the sine's amplitude) at most tau_max."""
+    out: list = []
+    try:
+        limits.angle("start", sc.trajectory.start)
+    except LimitError as e:
+        out.append(([("trajectory", "start")], str(e).split(": ", 1)[1]))
+    q = sc.trajectory.start
+    for path, seg in _moves(sc.trajectory.segments, ("trajectory", "segments")):
+        target = seg.move_to if seg.move_to is not None else math.radians(seg.move_to_deg)
+        try:
+            limits.move("move", q, target, seg.duration)
+        except LimitError as e:
+            out.append(([path + ("move_to" if seg.move_to is not None else "move_to_deg",)],
+                        str(e).split(": ", 1)[1]))
+            break  # the next moves start from a wrong place: one line says enough
+        q = target
+    tp = sc.torque
+    for loc, level in [(("torque", "offset"), tp.offset)] + [(("torque", "steps", i, "value"), st.value)
+                                                             for i, st in enumerate(tp.steps)]:
+        peak = abs(level) + abs(tp.amplitude)
+        try:
+            limits.torque("torque", peak)
+        except LimitError:
+            out.append(([loc], f"|{level:g}| + amplitude {abs(tp.amplitude):g} = {peak:g} N m is above tau_max = "
+                               f"{limits.tau_max:.4g} N m"))
+    return out
+
+
+def _moves(segs: list, prefix: tuple):
+    """(path, segment) of every move, in the order they run (a repeat's segments once each:
+    a repeat that starts and ends at the same angle repeats the same moves)."""
+    for i, seg in enumerate(segs):
+        if seg.repeat is not None:
+            for _ in range(min(seg.repeat, 2)):  # twice covers the move from the end back to the start
+                yield from _moves(seg.segments, prefix + (i, "segments"))
+        elif seg.hold is None:
+            yield prefix + (i,), seg
 
 
 def _environment_problems(sc: Scenario, cfg: Config, tree: ConfigTree, ctree: ConfigTree) -> list[str]:

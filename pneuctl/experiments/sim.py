@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pneuctl import commands
+from pneuctl.control.limits import JointLimits
 from pneuctl.control.supervisor import State
 from pneuctl.experiments import metrics
 from pneuctl.experiments.scenario import LoadedScenario
@@ -34,14 +35,14 @@ class ScenarioScript:
     """The loop's per-cycle hook for a scenario: environment events on the plant, timed
     commands into the command port, in the order of their cycles."""
 
-    def __init__(self, ls: LoadedScenario, Ts: float, tau_max: float):
+    def __init__(self, ls: LoadedScenario, Ts: float, limits: JointLimits):
         sc = ls.scenario
         timeline: list[tuple[int, int, str, object]] = []
         for i, e in enumerate(sc.environment):
             timeline.append((int(round(e.at / Ts)), i, "env", e))
         for i, c in enumerate(sc.commands):
             timeline.append((int(round(c.at / Ts)), len(sc.environment) + i, "cmd",
-                             (commands.parse(c.command, tau_max), c.command)))
+                             (commands.parse(c.command, limits), c.command)))
         timeline.sort(key=lambda x: (x[0], x[1]))
         self.timeline = timeline
         self.next = 0
@@ -86,7 +87,7 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
     Ts = cfg.loop.period
     T_run = sc.duration if duration is None else duration
     n = int(round(T_run / Ts))
-    script = ScenarioScript(ls, Ts, cfg.model.tau_max)
+    script = ScenarioScript(ls, Ts, JointLimits.from_config(cfg))
     meta = {"scenario": sc.model_dump(mode="json")}
     with Session.open(cfg, realtime=False, record=out, meta=meta, trajectory=sc.trajectory, torque=sc.torque,
                       before_cycle=script, progress=(lambda k: progress(k, n)) if progress else None,
