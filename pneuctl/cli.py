@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import sys
+from pathlib import Path
 
 import click
 
@@ -147,6 +148,41 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
         for path in plot_run(out_dir):
             click.echo(f"figure: {path}")
     click.echo(f"real-time factor: {run.realtime_factor:.1f}")
+
+
+@main.command("reproduce")
+@click.option("--out", "out_dir", default="runs/reproduce", show_default=True, type=click.Path(),
+              help="directory for report.md, its figures and the runs")
+@click.option("--quick", is_flag=True, help="short runs, one frequency (5 Hz): a check that it works, not the "
+              "results (~15 s)")
+@click.option("--jobs", type=click.IntRange(min=1), default=None,
+              help="runs in parallel processes [default: the CPUs]")
+@click.option("--readme", "readme", type=click.Path(dir_okay=False), default=None,
+              help="also write the results block into this README, between its markers (not with --quick)")
+@click.option("--overwrite", is_flag=True, help="replace a report and runs already in --out (default: refuse)")
+def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | None, overwrite: bool) -> None:
+    """Run every experiment of the paper in SIL, for the paper's chain and the shipped one.
+
+    Contact loss, the 2/5/7/8 Hz torque sines and the torque steps, each with the paper's
+    chain alone (every addition of pneuctl off) and with the shipped config: 12 runs, 90 s
+    simulated, about 1 minute on 2 cores (the runs are spread over --jobs processes). Writes
+    DIR/report.md (the table paper vs pneuctl, every number computed from the runs'
+    telemetry), its figures beside it (PNG) and each run in DIR/runs/CHAIN/SCENARIO/.
+    """
+    from pneuctl.experiments import reproduce as rep
+
+    if readme and quick:
+        _fail(["reproduce: --readme takes the full results; drop --quick"])
+    try:
+        if readme:
+            rep.check_readme(readme)
+        rep.check_out_dir(Path(out_dir), overwrite)
+        results = rep.reproduce(out_dir, quick=quick, jobs=jobs, overwrite=overwrite, echo=click.echo)
+    except ConfigError as e:
+        _fail(e.lines)
+    if readme:
+        rep.update_readme(readme, rep.render_results(results))
+        click.echo(f"{readme}: results block updated")
 
 
 @main.command("run")
