@@ -165,7 +165,7 @@ def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | Non
 
     Contact loss, the 2/5/7/8 Hz torque sines and the torque steps, each with the paper's
     chain alone (every addition of pneuctl off) and with the shipped config: 12 runs, 90 s
-    simulated, about 1 minute on 2 cores (the runs are spread over --jobs processes). Writes
+    simulated, 40-60 s on 2 cores (the runs are spread over --jobs processes). Writes
     DIR/report.md (the table paper vs pneuctl, every number computed from the runs'
     telemetry), its figures beside it (PNG) and each run in DIR/runs/CHAIN/SCENARIO/.
     """
@@ -180,6 +180,9 @@ def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | Non
         results = rep.reproduce(out_dir, quick=quick, jobs=jobs, overwrite=overwrite, echo=click.echo)
     except ConfigError as e:
         _fail(e.lines)
+    except rep.RunFailed as e:
+        click.echo(f"pneuctl reproduce: {e}; no report written", err=True)
+        raise SystemExit(1) from e
     if readme:
         rep.update_readme(readme, rep.render_results(results))
         click.echo(f"{readme}: results block updated")

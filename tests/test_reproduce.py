@@ -205,3 +205,15 @@ def test_load_chain_scenario_merges_and_validates():
     assert paper.scenario.overrides["controller"]["impedance"] == plain.scenario.overrides["controller"]["impedance"]
     with pytest.raises(ConfigError):
         rep.load_chain_scenario(f, {"controller": {"force": {"integral_gain": -1.0}}})
+
+
+def test_a_failing_run_is_one_line_and_no_report(tmp_path, monkeypatch):
+    def diverge(job):
+        raise RuntimeError("plant diverged at 1.2 s")
+
+    monkeypatch.setattr(rep, "run_job", diverge)
+    res = CliRunner().invoke(main, ["reproduce", "--quick", "--jobs", "1", "--out", str(tmp_path)])
+    assert res.exit_code == 1
+    last = res.output.strip().splitlines()[-1]
+    assert "run paper contact-loss" in last and "plant diverged at 1.2 s" in last and "no report written" in last
+    assert not (tmp_path / "report.md").exists()

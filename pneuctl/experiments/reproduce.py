@@ -153,6 +153,17 @@ def _remove_stale_runs(out: Path, keep: set[str]) -> None:
             pass  # something else lives there: leave it
 
 
+class RunFailed(Exception):
+    """A run raised (a diverged plant, a full disk): which run, and why, in one line."""
+
+
+def _checked(job: Job, get: Callable[[], dict[str, Any]]) -> dict[str, Any]:
+    try:
+        return get()
+    except Exception as e:
+        raise RunFailed(f"run {job.chain} {job.scenario} ({job.out}) failed: {type(e).__name__}: {e}") from e
+
+
 def reproduce(out: str | os.PathLike, quick: bool = False, jobs: int | None = None, overwrite: bool = False,
               echo: Callable[[str], None] = print) -> dict[str, Any]:
     """Run the experiments, write DIR/report.md and its figures; returns the collected results.
@@ -183,7 +194,7 @@ def reproduce(out: str | os.PathLike, quick: bool = False, jobs: int | None = No
 
         if n_jobs == 1:
             for job in todo:
-                report(job, run_job(job))
+                report(job, _checked(job, lambda job=job: run_job(job)))
         else:
             import multiprocessing
 
@@ -191,8 +202,12 @@ def reproduce(out: str | os.PathLike, quick: bool = False, jobs: int | None = No
             # forked child would inherit their locks
             with ProcessPoolExecutor(n_jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
                 futures = {pool.submit(run_job, job): job for job in todo}
-                for f in as_completed(futures):
-                    report(futures[f], f.result())
+                try:
+                    for f in as_completed(futures):
+                        report(futures[f], _checked(futures[f], f.result))
+                except BaseException:
+                    pool.shutdown(cancel_futures=True)  # the runs not started yet: not worth waiting for
+                    raise
         results: dict[str, Any] = {"quick": quick, "runs": {c: {} for c in CHAINS}, "jobs": todo, "info": {}}
         for job in todo:  # in the jobs' order, not the finishing order
             results["runs"][job.chain][job.scenario] = done[job]["metrics"]
