@@ -50,6 +50,7 @@ class ForceAllocation:
         F1 = self.F_P + half
         F2 = self.F_P - half
         # guard against rounding at the limits
-        F1 = min(max(F1, self.F_min), self.F_max)
-        F2 = min(max(F2, self.F_min), self.F_max)
+        lo, hi = self.F_min, self.F_max  # comparisons, not min(max()): cheaper, same values
+        F1 = lo if F1 < lo else hi if F1 > hi else F1
+        F2 = lo if F2 < lo else hi if F2 > hi else F2
         return tau_d, F1, F2

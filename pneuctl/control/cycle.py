@@ -168,8 +168,9 @@ class ControlCycle:
         u1 = self.fc1.update(F_d1, s.p11, s.p12, s.x1, -rdq)
         u2 = self.fc2.update(F_d2, s.p21, s.p22, s.x2, rdq)
         cmd = self.cmd
-        cmd.u1 = min(max(u1, self.u_min), self.u_max)
-        cmd.u2 = min(max(u2, self.u_min), self.u_max)
+        lo, hi = self.u_min, self.u_max  # comparisons, not min(max()): a third of the cost, same values
+        cmd.u1 = lo if u1 < lo else hi if u1 > hi else u1
+        cmd.u2 = lo if u2 < lo else hi if u2 > hi else u2
         self.g_hat, self.tau_ext_hat, self.rho, self.q_d = g_hat, tau_ext_hat, rho, q_d
         self.tau_imp, self.tau_trq, self.Gamma, self.tau_d = tau_imp, tau_trq, Gamma, tau_d
         self.F_d1, self.F_d2 = F_d1, F_d2
