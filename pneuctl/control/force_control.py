@@ -57,13 +57,21 @@ from math import isfinite
 
 from hal.model.gas import psi
 from hal.model.params import ModelParams
-from hal.model.valve import net_rate, path_opening, spool_for_rate, spool_voltage
+from hal.model.valve import path_area, path_opening, spool_for_rate, spool_voltage
 from pneuctl.control.finite import all_finite
 
 _psi = psi.py_func
 _opening = path_opening.py_func
 _voltage = spool_voltage.py_func
-_net_rate = net_rate.py_func
+_path_area = path_area.py_func
+
+
+def _net_rate(x: float, g_plus: float, g_minus: float, P: ModelParams) -> float:
+    """hal.model.valve.net_rate in Python. Not net_rate.py_func: its body calls the *compiled*
+    path_area, and every such call from Python pays numba's conversion of ModelParams
+    (~3 us); four calls per cycle made the whole control cycle 4x slower. A test pins this
+    to net_rate on a grid."""
+    return _path_area(x, P) * g_plus - _path_area(-x, P) * g_minus
 _spool_for_rate = spool_for_rate.py_func
 
 
