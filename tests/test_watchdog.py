@@ -239,6 +239,39 @@ def test_relatch_after_a_cleared_fault():
     assert wd.fault == second and wd.new_fault and wd.fault_count == 2
 
 
+def test_estop_latches_in_the_next_check_and_clears_by_the_same_rules():
+    """An operator's estop is the cause of the next judged cycle (whatever the sample), latches
+    like any fault, is refused a reset in its own cycle and clears after clear_cycles clean
+    cycles; a clean sample never latches one by itself."""
+    wd = make(clear_cycles=5)
+    f = Feed(wd)
+    f.clean(3)
+    wd.estop("uid 1000 pid 42")
+    assert wd.fault is None  # nothing happens until the loop judges the next cycle
+    f.seq += 1
+    cause = wd.check(good(f.seq), OK_CMD, 0, None)
+    assert cause == wd.fault == "estop (uid 1000 pid 42)" and wd.new_fault and wd.estopped
+    ok, msg = wd.request_reset()
+    assert not ok and "still present" in msg  # in its own cycle the cause is present
+    f.clean(1)
+    assert wd.request_reset() == (True, "reset: clears after 4 more clean cycles")
+    f.clean(3)
+    assert wd.estopped
+    f.clean(1)
+    assert wd.fault is None and not wd.estopped and wd.fault_count == 1
+    f.clean(10)
+    assert wd.fault is None  # latched once, not again
+
+
+def test_an_estop_over_a_latched_fault_keeps_the_first_cause():
+    wd = make()
+    f = Feed(wd)
+    first = f.bad(p11=0.0)
+    wd.estop()
+    assert f.bad() == "estop"  # the estop is this cycle's cause ...
+    assert wd.current == "estop" and wd.fault == first and not wd.estopped  # ... the first stays latched
+
+
 # --- each fault injected in SIL, through a scenario ------------------------------------------
 
 Ts = 4.0e-4

@@ -8,10 +8,13 @@ Causes: sensor timeout or a repeated (stale) sample index, a pressure outside
 [pressure_min, p_supply + pressure_margin], a piston outside its stroke, NaN or infinity in
 the sample or the command, a driver fault, transient driver errors beyond the policy
 (`transient_cycles` in a row, or `transient_max` within `transient_window`), and lateness
-(N consecutive late cycles, or one cycle later than `late_max`). The first cause latches
+(N consecutive late cycles, or one cycle later than `late_max`), and an operator's
+emergency stop (`estop()`: the cause "estop", latched by the next check_sample, so the
+safe voltages go out in the cycle that takes the command). The first cause latches
 the fault; the loop then commands the safe voltages in that same cycle and keeps reading
 and recording. `request_reset()` clears the latch only when no cause has been present for
-`clear_cycles` consecutive cycles.
+`clear_cycles` consecutive cycles; an estop is cleared by the same rule (its cause is gone
+once it has latched: a reset clears it after `clear_cycles` clean cycles).
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ from pydantic import Field
 
 from hal.contract import ALL_VALID, CHANNEL_BIT, SensorSample, SensorStatus, ValveCommand
 from hal.model.params import ModelParams, Strict
+
+ESTOP = "estop"  # the cause text of an operator's emergency stop (a prefix: the requester may follow)
 
 
 class WatchdogConfig(Strict):
@@ -66,6 +71,7 @@ class Watchdog:
         self.transient_total = 0
         self.reset_pending = False
         self.current: str | None = None  # the cause seen in the last checked cycle
+        self._estop: str | None = None  # an operator's estop, judged by the next check_sample
 
     def check(self, s: SensorSample | None, cmd: ValveCommand | None, lateness_ns: int,
               driver_error: str | None) -> str | None:
@@ -81,7 +87,11 @@ class Watchdog:
         when clean) and latches the first. `driver_error`: a driver fault this cycle (latches);
         `transient`: a transient driver error this cycle (latches by the policy; the sample is
         then the previous one and is not judged again); `now_ns`: the cycle's time, for the
-        transient window."""
+        transient window. A pending estop is this cycle's cause, before anything else."""
+        if self._estop is not None:
+            cause, self._estop = self._estop, None
+            self._late_update(lateness_ns)
+            return self._judge(cause)
         cause = driver_error and f"driver error: {driver_error}"
         if cause is None and transient is not None:
             cause = self._transient(transient, now_ns)
@@ -204,6 +214,17 @@ class Watchdog:
         True if it latched a new fault."""
         cause = self._transient(what, now_ns)
         return cause is not None and self.trip(cause)
+
+    def estop(self, who: str = "") -> None:
+        """An operator's emergency stop: the next check_sample latches the cause "estop" (the
+        loop calls this at the cycle boundary, before it judges that cycle's sample)."""
+        self._estop = ESTOP + (f" ({who})" if who else "")
+
+    @property
+    def estopped(self) -> bool:
+        """The latched fault is an operator's estop (the loop holds it until a reset or a stop,
+        whatever `on_fault` says: the operator who pressed it is there to decide)."""
+        return self.fault is not None and self.fault.startswith(ESTOP)
 
     def request_reset(self) -> tuple[bool, str]:
         """Ask to clear the latch: refused while a cause is present; otherwise it clears once
