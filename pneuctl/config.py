@@ -50,6 +50,8 @@ class LoopConfig(Strict):
 class SetpointConfig(Strict):
     position: float = Field(0.0, description="desired trajectory q_d2 at start, rad")
     torque: float = Field(0.0, description="desired contact torque tau_d_f at start, N m")
+    stiffness_ramp: float = Field(0.0, ge=0, le=60.0, description="a commanded stiffness change follows a quintic "
+                                  "ramp over this long, s (0: the new stiffness from the next cycle)")
 
 
 class Config(Strict):

@@ -53,7 +53,10 @@ def test_one_slot_per_kind_taken_in_a_fixed_order():
     p = req(port, commands.SetPosition(0.1))
     s = req(port, commands.Stop())
     r = req(port, commands.Reset())
-    assert [x.id for x in drain(port)] == [s.id, r.id, i.id, t.id, p.id]
+    tr = req(port, commands.SetTrajectory(0.1, 1.0))
+    m = req(port, commands.SetMode("impedance"))
+    e = req(port, commands.EStop())
+    assert [x.id for x in drain(port)] == [e.id, s.id, r.id, m.id, i.id, t.id, p.id, tr.id]
     assert list(port.replies) == []  # nothing superseded: different kinds never overwrite each other
 
 
@@ -128,7 +131,7 @@ def test_commands_reach_a_running_loop_and_report_their_cycle():
     ev = [e for e in loop.events if e["event"] == "command"]
     assert ev == [{"t": pytest.approx(200 * 4e-4), "event": "command", "id": got["r"].id,
                    "command": "set torque 0.25", "source": "thread", "accepted": True,
-                   "message": "desired contact torque 0.25 N m"}]
+                   "message": "desired contact torque 0.25 N m", "cycle": 200}]
 
 
 # --- channels ---------------------------------------------------------------------------------

@@ -6,6 +6,7 @@ Defaults are the paper's simulation parameters (section IV-A) where it gives the
 from __future__ import annotations
 
 import math
+from typing import Literal
 
 from pydantic import Field, model_validator
 
@@ -111,6 +112,9 @@ class ControllerConfig(Strict):
 
 
 class SupervisorConfig(Strict):
+    mode: Literal["unified", "impedance"] = Field("unified", description="unified: the paper's torque/impedance "
+                                                  "control with contact recognition; impedance: pure impedance "
+                                                  "(no contact recognition, the PID stays off)")
     contact_threshold: float = Field(0.15, gt=0, description="|tau_ext_hat| for contact recognition, N m (paper 0.15)")
     contact_time: float = Field(0.2, ge=0, description="Delta_t the threshold must be exceeded, s (paper 0.2)")
     epsilon: float = Field(math.pi / 180.0, ge=0, description="set point depth q_c - eps into the contact, rad")

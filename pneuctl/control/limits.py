@@ -51,6 +51,9 @@ class LimitsConfig(Strict):
                                            "sqrt(k_imp / J_c) / 2 pi of the impedance, Hz (the force loop's "
                                            "resonance is at 70-80 Hz)")
     max_damping_ratio: float = Field(2.0, gt=0, le=10.0, description="highest damping ratio of the impedance")
+    max_torque_frequency: float = Field(20.0, gt=0, le=60.0, description="highest frequency of a desired-torque "
+                                        "sine, Hz (the paper tracks up to 8 Hz; the force loop resonates at "
+                                        "70-80 Hz)")
 
 
 class LimitError(ValueError):
@@ -69,6 +72,7 @@ class JointLimits:
     J_c: float
     f_max: float
     Ts: float
+    f_torque_max: float = 20.0
 
     @classmethod
     def from_params(cls, P: ModelParams, cfg: LimitsConfig, period: float,
@@ -80,7 +84,8 @@ class JointLimits:
         return cls(q_min=-q_soft, q_max=q_soft, max_speed=cfg.max_speed,
                    tau_max=2.0 * P.r * min(P.F_max - F_P, F_P - P.F_min),
                    k_max=_floor3(P.J_c * w * w), d_max=_floor3(0.5 * P.J_c / period),
-                   zeta_max=cfg.max_damping_ratio, J_c=P.J_c, f_max=cfg.max_impedance_frequency, Ts=period)
+                   zeta_max=cfg.max_damping_ratio, J_c=P.J_c, f_max=cfg.max_impedance_frequency, Ts=period,
+                   f_torque_max=cfg.max_torque_frequency)
 
     @classmethod
     def from_config(cls, cfg) -> JointLimits:
@@ -93,6 +98,19 @@ class JointLimits:
 
     def torque(self, field: str, tau: float) -> float:
         return _within(field, tau, -self.tau_max, self.tau_max, "N m", "+-tau_max")
+
+    def torque_sine(self, field: str, offset: float, amplitude: float, frequency: float) -> None:
+        """tau_d_f = offset + amplitude sin(2 pi frequency t): amplitude >= 0, frequency in
+        (0, max_torque_frequency], and |offset| + amplitude at most tau_max."""
+        if amplitude - amplitude != 0.0 or amplitude < 0.0:
+            raise LimitError(f"{field} amplitude: must be >= 0 N m (got {_num(amplitude)})")
+        if frequency - frequency != 0.0 or frequency <= 0.0 or frequency > self.f_torque_max * (1.0 + SLACK):
+            raise LimitError(f"{field} frequency: must be in (0, {self.f_torque_max:g}] Hz, "
+                             f"limits.max_torque_frequency (got {_num(frequency)})")
+        peak = abs(offset) + amplitude
+        if peak > self.tau_max * (1.0 + SLACK):
+            raise LimitError(f"{field}: |offset| + amplitude must be in [0, {self.tau_max:.6g}] N m, +-tau_max "
+                             f"(got |{_num(offset)}| + {_num(amplitude)} = {_num(peak)})")
 
     def stiffness(self, field: str, k: float) -> float:
         if k - k != 0.0 or k < 0.0 or k > self.k_max * (1.0 + SLACK):

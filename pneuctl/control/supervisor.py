@@ -6,6 +6,11 @@
     HOLD     --hold_time elapsed-->                     REALIGN   (q_d smoothly back to q_d2)
     REALIGN  --realign_time elapsed-->                  TRACKING
 
+In `impedance` mode (`unified = False`, the operator's `mode impedance`) no contact is
+recognised: TRACKING stays TRACKING and the PID stays off; switched in CONTACT, the
+supervisor leaves the contact as after a loss (HOLD, PID off, then REALIGN), so the state
+machine's own path turns the torque controller off.
+
 Time is the loop's k * Ts, passed in. Every transition is recorded with its time and cause
 in `transitions` (the loop drains it into the event log; nothing is logged from here).
 
@@ -65,6 +70,7 @@ class Supervisor:
         self.transitions: list[tuple[float, str, str, str]] = []
         self.pid_on = False
         self.pid_changed = False  # True in the cycle the PID must be enabled (integral reset) or disabled
+        self.unified = cfg.mode == "unified"  # False: pure impedance, no contact recognition (see above)
 
     def _go(self, t: float, new: State, cause: str) -> None:
         self.transitions.append((t, self.state.name, new.name, cause))
@@ -102,7 +108,7 @@ class Supervisor:
         st = self.state
         if st is State.TRACKING:
             self.q_d = q_d2
-            if abs(tau_ext_hat) > c.contact_threshold:
+            if self.unified and abs(tau_ext_hat) > c.contact_threshold:
                 if self._above_since is None:
                     self._above_since = t
                 elif t - self._above_since >= c.contact_time - 1e-12:
@@ -122,10 +128,11 @@ class Supervisor:
             target = self.q_c + self.push * c.epsilon
             f = (1.0 - math.exp(-c.fade_rate * (t - self.t0))) ** 3
             self.q_d = (target - self.q_d_t0) * f + self.q_d_t0
-            if rho <= 0.0:
+            if rho <= 0.0 or not self.unified:
                 self.pid_on = False
                 self.pid_changed = True
-                self._go(t, State.HOLD, f"contact loss: rho reached 0 at q {q:.4f} rad")
+                self._go(t, State.HOLD, f"contact loss: rho reached 0 at q {q:.4f} rad" if self.unified
+                         else "mode impedance: torque control off, q_d held")
         elif st is State.HOLD:
             if t - self._t_state >= c.hold_time - 1e-12:
                 self._q_from = self.q_d

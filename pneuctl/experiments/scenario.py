@@ -208,7 +208,9 @@ def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedSce
     lines = []
     for i, c in enumerate(sc.commands):
         try:
-            commands.parse(c.command, limits)
+            if isinstance(commands.parse(c.command, limits), commands.Status):
+                lines.append(f"{tree.file}: commands.{i}.command: status is a query of the operator interface, "
+                             f"not a command a scenario can give")
         except commands.CommandError as e:
             lines.append(f"{tree.file}: commands.{i}.command: {e}")
     lines += _environment_problems(sc, cfg, tree, ctree)

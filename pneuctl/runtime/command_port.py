@@ -2,9 +2,9 @@
 
 ros2_control's `RealtimeBuffer` pattern: a non-real-time thread (a scenario hook, the
 operator server) fills a single slot, latest wins, and the loop takes it at the start of a
-cycle without blocking or allocating. There is one slot per kind of command (stop, reset,
-impedance, torque, position, ...), the way ros2_control keeps one buffer per command
-interface, so a torque change does not overwrite a stiffness change submitted in the same
+cycle without blocking or allocating. There is one slot per kind of command (estop,
+stop, reset, mode, impedance, torque, position, trajectory), the way ros2_control keeps one
+buffer per command interface, so a torque change does not overwrite a stiffness change submitted in the same
 cycle; within a kind the newer request supersedes the older one, which gets a reply saying so.
 
 Each request carries an id; the loop answers every request it takes with a `Reply` (ok, the
@@ -29,9 +29,10 @@ from dataclasses import dataclass
 
 from pneuctl import commands
 
-# the order the loop applies them in, when several arrive in one cycle
-KINDS: tuple[type, ...] = (commands.Stop, commands.Reset, commands.SetImpedance, commands.SetTorque,
-                           commands.SetPosition)
+# the order the loop applies them in, when several arrive in one cycle: an estop before
+# anything else, then the end of the run, then a reset, then the mode, then the set points
+KINDS: tuple[type, ...] = (commands.EStop, commands.Stop, commands.Reset, commands.SetMode, commands.SetImpedance,
+                           commands.SetTorque, commands.SetPosition, commands.SetTrajectory)
 
 
 @dataclass(frozen=True, slots=True)
@@ -40,6 +41,7 @@ class Request:
     command: commands.Command
     text: str = ""  # the command as a person wrote it, for the event log
     source: str = ""  # who sent it: "scenario", "config", "uid 1000 pid 4242", ...
+    audit: dict | None = None  # more fields for the command's event (the operator's uid, gid, pid)
 
 
 @dataclass(frozen=True, slots=True)

@@ -28,6 +28,7 @@ gathered every ~100 ms in the slack after that cycle's write.
 from __future__ import annotations
 
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -37,6 +38,8 @@ import numpy as np
 from hal.contract import CycleInfo, Driver, DriverError, GroundTruth, SensorSample, SensorStatus, TransientDriverError
 from pneuctl import commands
 from pneuctl.control.cycle import ControlCycle
+from pneuctl.control.limits import JointLimits, LimitError
+from pneuctl.runtime.apply import apply_command
 from pneuctl.runtime.channels import LoopStats, Row, channels, row_function
 from pneuctl.runtime.clock import LockstepClock
 from pneuctl.runtime.command_port import CommandPort, Reply, Request
@@ -45,6 +48,8 @@ from pneuctl.runtime.watchdog import Watchdog
 
 __all__ = ["ControlLoop", "CycleHook", "LoopResult", "Recorder"]
 
+RECENT_EVENTS = 32  # the last events, for status and `pneuctl watch`
+INBOX_EVENTS = 4096  # events queued by other threads between two housekeeping passes (~100 ms)
 OVERRUN_LOG_INTERVAL = 1.0  # s: at most one overrun summary event per second
 DIAGNOSTICS_INTERVAL = 1.0  # s: the driver's diagnostics are looked at this often
 
@@ -100,7 +105,7 @@ class ControlLoop:
                  before_cycle: CycleHook | None = None,
                  progress: Callable[[int], None] | None = None, progress_every: int = 2500,
                  on_fault: str = "hold", stop_delay: float = 0.5, keep_events: bool = False,
-                 keep_stats: int = 0):
+                 keep_stats: int = 0, limits: JointLimits | None = None, stiffness_ramp: float = 0.0):
         self.driver = driver
         self.cycle = cycle
         self.watchdog = watchdog
@@ -127,6 +132,16 @@ class ControlLoop:
         self.stat_latency = np.zeros(keep_stats, dtype=np.int64)
         self.stat_compute = np.zeros(keep_stats, dtype=np.int64)
         self.k = 0  # the cycle running now (read by non-real-time threads for status)
+        # operator interface (pneuctl.runtime.operator): the joint's limits for the checks that
+        # need the current state, the configured stiffness ramp, the last events for `watch`,
+        # and an inbox of events from other threads (the operator server's refusals), which the
+        # loop moves into its own event stream in slack time: the recorder takes events from
+        # one thread only
+        self.limits = limits
+        self.stiffness_ramp = stiffness_ramp
+        self.recent: deque[dict] = deque(maxlen=RECENT_EVENTS)
+        self.inbox: deque[dict] = deque(maxlen=INBOX_EVENTS)
+        self.inbox_dropped = 0  # events other threads could not queue (counted by them)
         self._last_diag: dict | None = None
 
     # --- from any thread ---------------------------------------------------------------------
@@ -135,10 +150,11 @@ class ControlLoop:
         if self.stop_reason is None:
             self.stop_reason = reason
 
-    def submit(self, command: commands.Command, text: str = "", source: str = "") -> Request:
+    def submit(self, command: commands.Command, text: str = "", source: str = "",
+               audit: dict | None = None) -> Request:
         """Hand a validated command to the loop through the command port; returns the request
-        (its id is what the reply will carry)."""
-        req = Request(self.port.next_id(), command, text, source)
+        (its id is what the reply will carry). `audit`: more fields for its command event."""
+        req = Request(self.port.next_id(), command, text, source, audit)
         self.port.submit(req)
         return req
 
@@ -146,8 +162,12 @@ class ControlLoop:
     def event(self, t: float, event: str, **kw: Any) -> None:
         e = {"t": round(t, 6), "event": event}
         e.update(kw)
+        self.event_dict(e)
+
+    def event_dict(self, e: dict) -> None:
         if self.keep_events:
             self.events.append(e)
+        self.recent.append(e)  # one deque append: read by the operator server for status
         if self.recorder is not None:
             self.recorder.event(e)
 
@@ -247,7 +267,8 @@ class ControlLoop:
                     driver.on_error(e)
                     if wd.trip(f"driver error: write: {_text(e)}"):
                         self._latch(k, t)
-                if wd.fault is not None and stop_on_fault:
+                # an operator's estop holds until a reset or a stop, whatever on_fault says
+                if wd.fault is not None and stop_on_fault and not wd.estopped:
                     if fault_at is None:
                         fault_at = t
                     elif t - fault_at >= self.stop_delay:
@@ -297,6 +318,7 @@ class ControlLoop:
                 if self._overruns_pending:
                     self.event(k * Ts, "overruns", missed_cycles=self._overruns_pending, total_missed=res.missed)
                 self._diagnostics(k * Ts, force=True)
+                self._drain_inbox(k * Ts)
                 self.event(k * Ts, "stop", reason=res.stopped_by, cycles=ran, missed=res.missed)
                 if rec is not None:
                     rec.flush()  # readable now, even before the recorder is closed
@@ -348,43 +370,19 @@ class ControlLoop:
             if req is None:
                 return
             try:
-                ok, msg = self._apply(req.command)
+                ok, msg = self._apply(req.command, t, req.source)
+            except LimitError as e:  # a check that needs the current state (a move's speed, a step)
+                ok, msg = False, str(e)
             except Exception as e:  # a command must never stop the loop
                 ok, msg = False, f"{type(e).__name__}: {e}"
             port.reply(Reply(req.id, ok, k, msg))
             self.event(t, "command", id=req.id, command=req.text or repr(req.command), source=req.source,
-                       accepted=ok, message=msg)
+                       accepted=ok, message=msg, cycle=k, **(req.audit or {}))
 
-    def _apply(self, cmd: commands.Command) -> tuple[bool, str]:
-        cycle, gen = self.cycle, self.setpoints
-        if isinstance(cmd, commands.Stop):
-            self.request_stop("stop command")
-            return True, "stopping at the next cycle boundary"
-        if isinstance(cmd, commands.Reset):
-            if self.watchdog.fault is None:
-                return False, "reset: no fault latched"
-            ok, why = self.driver.clear_fault()
-            if not ok:
-                return False, f"reset refused by the driver: {why}"
-            return self.watchdog.request_reset()
-        if isinstance(cmd, commands.SetTorque):
-            if gen is not None:
-                gen.torque.offset = cmd.value
-            else:
-                cycle.setpoints.tau_d_f = cmd.value
-            return True, f"desired contact torque {cmd.value:g} N m"
-        if isinstance(cmd, commands.SetImpedance):
-            k = cmd.stiffness if cmd.stiffness is not None else cycle.setpoints.stiffness
-            cycle.set_impedance(k, damping_ratio=cmd.damping_ratio, damping=cmd.damping)
-            sp = cycle.setpoints
-            return True, f"stiffness {sp.stiffness:g} N m/rad, damping {sp.damping:.4g} N m s/rad"
-        if isinstance(cmd, commands.SetPosition):
-            if gen is not None:
-                gen.held = cmd.value
-            else:
-                cycle.setpoints.q_d2 = cmd.value
-            return True, f"q_d2 held at {cmd.value:g} rad"
-        return False, f"unknown command {type(cmd).__name__}"
+    def _apply(self, cmd: commands.Command, t: float = 0.0, source: str = "") -> tuple[bool, str]:
+        """One command at the boundary of the cycle at time t: (accepted, message); what each
+        command does is in pneuctl.runtime.apply."""
+        return apply_command(self, cmd, t, source)
 
     # --- slack time ------------------------------------------------------------------------------
     def stats(self) -> dict[str, np.ndarray]:
@@ -395,6 +393,7 @@ class ControlLoop:
     def _housekeeping(self, t: float) -> None:
         """Slack-time work: a rate-limited overrun summary, the driver's diagnostics, and a
         recording that failed ends the run (in the safe state, by the exit path)."""
+        self._drain_inbox(t)
         if self._overruns_pending and t - self._overruns_logged_at >= OVERRUN_LOG_INTERVAL:
             self.event(t, "overruns", missed_cycles=self._overruns_pending, total_missed=self.result.missed)
             self._overruns_pending = 0
@@ -405,6 +404,14 @@ class ControlLoop:
         rec = self.recorder
         if rec is not None and rec.error is not None and self.stop_reason is None:
             self.request_stop(f"recording failed: {rec.error}")
+
+    def _drain_inbox(self, t: float) -> None:
+        """Events other threads queued (the operator server's refusals) into the event stream."""
+        inbox = self.inbox
+        while inbox:
+            e = inbox.popleft()
+            e["t"] = round(t, 6)
+            self.event_dict(e)
 
     def _diagnostics(self, t: float, force: bool = False) -> None:
         try:

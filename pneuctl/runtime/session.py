@@ -34,6 +34,7 @@ from hal.contract import Driver
 from pneuctl import __version__
 from pneuctl.config import Config
 from pneuctl.control.cycle import ControlCycle, safe_command_of
+from pneuctl.control.limits import JointLimits
 from pneuctl.control.supervisor import STATE_NAMES
 from pneuctl.recording.direct import DirectRecorder
 from pneuctl.recording.directory import RecordingDir
@@ -112,7 +113,9 @@ class Session:
         self.loop = loop = ControlLoop(driver, cycle, wd, clock=clock, port=CommandPort(), setpoints=gen,
                                        before_cycle=before_cycle, progress=progress,
                                        on_fault=cfg.watchdog.on_fault, stop_delay=cfg.watchdog.stop_delay,
-                                       keep_events=not realtime, keep_stats=keep_stats)
+                                       keep_events=not realtime, keep_stats=keep_stats,
+                                       limits=JointLimits.from_config(cfg),
+                                       stiffness_ramp=cfg.setpoints.stiffness_ramp)
         try:
             self.recorder = loop.recorder = self._recorder(record, console, meta, driver, loop.channels, batch,
                                                            realtime)

@@ -2,13 +2,22 @@
 
 Evaluated by the loop once per cycle, at the cycle boundary (after the commands of that
 cycle are applied), from the cycle's time k Ts: scenario files, the config's constant set
-points and, later, operator commands all feed the same two profiles. A `set position`
-command holds q_d2 at a value; a `set torque` command changes the torque's offset.
+points and operator commands all feed the same two profiles. What the commands do
+(pneuctl.commands; the loop checks them against the joint's limits first):
+
+    set position          holds q_d2 at a value
+    set trajectory        replaces the trajectory by one quintic move from the current q_d2
+    set torque            a constant (the sine and any steps still to come end), or offset + a
+                          sine whose phase starts at the command (so tau_d_f starts at the
+                          offset, without a jump), or `--step`: the offset only (the sine goes on)
+    set impedance         with `setpoints.stiffness_ramp` > 0, the stiffness follows a quintic
+                          ramp from its current value over that time instead of a step
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 from pydantic import Field, model_validator
 
@@ -61,6 +70,15 @@ class TorqueProfile(Strict):
 class TrajectoryProfile:
     """q_d2(t) from a Trajectory: pieces (t0, t1, q0, q1), evaluated in O(1) for rising t."""
 
+    @classmethod
+    def move(cls, t0: float, q0: float, q1: float, duration: float) -> TrajectoryProfile:
+        """One quintic move from q0 at t0 to q1 at t0 + duration (an operator's `set trajectory`;
+        built without the schema, in the loop's thread)."""
+        self = cls.__new__(cls)
+        self.pieces = [(t0, t0 + duration, q0, q1)]
+        self._t, self._q, self.end_q, self._i = t0 + duration, q1, q1, 0
+        return self
+
     def __init__(self, tr: Trajectory):
         self.pieces: list[tuple[float, float, float, float]] = []
         self._t = 0.0
@@ -104,12 +122,18 @@ class TorqueFunction:
         self.w = 2.0 * math.pi * tp.frequency
         self.steps = sorted((s.at, s.value) for s in tp.steps)
         self._i = 0
+        self.t0 = 0.0  # the sine's phase origin (an operator's sine starts at its command)
 
     def __call__(self, t: float) -> float:
         while self._i < len(self.steps) and t >= self.steps[self._i][0] - 1e-12:
             self.offset = self.steps[self._i][1]
             self._i += 1
-        return self.offset + self.amplitude * math.sin(self.w * t)
+        return self.offset + self.amplitude * math.sin(self.w * (t - self.t0))
+
+    def set(self, t: float, offset: float, amplitude: float = 0.0, frequency: float = 0.0) -> None:
+        """From now on offset + amplitude sin(2 pi frequency (t' - t)); the steps still to come end."""
+        self.offset, self.amplitude, self.w, self.t0 = offset, amplitude, 2.0 * math.pi * frequency, t
+        self.steps, self._i = [], 0
 
 
 class SetpointGenerator:
@@ -119,6 +143,8 @@ class SetpointGenerator:
         self.trajectory = TrajectoryProfile(trajectory)
         self.torque = TorqueFunction(torque)
         self.held: float | None = None  # a `set position` holds q_d2 here instead of the trajectory
+        # a stiffness ramp in progress: (t0, duration, k0, k1, apply); apply(k) sets the cycle's k_imp
+        self.ramp: tuple[float, float, float, float, Callable[[float], None]] | None = None
 
     @classmethod
     def constant(cls, position: float, torque: float) -> SetpointGenerator:
@@ -127,3 +153,23 @@ class SetpointGenerator:
     def update(self, t: float, sp: Setpoints) -> None:
         sp.q_d2 = self.trajectory(t) if self.held is None else self.held
         sp.tau_d_f = self.torque(t)
+        if self.ramp is not None:
+            self._ramp(t)
+
+    def move(self, t: float, q0: float, q1: float, duration: float) -> None:
+        """q_d2 from q0 (where it is) to q1 over `duration`, quintic, from cycle time t."""
+        self.trajectory = TrajectoryProfile.move(t, q0, q1, duration)
+        self.held = None
+
+    def ramp_stiffness(self, t: float, k0: float, k1: float, duration: float,
+                       apply: Callable[[float], None]) -> None:
+        """k_imp from k0 to k1 along a quintic over `duration` from cycle time t, through
+        apply(k) once per cycle (a newer ramp replaces this one, from where it got to)."""
+        self.ramp = (t, duration, k0, k1, apply)
+
+    def _ramp(self, t: float) -> None:
+        t0, duration, k0, k1, apply = self.ramp  # type: ignore[misc]
+        s = smooth_step((t - t0) / duration)
+        apply(k1 if s >= 1.0 else k0 + (k1 - k0) * s)
+        if s >= 1.0:
+            self.ramp = None
