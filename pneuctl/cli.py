@@ -320,5 +320,141 @@ def _require_rows(recording: str) -> None:
         _fail([f"{recording}: the recording holds no rows yet (nothing to plot or export)"])
 
 
+# --- the operator interface: talk to a running loop (pneuctl.operator) -------------------------
+
+EXIT_REFUSED = 1  # the loop refused the command (its reason printed)
+EXIT_UNREACHABLE = 3  # no loop running, the socket is someone else's, access refused
+
+
+def _socket_options(f):
+    f = click.option("--config", "config_file", type=click.Path(dir_okay=False), default=None,
+                     help="find the loop's socket from its config (operator.socket or the default path)")(f)
+    return click.option("--socket", "socket_path", type=click.Path(dir_okay=False), default=None,
+                        help="the loop's operator socket")(f)
+
+
+def _client(socket_path: str | None, config_file: str | None):
+    from pneuctl.operator.client import Client, Unreachable, find_socket
+
+    try:
+        return Client.connect(find_socket(socket_path, config_file))
+    except ConfigError as e:
+        _fail(e.lines)
+    except Unreachable as e:
+        click.echo(f"pneuctl: {e}", err=True)
+        sys.exit(EXIT_UNREACHABLE)
+
+
+def _send(text: str, socket_path: str | None, config_file: str | None) -> None:
+    """Send one command; print the loop's answer; exit 0, EXIT_REFUSED or EXIT_UNREACHABLE."""
+    from pneuctl.operator.client import Unreachable
+
+    c = _client(socket_path, config_file)
+    try:
+        with c:
+            r = c.request(text)
+    except Unreachable as e:
+        click.echo(f"pneuctl: {e}", err=True)
+        sys.exit(EXIT_UNREACHABLE)
+    if r.get("ok"):
+        click.echo(f"ok (cycle {r.get('cycle')}): {r.get('message', '')}")
+        return
+    click.echo(f"refused: {r.get('error', '?')}", err=True)
+    sys.exit(EXIT_REFUSED)
+
+
+_PASS = {"ignore_unknown_options": True, "help_option_names": ["-h", "--help"]}
+
+
+@main.command("set", context_settings=_PASS)
+@_socket_options
+@click.argument("args", nargs=-1, type=click.UNPROCESSED, required=True)
+def set_cmd(args: tuple[str, ...], socket_path: str | None, config_file: str | None) -> None:
+    """Change a set point of the running loop (checked against the joint's limits first).
+
+    \b
+    pneuctl set torque 0.3                      desired contact torque, N m
+    pneuctl set torque 0.2 --sine 0.1,2         offset + amplitude sin(2 pi f t)
+    pneuctl set torque 0.3 --step               the offset only (a running sine goes on)
+    pneuctl set impedance --stiffness 0.5 --damping-ratio 0.7 --q-d 0.1
+    pneuctl set trajectory --to 0.2 --duration 1
+    pneuctl set position 0.1
+    """
+    import shlex
+
+    _send("set " + shlex.join(args), socket_path, config_file)
+
+
+@main.command("mode")
+@_socket_options
+@click.argument("mode", type=click.Choice(["impedance", "unified"]))
+def mode_cmd(mode: str, socket_path: str | None, config_file: str | None) -> None:
+    """Pure impedance, or the paper's unified torque/impedance control with contact recognition."""
+    _send(f"mode {mode}", socket_path, config_file)
+
+
+def _simple(name: str, doc: str) -> None:
+    @_socket_options
+    def cmd(socket_path: str | None, config_file: str | None) -> None:
+        _send(name, socket_path, config_file)
+
+    cmd.__doc__ = doc
+    main.command(name)(cmd)
+
+
+_simple("stop", "End the run: the safe state, the recording closed (the loop's own orderly end).")
+_simple("estop", "Emergency stop: the safe valve voltages from the next cycle, latched until a reset.")
+_simple("reset", "Clear a latched fault (or an estop); refused while its cause is present.")
+
+
+@main.command("status")
+@_socket_options
+@click.option("--json", "as_json", is_flag=True, help="the loop's status as one JSON object")
+def status_cmd(socket_path: str | None, config_file: str | None, as_json: bool) -> None:
+    """The running loop's state, fault, angle, torques, tank, rho and loop statistics."""
+    import json
+
+    from pneuctl.operator.client import Unreachable
+    from pneuctl.operator.view import event_line, status_lines
+
+    c = _client(socket_path, config_file)
+    try:
+        with c:
+            r = c.request("status")
+    except Unreachable as e:
+        click.echo(f"pneuctl: {e}", err=True)
+        sys.exit(EXIT_UNREACHABLE)
+    if not r.get("ok"):
+        click.echo(f"refused: {r.get('error', '?')}", err=True)
+        sys.exit(EXIT_REFUSED)
+    st = r["status"]
+    if as_json:
+        click.echo(json.dumps(st, indent=2))
+        return
+    for line in status_lines(st):
+        click.echo(line)
+    events = st.get("events") or []
+    if events:
+        click.echo("events")
+        for e in events[-5:]:
+            click.echo("  " + event_line(e)[:160])
+
+
+@main.command("watch")
+@_socket_options
+def watch_cmd(socket_path: str | None, config_file: str | None) -> None:
+    """A live view of the running loop (~10 Hz); it only observes. Ctrl-C quits."""
+    from pneuctl.operator.client import Unreachable
+    from pneuctl.operator.view import Watch
+
+    c = _client(socket_path, config_file)
+    try:
+        with c:
+            Watch(str(c.path)).run(c)
+    except Unreachable as e:
+        click.echo(f"pneuctl watch: {e}", err=True)
+        sys.exit(EXIT_UNREACHABLE)
+
+
 if __name__ == "__main__":
     main()

@@ -38,7 +38,7 @@ from pneuctl.control.limits import JointLimits, LimitError, LimitsConfig
 from pneuctl.runtime.realtime import RealtimeConfig
 from pneuctl.runtime.watchdog import WatchdogConfig
 
-__all__ = ["Config", "ConfigError", "LoopConfig", "config_model", "load_config"]
+__all__ = ["Config", "ConfigError", "LoopConfig", "OperatorConfig", "config_model", "load_config"]
 
 
 class LoopConfig(Strict):
@@ -52,6 +52,31 @@ class SetpointConfig(Strict):
     torque: float = Field(0.0, description="desired contact torque tau_d_f at start, N m")
     stiffness_ramp: float = Field(0.0, ge=0, le=60.0, description="a commanded stiffness change follows a quintic "
                                   "ramp over this long, s (0: the new stiffness from the next cycle)")
+
+
+class OperatorConfig(Strict):
+    """The operator socket of `pneuctl run` (pneuctl.runtime.operator): where it is, who may
+    use it, and the bounds that keep any client from costing the loop its timing."""
+
+    enabled: bool = Field(True, description="open the operator socket while `pneuctl run` runs")
+    socket: str | None = Field(None, description="path of the Unix socket; default "
+                               "$XDG_RUNTIME_DIR/pneuctl/NAME.sock (NAME: the config's name), else a private "
+                               "directory under /run or the temp folder")
+    group: int | str | None = Field(None, description="a group (name or gid) that may reach the socket "
+                                    "(directory 0710, socket 0660); default owner-only (0700, 0600)")
+    command_uids: list[int] = Field([], description="uids allowed to command, besides the loop's own user")
+    command_gids: list[int] = Field([], description="gids whose members may command")
+    observe_uids: list[int] = Field([], description="uids allowed to observe (status, watch)")
+    observe_gids: list[int] = Field([], description="gids whose members may observe")
+    max_message: int = Field(4096, ge=256, le=65536, description="longest request line, bytes (longer ones are "
+                             "refused unread and the connection closed)")
+    max_clients: int = Field(8, ge=1, le=256, description="connections at once")
+    rate: float = Field(50.0, gt=0, le=10000.0, description="requests per second per client, sustained")
+    burst: int = Field(50, ge=1, le=10000, description="requests a client may send at once above the rate")
+    idle_timeout: float = Field(300.0, gt=0, le=86400.0, description="a connection with no request for this "
+                                "long is closed, s")
+    reply_timeout: float = Field(2.0, gt=0, le=60.0, description="how long a command waits for the loop to take "
+                                 "it before the client is told it was not, s")
 
 
 class Config(Strict):
@@ -68,6 +93,7 @@ class Config(Strict):
     watchdog: WatchdogConfig = WatchdogConfig()
     setpoints: SetpointConfig = SetpointConfig()
     limits: LimitsConfig = LimitsConfig()
+    operator: OperatorConfig = OperatorConfig()
 
     @field_validator("driver")
     @classmethod

@@ -7,6 +7,8 @@
     pneuctl.config      -> hal, pneuctl.control, the section schemas of pneuctl.runtime
     pneuctl.runtime     -> all of the above, pneuctl.runtime
     pneuctl.experiments -> all of the above, pneuctl.experiments
+    pneuctl.operator    -> hal, pneuctl (the version), pneuctl.config, pneuctl.runtime.opsocket, pneuctl.operator
+                           (a client never imports the loop)
     pneuctl.cli         -> anything
 
 Imports inside functions count too: a lazy import is still a dependency.
@@ -33,6 +35,7 @@ RULES: dict[str, set[str]] = {
                                "pneuctl.config", "pneuctl.runtime"},
     "pneuctl.experiments": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
                                    "pneuctl.config", "pneuctl.runtime", "pneuctl.experiments"},
+    "pneuctl.operator": BASE | {"pneuctl", "pneuctl.config", "pneuctl.runtime.opsocket", "pneuctl.operator"},
 }
 
 

@@ -405,6 +405,10 @@ class ControlLoop:
         if rec is not None and rec.error is not None and self.stop_reason is None:
             self.request_stop(f"recording failed: {rec.error}")
 
+    def flush_inbox(self) -> None:
+        """After the run (the operator server stopped): the events it queued last, at the last cycle's time."""
+        self._drain_inbox(self.result.last_k * self.cycle.Ts)
+
     def _drain_inbox(self, t: float) -> None:
         """Events other threads queued (the operator server's refusals) into the event stream."""
         inbox = self.inbox

@@ -1,0 +1,157 @@
+"""A client of a running loop's operator socket (pneuctl.runtime.operator): JSON lines with ids.
+
+    with Client.connect(find_socket(socket=None, config="config/rig.yaml")) as c:
+        reply = c.request("set torque 0.3")      # {"id": 1, "ok": True, "cycle": ..., "message": ...}
+        status = c.request("status")["status"]
+
+Every way of not reaching a loop is an `Unreachable` with one line: no socket (no loop is
+running), a stale socket (nobody listens), a socket that belongs to another user, access
+refused by the loop's credential check, a loop that closed the connection.
+"""
+
+from __future__ import annotations
+
+import errno
+import itertools
+import json
+import os
+import pwd
+import socket
+from pathlib import Path
+from typing import Any
+
+from pneuctl.runtime.opsocket import runtime_dir, socket_path
+
+MAX_REPLY = 1 << 20  # bytes of one reply line (a status with events is ~3 KB)
+
+
+class Unreachable(Exception):
+    """No loop to talk to, or the loop refused this client: one line."""
+
+
+def find_socket(socket: str | None = None, config: str | None = None) -> Path:
+    """--socket PATH, else the socket of --config FILE, else the only socket in the default
+    directory. Raises Unreachable or hal.configfile.ConfigError (a bad config) in one line."""
+    if socket:
+        return Path(socket)
+    if config:
+        from pneuctl.config import load_config
+
+        return socket_path(load_config(config), config)
+    d = runtime_dir()
+    found = sorted(d.glob("*.sock")) if d.is_dir() else []
+    if not found:
+        raise Unreachable(f"no loop is running (no operator socket in {d}); give --socket PATH or --config FILE")
+    if len(found) > 1:
+        raise Unreachable(f"several operator sockets in {d} ({', '.join(p.name for p in found[:5])}); "
+                          f"give --socket PATH or --config FILE")
+    return found[0]
+
+
+class Client:
+    def __init__(self, sock: socket.socket, path: Path):
+        self.sock = sock
+        self.path = path
+        self._buf = bytearray()
+        self._ids = itertools.count(1)
+
+    @classmethod
+    def connect(cls, path: str | Path, timeout: float = 5.0) -> Client:
+        path = Path(path)
+        s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        s.settimeout(timeout)
+        try:
+            s.connect(os.fspath(path))
+        except FileNotFoundError:
+            s.close()
+            raise Unreachable(f"no loop is running at {path} (no socket there)") from None
+        except ConnectionRefusedError:
+            s.close()
+            raise Unreachable(f"no loop is running at {path} (a stale socket: nobody listens on it)") from None
+        except PermissionError:
+            s.close()
+            raise Unreachable(_someone_elses(path)) from None
+        except OSError as e:
+            s.close()
+            if e.errno == errno.ENOTSOCK or e.errno == errno.ECONNREFUSED:
+                raise Unreachable(f"{path}: not a loop's operator socket") from None
+            raise Unreachable(f"{path}: cannot connect ({e.strerror or e})") from None
+        return cls(s, path)
+
+    def request(self, command: str, **extra: Any) -> dict:
+        """Send one request and return its reply (a dict with ok, and message/error/status)."""
+        rid = next(self._ids)
+        msg = {"id": rid, "command": command}
+        msg.update(extra)
+        try:
+            self.sock.sendall((json.dumps(msg) + "\n").encode())
+        except (BrokenPipeError, ConnectionResetError):
+            # closed before we spoke: a refused peer is told why at the door, read that first
+            reply = self._line()
+            raise Unreachable(f"{self.path}: {reply.get('error', 'refused')}") from None
+        except TimeoutError:
+            raise Unreachable(f"{self.path}: the loop does not read its socket (timed out)") from None
+        while True:
+            reply = self._line()
+            if reply.get("id") == rid:
+                return reply
+            if reply.get("id") is None and not reply.get("ok", False):  # the connection's own refusal
+                raise Unreachable(f"{self.path}: {reply.get('error', 'refused')}")
+
+    def _line(self) -> dict:
+        while True:
+            i = self._buf.find(b"\n")
+            if i >= 0:
+                line = bytes(self._buf[:i])
+                del self._buf[:i + 1]
+                try:
+                    out = json.loads(line)
+                except ValueError:
+                    raise Unreachable(f"{self.path}: not a loop's operator socket (a reply that is not JSON)") from None
+                if not isinstance(out, dict):
+                    raise Unreachable(f"{self.path}: not a loop's operator socket (a reply that is not an object)")
+                return out
+            if len(self._buf) > MAX_REPLY:
+                raise Unreachable(f"{self.path}: a reply longer than {MAX_REPLY} bytes")
+            try:
+                data = self.sock.recv(65536)
+            except TimeoutError:
+                raise Unreachable(f"{self.path}: the loop did not answer in time") from None
+            except (ConnectionResetError, BrokenPipeError):
+                data = b""
+            if not data:
+                raise Unreachable(self._closed_why())
+            self._buf += data
+
+    def _closed_why(self) -> str:
+        return f"{self.path}: the loop closed the connection (it stopped, or refused this client)"
+
+    def close(self) -> None:
+        self.sock.close()
+
+    def __enter__(self) -> Client:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _someone_elses(path: Path) -> str:
+    """Permission denied on connect: whose socket (or directory) it is."""
+    me = os.geteuid()
+    for p in (path, path.parent):
+        try:
+            st = os.stat(p)
+        except OSError:
+            continue
+        if st.st_uid != me:
+            return (f"{path}: the socket is {_user(st.st_uid)}'s and this user ({_user(me)}) may not reach it "
+                    f"(the loop's config can give a group access: operator.group, observe_gids, command_gids)")
+    return f"{path}: permission denied"
+
+
+def _user(uid: int) -> str:
+    try:
+        return f"{pwd.getpwuid(uid).pw_name} (uid {uid})"
+    except KeyError:
+        return f"uid {uid}"
