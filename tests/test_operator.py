@@ -46,16 +46,16 @@ WAIT = 60.0  # s: generous, the host stalls at times
 class Loop:
     """`pneuctl run` in a subprocess with its socket in a directory other uids may traverse."""
 
-    def __init__(self, name: str, extra: str):
-        self.base = Path(tempfile.mkdtemp(prefix="pneuctl-op-"))
+    def __init__(self, name: str, extra: str, base: Path | None = None, rec: str = "rec"):
+        self.base = base or Path(tempfile.mkdtemp(prefix="pneuctl-op-"))
         os.chmod(self.base, 0o711)  # others may pass through to the socket's own (private) directory
         self.sock = self.base / "s" / f"{name}.sock"
-        self.rec = self.base / "rec"
+        self.rec = self.base / rec
         self.cfg = self.base / f"{name}.yaml"
         self.cfg.write_text(f"extends: {SIL}\nname: {name}\n"
                             f"operator: {{socket: {self.sock}, group: {NOGROUP}, observe_uids: [{NOBODY}], "
                             f"rate: 10000, burst: 10000}}\n" + extra)
-        self.out, self.err = open(self.base / "stdout", "w+"), open(self.base / "stderr", "w+")
+        self.out, self.err = open(self.base / f"{rec}.stdout", "w+"), open(self.base / f"{rec}.stderr", "w+")
         self.proc = subprocess.Popen([PNEUCTL, "run", "--config", str(self.cfg), "--record", str(self.rec)],
                                      cwd=REPO, stdout=self.out, stderr=self.err, text=True)
         self.sent: list[tuple[str, dict]] = []  # (command, reply) of every command this test file sent
@@ -445,6 +445,36 @@ def test_estop_puts_the_safe_voltages_on_the_valves_in_its_cycle_and_latches(fau
     events = read_events(lp.rec / "events.jsonl")
     faults = [e["cause"] for e in events if e["event"] == "fault"]
     assert len(faults) == 2 and "encoder" in faults[0] and faults[1].startswith("estop (operator uid")
+
+
+def test_a_killed_loop_leaves_a_stale_socket_that_the_next_loop_replaces():
+    """kill -9 of `pneuctl run`: its server process sees the link close and exits (the socket
+    stops answering), the lock dies with the process; the next loop replaces the stale socket."""
+    lenient = "watchdog: {late_max: 5.0, late_cycles: 1000000}\n"  # host stalls are no fault here
+    first = Loop("killed", lenient)
+    try:
+        first.wait_cycle(100)
+        first.proc.send_signal(signal.SIGKILL)
+        first.proc.wait()
+        end = time.monotonic() + WAIT
+        while True:  # the server process noticed (EOF on the link) and is gone
+            s = socket.socket(socket.AF_UNIX)
+            try:
+                s.connect(str(first.sock))
+                s.close()
+                assert time.monotonic() < end, "the server process outlived its loop"
+                time.sleep(0.05)
+            except ConnectionRefusedError:
+                break
+        assert first.sock.exists()  # stale
+        second = Loop("killed", lenient, base=first.base, rec="rec2")
+        assert second.status()["cycle"] >= 0
+        rc, out, err = second.stop()
+        assert rc == 0, (out, err)
+        ev = [e for e in read_events(second.rec / "events.jsonl") if e["event"] == "operator socket"]
+        assert [e["detail"] for e in ev] == [f"replaced a stale socket at {first.sock} (its loop is gone)"]
+    finally:
+        first.cleanup()
 
 
 # --- the socket's claim, in-process -----------------------------------------------------------

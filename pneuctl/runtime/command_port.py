@@ -42,6 +42,7 @@ class Request:
     text: str = ""  # the command as a person wrote it, for the event log
     source: str = ""  # who sent it: "scenario", "config", "uid 1000 pid 4242", ...
     audit: dict | None = None  # more fields for the command's event (the operator's uid, gid, pid)
+    logged: bool = False  # True: the sender writes the command's event itself (the operator server, with the reply)
 
 
 @dataclass(frozen=True, slots=True)

@@ -49,7 +49,6 @@ from pneuctl.runtime.watchdog import Watchdog
 __all__ = ["ControlLoop", "CycleHook", "LoopResult", "Recorder"]
 
 RECENT_EVENTS = 32  # the last events, for status and `pneuctl watch`
-INBOX_EVENTS = 4096  # events queued by other threads between two housekeeping passes (~100 ms)
 OVERRUN_LOG_INTERVAL = 1.0  # s: at most one overrun summary event per second
 DIAGNOSTICS_INTERVAL = 1.0  # s: the driver's diagnostics are looked at this often
 
@@ -133,15 +132,11 @@ class ControlLoop:
         self.stat_compute = np.zeros(keep_stats, dtype=np.int64)
         self.k = 0  # the cycle running now (read by non-real-time threads for status)
         # operator interface (pneuctl.runtime.operator): the joint's limits for the checks that
-        # need the current state, the configured stiffness ramp, the last events for `watch`,
-        # and an inbox of events from other threads (the operator server's refusals), which the
-        # loop moves into its own event stream in slack time: the recorder takes events from
-        # one thread only
+        # need the current state, the configured stiffness ramp, and the last events (for
+        # `status` and `watch`, forwarded by pneuctl.runtime.oplink)
         self.limits = limits
         self.stiffness_ramp = stiffness_ramp
         self.recent: deque[dict] = deque(maxlen=RECENT_EVENTS)
-        self.inbox: deque[dict] = deque(maxlen=INBOX_EVENTS)
-        self.inbox_dropped = 0  # events other threads could not queue (counted by them)
         self._last_diag: dict | None = None
 
     # --- from any thread ---------------------------------------------------------------------
@@ -318,7 +313,6 @@ class ControlLoop:
                 if self._overruns_pending:
                     self.event(k * Ts, "overruns", missed_cycles=self._overruns_pending, total_missed=res.missed)
                 self._diagnostics(k * Ts, force=True)
-                self._drain_inbox(k * Ts)
                 self.event(k * Ts, "stop", reason=res.stopped_by, cycles=ran, missed=res.missed)
                 if rec is not None:
                     rec.flush()  # readable now, even before the recorder is closed
@@ -376,8 +370,9 @@ class ControlLoop:
             except Exception as e:  # a command must never stop the loop
                 ok, msg = False, f"{type(e).__name__}: {e}"
             port.reply(Reply(req.id, ok, k, msg))
-            self.event(t, "command", id=req.id, command=req.text or repr(req.command), source=req.source,
-                       accepted=ok, message=msg, cycle=k, **(req.audit or {}))
+            if not req.logged:  # the operator server logs its own requests, off the loop's process
+                self.event(t, "command", id=req.id, command=req.text or repr(req.command), source=req.source,
+                           accepted=ok, message=msg, cycle=k, **(req.audit or {}))
 
     def _apply(self, cmd: commands.Command, t: float = 0.0, source: str = "") -> tuple[bool, str]:
         """One command at the boundary of the cycle at time t: (accepted, message); what each
@@ -393,7 +388,6 @@ class ControlLoop:
     def _housekeeping(self, t: float) -> None:
         """Slack-time work: a rate-limited overrun summary, the driver's diagnostics, and a
         recording that failed ends the run (in the safe state, by the exit path)."""
-        self._drain_inbox(t)
         if self._overruns_pending and t - self._overruns_logged_at >= OVERRUN_LOG_INTERVAL:
             self.event(t, "overruns", missed_cycles=self._overruns_pending, total_missed=self.result.missed)
             self._overruns_pending = 0
@@ -404,18 +398,6 @@ class ControlLoop:
         rec = self.recorder
         if rec is not None and rec.error is not None and self.stop_reason is None:
             self.request_stop(f"recording failed: {rec.error}")
-
-    def flush_inbox(self) -> None:
-        """After the run (the operator server stopped): the events it queued last, at the last cycle's time."""
-        self._drain_inbox(self.result.last_k * self.cycle.Ts)
-
-    def _drain_inbox(self, t: float) -> None:
-        """Events other threads queued (the operator server's refusals) into the event stream."""
-        inbox = self.inbox
-        while inbox:
-            e = inbox.popleft()
-            e["t"] = round(t, 6)
-            self.event_dict(e)
 
     def _diagnostics(self, t: float, force: bool = False) -> None:
         try:

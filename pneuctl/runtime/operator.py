@@ -1,39 +1,38 @@
-"""The operator server: JSON lines over the loop's Unix socket, in one thread beside the loop.
+"""The operator server: JSON lines over the loop's Unix socket, in a process of its own.
 
     request   {"id": 7, "command": "set torque 0.3"}            one line, at most operator.max_message bytes
     reply     {"id": 7, "ok": true, "cycle": 123456, "message": "desired contact torque 0.3 N m"}
               {"id": 7, "ok": false, "cycle": 123456, "error": "torque: must be in [-0.522, 0.522] N m, ..."}
               {"id": 8, "ok": true, "status": {...}}            for {"command": "status"}
 
+`pneuctl run` starts it (`start`) before it takes its real-time settings, so it runs at
+normal priority, and hands it the listening socket, the shared memory and the two pipes of
+pneuctl.runtime.oplink (why a process and not a thread: that module's docstring and
+docs/design.md, with the measurements). It ends when the loop's end of the pipes closes
+(the loop stopped, or its process died), after answering what still waits.
+
 Commands are parsed here with the joint's limits (pneuctl.commands), so a bad one never
-reaches the loop; a good one goes in through the command port (`loop.submit`) and its reply
-carries the cycle the loop took it at, or the loop's reason for refusing it. `status` is
-answered here from the loop's own attributes (`snapshot`), never through the port.
+reaches the loop; a good one goes through the link into the loop's command port, and its
+reply carries the cycle the loop took it at, or the loop's reason for refusing it. `status`
+is answered here from the status block the loop publishes every 10 ms and the loop's
+wake-latency ring (both in shared memory), and the last events (the loop's, forwarded, and
+this server's own).
 
-Thread, not process, and how little it costs the loop (DESIGN.md 7, docs/design.md):
-the server is one thread at normal priority (it drops the SCHED_FIFO it inherits, as the
-recorder's threads do) that sleeps in `select` (which releases the GIL) and does a bounded
-amount of Python per request: one recv, one json.loads, one parse, one send. Everything a
-client can make it do is bounded: the line length (longer lines are refused after reading
-at most max_message + 1 bytes, and the connection is closed), clients at once, requests
-per second per client (a token bucket; requests above it are answered with a refusal that
-costs one send), idle connections, unread replies (a client that does not read is closed).
-`scripts/bench_operator.py` measures what a flood costs the loop's wake-up latency.
+Bounded everything a client can make it do: the line length (longer lines are refused
+after reading at most max_message + 1 bytes, and the connection is closed), clients at once,
+requests per second per client (a token bucket; requests above it are answered with a
+refusal that costs one send), idle connections, unread replies (a client that does not read
+is closed). A client error never reaches the loop.
 
-Status without locks: `snapshot` reads a few attributes of the loop, the cycle, the
-watchdog and the tank. Each attribute read is atomic under the GIL and the floats are
-immutable objects, so each value is one the loop really held; two values may come from two
-adjacent cycles (the loop writes them one by one), which is fine for a display and stated in
-the reply (`cycle` is read first). The loop pays nothing for it: no copy, no lock, no flag.
-
-Audit trail: the loop writes every command it takes as a `command` event (id, command,
-source, accepted, message, cycle, and the peer's uid, gid, pid given with the request).
-What this server refuses itself (malformed JSON, an unknown command, a value outside the
-limits, a peer that may only observe, a peer refused, too many clients, requests above
-the rate, a command superseded in its slot before the loop took it) goes into the loop's
-inbox (`loop.inbox`, a deque: one atomic append), which the loop moves into events.jsonl in
-its slack time, since the recorder takes events from one thread only. Rate-limit refusals
-are summed per client and logged at most once a second.
+Audit trail: this server writes every command it handles, accepted or refused (by itself:
+malformed JSON, unknown, out of range, observe-only, superseded in its slot; or by the
+loop), as a `command` event into the run's events.jsonl, with the peer's uid, gid and pid,
+the command, `accepted`, the message and the cycle; refused connections, over-long lines and
+rate-limit refusals (summed per client, at most one event a second) are `operator refused`
+events. It appends whole lines to the file the loop's recorder appends to (O_APPEND: each
+write lands whole at the end), in the recorder's JSON format. The loop itself writes no
+event for an operator's command, so the operator's traffic costs the loop's process no
+rendering.
 """
 
 from __future__ import annotations
@@ -42,8 +41,10 @@ import json
 import math
 import os
 import selectors
+import signal
 import socket
-import threading
+import subprocess
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,15 +55,17 @@ import numpy as np
 from pneuctl import commands
 from pneuctl.control.limits import JointLimits
 from pneuctl.control.supervisor import STATE_NAMES
+from pneuctl.recording.events import ConsoleLines, JsonLines
 from pneuctl.recording.threads import thread_scheduling
+from pneuctl.runtime.oplink import LoopSide, ServerSide, shared_size
 from pneuctl.runtime.opsocket import COMMAND, Claim, Peer, access_level, peer_of
 
 MAX_ID = 64  # characters of a request id echoed back
 MAX_OUT = 1 << 20  # bytes of replies a client may leave unread before it is closed
-POLL = 0.001  # s between looks at the port's replies while a command waits for the loop
 RATE_LOG_INTERVAL = 1.0  # s: rate-limit refusals are logged at most this often per client
 P99_WINDOW = 2500  # the last cycles (1 s at 2.5 kHz) of the latency p99 in status
-P99_EVERY = 0.5  # s: the p99 is recomputed at most this often
+RECENT = 32  # events kept for status
+START_TIMEOUT = 5.0  # s the loop side waits at exit for the server to answer what waits
 
 
 @dataclass
@@ -75,98 +78,108 @@ class Client:
     last: float = 0.0  # monotonic time of the last request
     tokens: float = 0.0
     t_tokens: float = 0.0
-    pending: list = field(default_factory=list)  # (client id, port request id, deadline, text)
     limited: int = 0  # rate-limit refusals not yet logged
     limited_logged: float = 0.0
     closing: bool = False
 
 
 class OperatorServer:
-    """Serve `claim`'s socket for `loop` until stop(); see the module docstring."""
+    """Serve the listening socket `listen` for the loop behind `link` until the loop is gone."""
 
-    def __init__(self, claim: Claim, loop: Any, op, limits: JointLimits, *, record: Path | None = None,
-                 cpus: list[int] | None = None, name: str = "pneuctl-operator"):
-        self.claim = claim
-        self.loop = loop
+    def __init__(self, listen: socket.socket, link: ServerSide, op, limits: JointLimits, *, period: float,
+                 record: str | None = None, events: str | None = None, loop_pid: int = 0, console: bool = True):
+        self.listen = listen
+        self.link = link
         self.op = op
         self.limits = limits
+        self.period = period
         self.record = record
-        self.cpus = cpus
+        self.loop_pid = loop_pid
         self.clients: dict[int, Client] = {}
+        self.waiting: dict[int, tuple[Client, Any, str, float]] = {}  # token -> (client, id, text, deadline)
         self.sel = selectors.DefaultSelector()
-        self._wake_r, self._wake_w = socket.socketpair()
-        self._wake_r.setblocking(False)
-        self._stop = False
         self.started = time.monotonic()
-        self.t0_wall = time.time()
-        self.requests = 0  # lines handled (any outcome)
+        self.recent: list[dict] = []
+        self.events_fd = os.open(events, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o644) \
+            if events else None
+        self.json = JsonLines()
+        self.console = ConsoleLines() if console else None
+        self.requests = 0
         self.refused = 0
-        self.dropped_events = 0
-        self.notes: list[str] = []
+        self.loop_gone = False
+        self._stop = False
         self._p99: tuple[float, float | None] = (-1e9, None)
-        self._thread = threading.Thread(target=self._run, name=name, daemon=True)
 
-    # --- lifecycle (the main thread) ------------------------------------------------------------
-    def start(self) -> None:
-        self._thread.start()
-
-    def stop(self, timeout: float = 2.0) -> None:
-        """Answer what still waits (the loop's replies, or that it stopped), close every client,
-        remove the socket and drop the lock. Idempotent."""
+    def stop(self, *_: Any) -> None:
         self._stop = True
-        try:
-            self._wake_w.send(b"x")
-        except OSError:
-            pass
-        if self._thread.is_alive():
-            self._thread.join(timeout)
-        self.claim.release()
-        for s in (self._wake_r, self._wake_w):
-            s.close()
 
-    # --- the server thread ----------------------------------------------------------------------
-    def _run(self) -> None:
-        self.notes = thread_scheduling(0, self.cpus)  # never at the loop's inherited SCHED_FIFO priority
+    # --- the serving loop -----------------------------------------------------------------------
+    def serve(self) -> None:
         sel = self.sel
-        sel.register(self.claim.sock, selectors.EVENT_READ, None)
-        sel.register(self._wake_r, selectors.EVENT_READ, None)
+        self.listen.setblocking(False)
+        os.set_blocking(self.link.reply_r, False)
+        sel.register(self.listen, selectors.EVENT_READ, "listen")
+        sel.register(self.link.reply_r, selectors.EVENT_READ, "link")
         try:
-            while not self._stop:
-                waiting = any(c.pending for c in self.clients.values())
-                for key, mask in sel.select(POLL if waiting else self._idle_wait()):
-                    if key.fileobj is self.claim.sock:
+            while not self._stop and not self.loop_gone:
+                for key, mask in sel.select(self._timeout()):
+                    if key.data == "listen":
                         self._accept()
-                    elif key.fileobj is self._wake_r:
-                        try:
-                            self._wake_r.recv(64)
-                        except OSError:
-                            pass
+                    elif key.data == "link":
+                        self._from_loop()
                     else:
                         c = key.data
                         if mask & selectors.EVENT_READ:
                             self._read(c)
                         if mask & selectors.EVENT_WRITE and not c.closing:
                             self._flush(c)
-                self._answer_pending()
                 self._housekeeping()
         finally:
-            self._answer_pending(final=True)
+            self._answer_all("the loop stopped before it took the command")
             for c in list(self.clients.values()):
                 self._flush(c)
                 self._close(c)
             sel.close()
+            if self.events_fd is not None:
+                os.close(self.events_fd)
 
-    def _idle_wait(self) -> float:
-        """Sleep until the next idle deadline, at most 1 s."""
+    def _timeout(self) -> float:
         now = time.monotonic()
         t = 1.0
         for c in self.clients.values():
             t = min(t, c.last + self.op.idle_timeout - now)
-        return max(0.01, t)
+        for _, _, _, deadline in self.waiting.values():
+            t = min(t, deadline - now)
+        return max(0.005, t)
+
+    def _from_loop(self) -> None:
+        msgs = self.link.messages()
+        if msgs is None:  # EOF: the loop ended (or its process died)
+            self.loop_gone = True
+            return
+        for m in msgs:
+            if "event" in m:
+                self._remember(m["event"])
+                continue
+            w = self.waiting.pop(m["token"], None)
+            if w is None:
+                continue
+            c, rid, text, _ = w
+            self._audit("command", c.peer, command=text, accepted=m["ok"], message=m["message"], request_id=rid,
+                        cycle=m["cycle"], console=m["ok"])
+            out: dict = {"id": rid, "ok": m["ok"], "cycle": m["cycle"]}
+            out["message" if m["ok"] else "error"] = m["message"]
+            self._send(c, out)
+
+    def _answer_all(self, why: str) -> None:
+        for token in list(self.waiting):
+            c, rid, text, _ = self.waiting.pop(token)
+            self._audit("command", c.peer, command=text, accepted=False, message=why, request_id=rid, cycle=None)
+            self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
 
     def _accept(self) -> None:
         try:
-            sock, _ = self.claim.sock.accept()
+            sock, _ = self.listen.accept()
         except (BlockingIOError, InterruptedError):
             return
         except OSError:
@@ -177,7 +190,7 @@ class OperatorServer:
         except OSError:
             sock.close()
             return
-        level = access_level(peer, self.op)
+        level = access_level(peer, self.op, owner_uid=os.geteuid())
         if level is None:
             self._refuse_connection(sock, peer, f"access refused: uid {peer.uid} (gid {peer.gid}) may not use this "
                                                 f"loop (operator.command_uids/gids, observe_uids/gids)")
@@ -279,57 +292,37 @@ class OperatorServer:
             self._refuse(c, rid, f"access refused: uid {c.peer.uid} may only observe (status, watch); "
                                  f"{text.split()[0]} needs the command level (operator.command_uids/gids)", text)
             return
-        loop = self.loop
-        if loop.stop_reason is not None:
-            self._refuse(c, rid, f"the loop is stopping ({loop.stop_reason})", text)
+        st = self.link.status()
+        if not st["running"]:
+            self._refuse(c, rid, "the loop is not running yet" if st["seq"] == 0 else "the loop has stopped", text)
             return
         p = c.peer
-        r = loop.submit(cmd, text, source=f"operator uid {p.uid} pid {p.pid}",
-                        audit={"uid": p.uid, "gid": p.gid, "pid": p.pid, "request_id": rid})
-        c.pending.append((rid, r.id, now + op.reply_timeout, text))
+        token = self.link.submit(cmd, text, f"operator uid {p.uid} pid {p.pid}",
+                                 {"uid": p.uid, "gid": p.gid, "pid": p.pid, "request_id": rid})
+        self.waiting[token] = (c, rid, text, now + op.reply_timeout)
 
     def _refuse(self, c: Client, rid: Any, why: str, text: str) -> None:
         self.refused += 1
         self._audit("command", c.peer, command=text[:commands.ECHO * 2], accepted=False, message=why,
-                    request_id=rid, cycle=self.loop.k, source=f"operator uid {c.peer.uid} pid {c.peer.pid}")
+                    request_id=rid, cycle=None)
         self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
-
-    def _answer_pending(self, final: bool = False) -> None:
-        port = self.loop.port
-        now = time.monotonic()
-        for c in list(self.clients.values()):
-            if not c.pending:
-                continue
-            keep = []
-            for rid, pid_, deadline, text in c.pending:
-                r = port._find(pid_)
-                if r is not None:
-                    msg: dict = {"id": rid, "ok": r.ok, "cycle": r.cycle}
-                    msg["message" if r.ok else "error"] = r.message
-                    if r.cycle is None:  # superseded in its slot: the loop never saw it, so it is logged here
-                        self._audit("command", c.peer, command=text, accepted=False, message=r.message,
-                                    request_id=rid, cycle=None, source=f"operator uid {c.peer.uid} pid {c.peer.pid}")
-                    self._send(c, msg)
-                elif final or now >= deadline:
-                    why = (f"the loop stopped before it took the command ({self.loop.stop_reason or 'ended'})"
-                           if final or self.loop.stop_reason else
-                           f"the loop did not take the command within {self.op.reply_timeout:g} s")
-                    self._audit("command", c.peer, command=text, accepted=False, message=why, request_id=rid,
-                                cycle=None, source=f"operator uid {c.peer.uid} pid {c.peer.pid}")
-                    self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
-                else:
-                    keep.append((rid, pid_, deadline, text))
-            c.pending = keep
 
     def _housekeeping(self) -> None:
         now = time.monotonic()
+        late = [tok for tok, w in self.waiting.items() if now >= w[3]]
+        for tok in late:
+            c, rid, text, _ = self.waiting.pop(tok)
+            why = f"the loop did not take the command within {self.op.reply_timeout:g} s"
+            self._audit("command", c.peer, command=text, accepted=False, message=why, request_id=rid, cycle=None)
+            self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
         for c in list(self.clients.values()):
             if c.limited and now - c.limited_logged >= RATE_LOG_INTERVAL:
                 self._audit("operator refused", c.peer, why=f"rate limit: {c.limited} requests above "
                                                             f"{self.op.rate:g}/s (operator.rate, burst)")
                 c.limited = 0
                 c.limited_logged = now
-            if not c.pending and now - c.last > self.op.idle_timeout:
+            busy = any(w[0] is c for w in self.waiting.values())
+            if not busy and now - c.last > self.op.idle_timeout:
                 self._send(c, {"id": None, "ok": False, "error": f"idle for {self.op.idle_timeout:g} s: closed"})
                 self._flush(c)
                 self._close(c)
@@ -374,59 +367,70 @@ class OperatorServer:
             self._audit("operator refused", c.peer, why=f"rate limit: {c.limited} requests above "
                                                         f"{self.op.rate:g}/s (operator.rate, burst)")
 
-    def _audit(self, event: str, peer: Peer, **kw: Any) -> None:
-        """An event into the loop's inbox (the loop writes it to events.jsonl in slack time)."""
-        e = {"t": 0.0, "event": event, "uid": peer.uid, "gid": peer.gid, "pid": peer.pid}
+    def _audit(self, event: str, peer: Peer, console: bool = False, **kw: Any) -> None:
+        """One line into events.jsonl (the loop's time on it), and into the recent events."""
+        try:
+            t = self.link.status()["t"]
+        except RuntimeError:
+            t = None
+        e: dict = {"t": round(t, 6) if t is not None else None, "event": event, "uid": peer.uid, "gid": peer.gid,
+                   "pid": peer.pid, "source": f"operator uid {peer.uid} pid {peer.pid}"}
         e.update(kw)
-        inbox = self.loop.inbox
-        if len(inbox) >= (inbox.maxlen or 0):
-            self.dropped_events += 1
-            return
-        inbox.append(e)
+        self._remember(e)
+        if self.events_fd is not None:
+            try:
+                os.write(self.events_fd, (self.json.of(e) + "\n").encode())
+            except OSError as err:  # a full disk: the loop's recorder reports it and stops the run
+                print(f"pneuctl operator: events.jsonl: {err.strerror or err}", file=sys.stderr)
+                os.close(self.events_fd)
+                self.events_fd = None
+        if console and self.console is not None:
+            try:
+                print(self.console.of(e), file=sys.stderr, flush=True)
+            except OSError:
+                self.console = None
+
+    def _remember(self, e: dict) -> None:
+        self.recent.append(e)
+        if len(self.recent) > RECENT:
+            del self.recent[:-RECENT]
 
     # --- status ---------------------------------------------------------------------------------
     def snapshot(self, events: bool = True) -> dict:
-        """The loop's state for status and watch, read without locks (module docstring)."""
-        loop = self.loop
-        k = loop.k  # first: the values below are from this cycle or a later one
-        cyc = loop.cycle
-        sp = cyc.setpoints
-        wd = loop.watchdog
-        tank = cyc.tank
-        res = loop.result
-        Ts = cyc.Ts
+        """The loop's state for status and watch: its published status block (module docstring)."""
+        st = self.link.status()
+        Ts = self.period
         out = {
-            "cycle": k, "t": k * Ts, "state": STATE_NAMES.get(int(cyc.sup.state), str(cyc.sup.state)),
-            "fault": wd.fault, "mode": "unified" if cyc.sup.unified else "impedance",
-            "q": _f(cyc.est.q), "q_d": _f(cyc.q_d), "q_d2": _f(sp.q_d2),
-            "tau_ext_hat": _f(cyc.tau_ext_hat), "tau_d_f": _f(sp.tau_d_f), "tau_d": _f(cyc.tau_d),
-            "rho": _f(cyc.rho), "tank_energy": _f(tank.T), "tank_lower": tank.T_l, "tank_upper": tank.T_u,
-            "pid_enabled": bool(cyc.pid.enabled), "stiffness": _f(sp.stiffness), "damping": _f(sp.damping),
-            "u1": _f(cyc.cmd.u1), "u2": _f(cyc.cmd.u2),
-            "missed": res.missed, "overruns": res.overruns, "latency_p99_us": self._latency_p99(),
-            "uptime_s": time.monotonic() - self.started, "recording": str(self.record) if self.record else None,
-            "pid": os.getpid(), "period_ms": Ts * 1e3, "clients": len(self.clients),
+            "cycle": int(st["k"]), "t": st["t"], "state": STATE_NAMES.get(int(st["state"]), str(st["state"])),
+            "fault": st["fault"], "mode": "unified" if st["unified"] else "impedance",
+            "q": _f(st["q"]), "q_d": _f(st["q_d"]), "q_d2": _f(st["q_d2"]),
+            "tau_ext_hat": _f(st["tau_ext_hat"]), "tau_d_f": _f(st["tau_d_f"]), "tau_d": _f(st["tau_d"]),
+            "rho": _f(st["rho"]), "tank_energy": _f(st["tank_energy"]), "tank_lower": st["tank_lower"],
+            "tank_upper": st["tank_upper"], "pid_enabled": bool(st["pid_enabled"]), "stiffness": _f(st["stiffness"]),
+            "damping": _f(st["damping"]), "u1": _f(st["u1"]), "u2": _f(st["u2"]),
+            "missed": int(st["missed"]), "overruns": int(st["overruns"]), "running": bool(st["running"]),
+            "latency_p99_us": self._latency_p99(st), "uptime_s": time.monotonic() - self.started,
+            "recording": self.record, "pid": self.loop_pid, "period_ms": Ts * 1e3, "clients": len(self.clients),
         }
         if events:
-            out["events"] = [{k2: v for k2, v in e.items() if k2 != "level"} for e in list(loop.recent)[-10:]]
+            out["events"] = [{k: v for k, v in e.items() if k != "level"} for e in self.recent[-10:]]
         return out
 
-    def _latency_p99(self) -> float | None:
-        """Wake-up latency p99 over the last P99_WINDOW cycles, from the loop's stats ring; at
-        most every P99_EVERY s (a percentile of 2500 numbers, ~30 us, in this thread)."""
+    def _latency_p99(self, st: dict) -> float | None:
+        """Wake-up latency p99 over the last P99_WINDOW cycles, from the loop's ring in shared
+        memory (computed here, at most twice a second)."""
         now = time.monotonic()
         t, v = self._p99
-        if now - t < P99_EVERY:
+        if now - t < 0.5:
             return v
-        loop = self.loop
-        n = loop.stats_n
-        ran = loop.k + 1 - loop.result.missed  # cycles run so far: the ring's write position
+        n = self.link.ring
+        ran = int(st["k"]) + 1 - int(st["missed"])  # cycles run so far: the ring's write position
         if n == 0 or ran <= 0:
             v = None
         else:
             m = min(ran, n, P99_WINDOW)
             idx = np.arange(ran - m, ran) % n
-            v = round(float(np.percentile(loop.stat_latency[idx], 99)) / 1e3, 1)
+            v = round(float(np.percentile(self.link.latency[idx], 99)) / 1e3, 1)
         self._p99 = (now, v)
         return v
 
@@ -443,3 +447,74 @@ def _f(x: float) -> float | None:
     """A float for JSON (NaN and inf are not JSON)."""
     x = float(x)
     return x if math.isfinite(x) else None
+
+
+# --- the two ends of the process boundary ---------------------------------------------------------
+
+
+@dataclass
+class Running:
+    """The loop side's handle on the server process: the hook (LoopSide) and the process."""
+
+    link: LoopSide
+    proc: subprocess.Popen
+    claim: Claim
+
+    def stop(self, timeout: float = START_TIMEOUT) -> None:
+        """After the loop ended: the last status and replies, EOF to the server (it answers what
+        still waits and writes its last audit lines), wait for it, then remove the socket."""
+        try:
+            self.link.close()
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        finally:
+            self.claim.release()
+
+
+def start(claim: Claim, cfg, *, record: Path | None, ring: int, cpus: list[int] | None = None,
+          chain=None) -> Running:
+    """Start the server process for `claim`'s socket (before the real-time settings: the child
+    must not inherit SCHED_FIFO or locked memory); returns the loop's hook and the process."""
+    fd_shm = os.memfd_create("pneuctl-operator")
+    try:
+        os.ftruncate(fd_shm, shared_size(ring))
+        cmd_r, cmd_w = os.pipe()
+        reply_r, reply_w = os.pipe()
+        os.set_blocking(cmd_r, False)
+        os.set_blocking(reply_w, False)
+        spec = {"listen": claim.sock.fileno(), "shm": fd_shm, "ring": ring, "cmd_w": cmd_w, "reply_r": reply_r,
+                "operator": cfg.operator.model_dump(mode="json"), "limits": vars(JointLimits.from_config(cfg)),
+                "period": cfg.loop.period, "record": str(record) if record else None,
+                "events": str(record / "events.jsonl") if record else None, "loop_pid": os.getpid(), "cpus": cpus}
+        proc = subprocess.Popen([sys.executable, "-m", "pneuctl.runtime.operator", json.dumps(spec)],
+                                pass_fds=(claim.sock.fileno(), fd_shm, cmd_w, reply_r), stdin=subprocess.DEVNULL)
+        os.close(cmd_w)
+        os.close(reply_r)
+        link = LoopSide(fd_shm, ring, cmd_r, reply_w, chain)
+    finally:
+        os.close(fd_shm)  # mapped by both sides now
+    return Running(link, proc, claim)
+
+
+def main(argv: list[str]) -> int:
+    """The server process: `python -m pneuctl.runtime.operator SPEC` (SPEC: JSON from `start`)."""
+    from pneuctl.config import OperatorConfig
+
+    spec = json.loads(argv[1])
+    thread_scheduling(0, spec.get("cpus"))  # normal scheduling whatever it inherited
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the loop's: it stops us through the link
+    listen = socket.socket(fileno=spec["listen"])
+    link = ServerSide(spec["shm"], spec["ring"], spec["cmd_w"], spec["reply_r"])
+    server = OperatorServer(listen, link, OperatorConfig.model_validate(spec["operator"]),
+                            JointLimits(**spec["limits"]), period=spec["period"], record=spec["record"],
+                            events=spec["events"], loop_pid=spec["loop_pid"])
+    signal.signal(signal.SIGTERM, server.stop)
+    server.serve()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv))

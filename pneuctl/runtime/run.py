@@ -8,10 +8,13 @@ real-time clock, the OS real-time settings, signal handling and a crash-safe rec
     DIR/config.json   the resolved config
     DIR/summary.json  written at the end
 
-The operator socket (pneuctl.runtime.operator, `operator:` in the config) is claimed before
+The operator socket (pneuctl.runtime.opsocket, `operator:` in the config) is claimed before
 anything else starts, so a second loop on the same socket refuses to start with nothing left
-behind; its server thread starts once the loop exists and stops after the loop has ended
-(it answers what still waits), before the recording is closed, so the audit trail is whole.
+behind; the operator server process (pneuctl.runtime.operator) starts next, before the
+real-time settings (it must not inherit SCHED_FIFO or locked memory), and talks to the loop
+through a per-cycle hook (pneuctl.runtime.oplink). It is stopped after the loop has ended
+(it answers what still waits and writes its last audit lines) and before the recording is
+closed.
 """
 
 from __future__ import annotations
@@ -28,10 +31,9 @@ import numpy as np
 from hal.configfile import ConfigError
 from pneuctl import __version__
 from pneuctl.config import Config
-from pneuctl.control.limits import JointLimits
 from pneuctl.recording.threads import switch_interval
+from pneuctl.runtime import operator
 from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopResult
-from pneuctl.runtime.operator import OperatorServer
 from pneuctl.runtime.opsocket import Claim, claim, socket_path
 from pneuctl.runtime.realtime import GcFreeze, RealtimeError, apply_realtime, release_realtime
 from pneuctl.runtime.session import Session, _other_cpus
@@ -116,21 +118,27 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
     rt = cfg.loop.realtime
     # the socket first: a second loop on it refuses to start before it touches anything
     op_claim: Claim | None = claim(socket_path(cfg, config_file), cfg.operator.group) if cfg.operator.enabled else None
-    server: OperatorServer | None = None
+    server: operator.Running | None = None
+    rec = Path(record) if record else None
+    n = int(round(duration / Ts)) if duration else None
+    keep = min(STATS_CYCLES, n or STATS_CYCLES)
     try:
+        if op_claim is not None:  # before the real-time settings: the server runs at normal priority
+            server = operator.start(op_claim, cfg, record=rec, ring=keep, cpus=_other_cpus(cfg), chain=before_cycle)
+            before_cycle = server.link
         # then the OS settings, so that a refused requirement leaves nothing behind (no driver, no recording)
         report = apply_realtime(rt)
     except BaseException:
-        if op_claim is not None:
+        if server is not None:
+            server.stop()
+        elif op_claim is not None:
             op_claim.release()
         raise
     res: LoopResult | None = None
     session: Session | None = None
-    rec = Path(record) if record else None
-    n = int(round(duration / Ts)) if duration else None
     try:
         session = Session.open(cfg, realtime=True, record=rec, console=console, before_cycle=before_cycle,
-                               meta={"config_file": config_file}, keep_stats=min(STATS_CYCLES, n or STATS_CYCLES),
+                               meta={"config_file": config_file}, keep_stats=keep,
                                overwrite=overwrite)
         loop = session.loop
         assert loop is not None
@@ -139,25 +147,16 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
         loop.event(0.0, "start", driver=cfg.driver, period_ms=Ts * 1e3, duration_s=duration,
                    record=str(rec) if rec else None, realtime=", ".join(report.applied) or "none",
                    version=__version__, operator_socket=str(op_claim.path) if op_claim else None)
-        if op_claim is not None:
-            if op_claim.replaced_stale:
-                loop.event(0.0, "operator socket", detail=f"replaced a stale socket at {op_claim.path} (its loop "
-                                                          f"is gone)")
-            server = OperatorServer(op_claim, loop, cfg.operator, JointLimits.from_config(cfg), record=rec,
-                                    cpus=_other_cpus(cfg))
-            server.start()
+        if op_claim is not None and op_claim.replaced_stale:
+            loop.event(0.0, "operator socket", detail=f"replaced a stale socket at {op_claim.path} (its loop is gone)")
         # a recorder thread that holds the GIL hands it back within 0.1 ms instead of 5 ms
         with _Signals(loop), GcFreeze(rt.freeze_gc), switch_interval():
             res = session.run(n)
     finally:
         try:
-            if server is not None:  # first: it answers what still waits; its last audit events go in below
+            if server is not None:  # first: it answers what still waits and writes its last audit lines
                 server.stop()
-            elif op_claim is not None:
-                op_claim.release()
             if session is not None:
-                if session.loop is not None:
-                    session.loop.flush_inbox()
                 session.close()
         finally:
             release_realtime()

@@ -1,0 +1,241 @@
+"""The link between the loop and its operator server process: shared memory and two pipes.
+
+    loop process (pneuctl run)                  operator server process (pneuctl.runtime.operator)
+    LoopSide.__call__(k, t), every cycle  <---  commands: pipe, length-prefixed pickles, and a
+      (the loop's before_cycle hook)            counter in shared memory that says "there is more"
+      status every STATUS_EVERY cycles  --->    shared memory (seqlock), and the loop's own
+                                                wake-latency ring, allocated in it
+      replies, loop events              --->    pipe, JSON lines (non-blocking: dropped and
+                                                counted when the server does not read)
+
+Why a process (DESIGN.md 7; docs/design.md has the measurements): a server thread in the
+loop's process competes with the loop for the GIL on every request, whatever its priority;
+`scripts/bench_operator.py` measured the p99 wake latency under a flood at 2-5x the idle one
+with the server in a thread. In its own process the server parses, judges and formats
+everything, writes its audit lines itself, and the loop's share per cycle is one hook call
+that compares a counter in shared memory (~0.2 us); per command an os.read, a pickle.loads
+and a reply line; per STATUS_EVERY cycles one struct.pack_into of a few floats.
+
+The hook runs after the cycle's read and before the loop takes the port's commands, so a
+command that arrived is applied in that same cycle (an estop's safe voltages go out then).
+The status block is a seqlock: the writer makes the sequence odd, writes, makes it even; a
+reader copies and retries while it was odd or changed. Everything the loop writes here is
+bounded, and nothing it does here can block: a full reply pipe drops the line (counted).
+"""
+
+from __future__ import annotations
+
+import json
+import mmap
+import os
+import pickle
+import struct
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from pneuctl.runtime.command_port import Request
+
+STATUS_EVERY = 25  # cycles between two status writes (10 ms at 2.5 kHz)
+EVENTS_EVERY = 250  # cycles between two looks at the loop's recent events (100 ms)
+FIELDS = ("k", "t", "state", "q", "q_d", "q_d2", "tau_ext_hat", "tau_d_f", "tau_d", "rho", "tank_energy",
+          "tank_lower", "tank_upper", "pid_enabled", "unified", "stiffness", "damping", "u1", "u2", "missed",
+          "overruns", "running")
+STATUS = struct.Struct(f"<q{len(FIELDS)}d")  # sequence, then the fields
+FAULT_AT = 512  # offset of the fault text: int32 length, then UTF-8
+FAULT_MAX = 400
+COUNTER_AT = 1024  # int64: commands written into the pipe by the server (the server's counter)
+RING_AT = 4096  # the loop's wake-latency ring (int64 ns), page-aligned
+FRAME = struct.Struct("<I")
+MAX_FRAME = 1 << 16
+
+
+def shared_size(ring: int) -> int:
+    return RING_AT + 8 * max(ring, 1)
+
+
+class LoopSide:
+    """The loop's end: a `before_cycle` hook (see the module docstring). Created before the
+    loop, `attach(session)` binds it (the session builder calls it), then the hook runs."""
+
+    def __init__(self, fd_shm: int, ring: int, cmd_r: int, reply_w: int,
+                 chain: Callable[[int, float], None] | None = None):
+        self.mm = mmap.mmap(fd_shm, shared_size(ring))
+        self.ring = ring
+        self.cmd_r = cmd_r
+        self.reply_w = reply_w
+        self.chain = chain
+        self.counter = np.frombuffer(self.mm, dtype=np.int64, count=1, offset=COUNTER_AT)
+        self.seen = 0
+        self.buf = bytearray()
+        self.pending: dict[int, Any] = {}  # port request id -> the server's token
+        self.loop: Any = None
+        self.replies_dropped = 0
+        self._fault: str | None = None
+        self._last_event: Any = None
+        self._seq = 0
+        struct.pack_into("<i", self.mm, FAULT_AT, -1)  # no fault
+
+    def attach(self, session: Any) -> None:
+        loop = session.loop
+        self.loop = loop
+        if self.ring and loop.stats_n == self.ring:  # the loop's latency ring lives in shared memory
+            shared = np.frombuffer(self.mm, dtype=np.int64, count=self.ring, offset=RING_AT)
+            shared[:] = 0
+            loop.stat_latency = shared
+        attach = getattr(self.chain, "attach", None)
+        if attach is not None:
+            attach(session)
+
+    def __call__(self, k: int, t: float) -> None:
+        if self.chain is not None:
+            self.chain(k, t)
+        if self.counter[0] != self.seen:
+            self._take(t)
+        if self.pending:
+            self._replies()
+        if k % STATUS_EVERY == 0:
+            self.publish(k, t)
+            if k % EVENTS_EVERY == 0:
+                self._events()
+
+    def _take(self, t: float) -> None:
+        self.seen = int(self.counter[0])
+        try:
+            while True:
+                data = os.read(self.cmd_r, MAX_FRAME)
+                if not data:
+                    break
+                self.buf += data
+                if len(data) < MAX_FRAME:
+                    break
+        except BlockingIOError:
+            pass
+        buf = self.buf
+        loop = self.loop
+        while len(buf) >= 4:
+            (n,) = FRAME.unpack_from(buf)
+            if len(buf) < 4 + n:
+                break
+            token, cmd, text, source, audit = pickle.loads(bytes(buf[4:4 + n]))  # from our own child process
+            del buf[:4 + n]
+            req = Request(loop.port.next_id(), cmd, text, source, audit, logged=True)
+            self.pending[req.id] = token
+            loop.port.submit(req)
+
+    def _replies(self) -> None:
+        port = self.loop.port
+        for rid in list(self.pending):
+            r = port._find(rid)
+            if r is not None:
+                token = self.pending.pop(rid)
+                self._send({"token": token, "ok": r.ok, "cycle": r.cycle, "message": r.message})
+
+    def _events(self) -> None:
+        recent = self.loop.recent
+        if not recent or recent[-1] is self._last_event:
+            return
+        new = []
+        for e in reversed(recent):
+            if e is self._last_event:
+                break
+            new.append(e)
+        self._last_event = recent[-1]
+        for e in reversed(new[:10]):
+            self._send({"event": e})
+
+    def _send(self, msg: dict) -> None:
+        try:
+            os.write(self.reply_w, (json.dumps(msg, default=str) + "\n").encode())
+        except (BlockingIOError, BrokenPipeError, OSError):
+            self.replies_dropped += 1  # the server does not read (or is gone): never wait for it
+
+    def publish(self, k: int, t: float, running: bool = True) -> None:
+        """Write the status block (seqlock)."""
+        loop = self.loop
+        c = loop.cycle
+        sp = c.setpoints
+        tank = c.tank
+        res = loop.result
+        fault = loop.watchdog.fault
+        mm = self.mm
+        self._seq += 1
+        struct.pack_into("<q", mm, 0, 2 * self._seq - 1)  # odd: being written
+        if fault is not self._fault:
+            self._fault = fault
+            b = (fault or "").encode()[:FAULT_MAX]
+            struct.pack_into(f"<i{len(b)}s", mm, FAULT_AT, len(b) if fault is not None else -1, b)
+        STATUS.pack_into(mm, 0, 2 * self._seq - 1, k, t, int(c.sup.state), c.est.q, c.q_d, sp.q_d2, c.tau_ext_hat,
+                         sp.tau_d_f, c.tau_d, c.rho, tank.T, tank.T_l, tank.T_u, c.pid.enabled, c.sup.unified,
+                         sp.stiffness, sp.damping, c.cmd.u1, c.cmd.u2, res.missed, res.overruns, running)
+        struct.pack_into("<q", mm, 0, 2 * self._seq)  # even: done
+
+    def close(self) -> None:
+        """After the run: a last status saying the loop stopped, the replies still owed, then the
+        pipe's end is closed (the server sees EOF and answers what still waits)."""
+        if self.loop is not None:
+            self._replies()
+            self.publish(self.loop.result.last_k, self.loop.result.last_k * self.loop.cycle.Ts, running=False)
+            self._events()
+        for fd in (self.cmd_r, self.reply_w):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class ServerSide:
+    """The server process's end of the link."""
+
+    def __init__(self, fd_shm: int, ring: int, cmd_w: int, reply_r: int):
+        self.mm = mmap.mmap(fd_shm, shared_size(ring))
+        self.ring = ring
+        self.latency = np.frombuffer(self.mm, dtype=np.int64, count=max(ring, 1), offset=RING_AT)
+        self.counter = np.frombuffer(self.mm, dtype=np.int64, count=1, offset=COUNTER_AT)
+        self.cmd_w = cmd_w
+        self.reply_r = reply_r
+        self.buf = bytearray()
+        self.tokens = 0
+
+    def submit(self, cmd: Any, text: str, source: str, audit: dict) -> int:
+        """Into the loop's pipe; the reply carries the returned token."""
+        self.tokens += 1
+        data = pickle.dumps((self.tokens, cmd, text, source, audit))
+        os.write(self.cmd_w, FRAME.pack(len(data)) + data)  # blocking: at most a few KB in flight
+        self.counter[0] += 1  # after the write: the loop reads when it sees the counter move
+        return self.tokens
+
+    def messages(self) -> list[dict] | None:
+        """What the loop wrote (replies and events); None at EOF (the loop is gone)."""
+        try:
+            data = os.read(self.reply_r, 1 << 16)
+        except BlockingIOError:
+            return []
+        if not data:
+            return None
+        self.buf += data
+        out = []
+        while True:
+            i = self.buf.find(b"\n")
+            if i < 0:
+                return out
+            out.append(json.loads(bytes(self.buf[:i])))
+            del self.buf[:i + 1]
+
+    def status(self) -> dict:
+        """The loop's last published status (a consistent copy: seqlock)."""
+        mm = self.mm
+        for _ in range(1000):
+            s0 = struct.unpack_from("<q", mm, 0)[0]
+            if s0 % 2:
+                continue
+            vals = STATUS.unpack_from(mm, 0)
+            (n,) = struct.unpack_from("<i", mm, FAULT_AT)
+            fault = None if n < 0 else bytes(mm[FAULT_AT + 4:FAULT_AT + 4 + n]).decode(errors="replace")
+            if struct.unpack_from("<q", mm, 0)[0] == s0:
+                out = dict(zip(FIELDS, vals[1:]))
+                out["fault"] = fault
+                out["seq"] = s0  # 0: the loop has not published yet
+                return out
+        raise RuntimeError("the loop's status block stayed busy")

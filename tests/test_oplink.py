@@ -1,0 +1,95 @@
+"""The loop's end of the operator link (pneuctl/runtime/oplink.py), in-process on a lockstep
+loop: a command the server side writes is applied in the cycle whose hook read it, its reply
+comes back with that cycle; the status block (a seqlock in shared memory) holds the loop's
+values; the loop's wake-latency ring lives in the shared memory; a reply pipe nobody reads
+drops lines (counted) and the loop goes on."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from pneuctl import commands
+from pneuctl.config import load_config
+from pneuctl.runtime.oplink import STATUS_EVERY, LoopSide, ServerSide, shared_size
+from pneuctl.runtime.session import Session
+
+SIL = Path(__file__).resolve().parent.parent / "config" / "sil.yaml"
+
+
+def link_pair(ring: int):
+    fd = os.memfd_create("test-oplink")
+    os.ftruncate(fd, shared_size(ring))
+    cmd_r, cmd_w = os.pipe()
+    reply_r, reply_w = os.pipe()
+    os.set_blocking(cmd_r, False)
+    os.set_blocking(reply_w, False)
+    os.set_blocking(reply_r, False)
+    loop_side = LoopSide(fd, ring, cmd_r, reply_w)
+    server_side = ServerSide(fd, ring, cmd_w, reply_r)
+    os.close(fd)
+    return loop_side, server_side
+
+
+def test_commands_replies_and_status_through_the_link():
+    cfg = load_config(SIL)
+    ls, ss = link_pair(ring=1000)
+    tokens = {}
+    statuses = {}
+
+    def script(k, t):
+        if k == 100:
+            tokens["torque"] = ss.submit(commands.SetTorque(0.25), "set torque 0.25", "test", {"uid": 1})
+        if k == 101:
+            tokens["estop"] = ss.submit(commands.EStop(), "estop", "test", {"uid": 1})
+        if k % STATUS_EVERY == 1:  # the block the hook of cycle k - 1 wrote
+            statuses[k - 1] = ss.status()
+
+    ls.chain = script  # runs first in the hook: a command written there is read in the same cycle
+    with Session.open(cfg, realtime=False, before_cycle=ls, keep_stats=1000) as s:
+        loop = s.loop
+        assert loop.stat_latency.base is not None  # the ring is the shared one
+        seen = {}
+        inner = ls.chain
+
+        def spy(k, t):
+            inner(k, t)
+            seen[k] = s.cycle.setpoints.tau_d_f
+
+        ls.chain = spy
+        s.run(400)
+        ls.close()
+    msgs = ss.messages()
+    replies = {m["token"]: m for m in msgs if "token" in m}
+    assert replies[tokens["torque"]] == {"token": tokens["torque"], "ok": True, "cycle": 100,
+                                         "message": "desired contact torque 0.25 N m"}
+    assert replies[tokens["estop"]]["cycle"] == 101 and replies[tokens["estop"]]["ok"]
+    assert seen[100] == 0.0 and seen[101] == 0.25
+    # the loop logged neither (the server does, with the reply); the fault it caused, it did
+    assert not [e for e in loop.events if e["event"] == "command"]
+    assert [e["cause"] for e in loop.events if e["event"] == "fault"] == ["estop (test)"]
+    events = [m["event"] for m in msgs if "event" in m]
+    assert any(e["event"] == "fault" for e in events)
+    st = statuses[75]
+    assert st["k"] == 75 and st["fault"] is None and st["running"] == 1.0 and st["stiffness"] == 0.25
+    st = statuses[125]
+    assert st["tau_d_f"] == 0.25 and st["fault"] == "estop (test)" and st["state"] == 9
+    last = ss.status()  # close() publishes a last block: the loop stopped
+    assert last["running"] == 0.0 and last["k"] == 400
+    assert ss.messages() is None  # EOF: the loop's end is closed
+
+
+def test_a_reply_pipe_nobody_reads_drops_and_the_loop_goes_on():
+    cfg = load_config(SIL)
+    ls, ss = link_pair(ring=0)
+
+    def flood(k, t):
+        if k < 3000:
+            ss.submit(commands.SetTorque(0.1 if k % 2 else 0.0), "set torque", "test", {})
+
+    ls.chain = flood
+    with Session.open(cfg, realtime=False, before_cycle=ls) as s:
+        s.run(3000)
+    assert s.loop.result.cycles == 3000
+    assert ls.replies_dropped > 0  # a pipe holds 64 KiB: most of 3000 replies could not be written
+    ls.close()
