@@ -26,6 +26,8 @@ fixture `nonfinite` holds:
 
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Callable, Sequence
@@ -38,6 +40,12 @@ from hal.sil import Plant
 from hal.sil.config import SilConfig
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+
+# `pneuctl run` opens its operator socket under $XDG_RUNTIME_DIR by default
+# (pneuctl.runtime.opsocket): a private directory per test session, inherited by every
+# subprocess, so the test runs of two checkouts on one machine never share a socket (a second
+# loop on a held socket refuses to start)
+os.environ["XDG_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="pneuctl-test-run-")
 
 
 def build_plant_config(**sections: dict[str, Any]) -> PlantConfig:

@@ -352,6 +352,48 @@ def test_a_second_loop_on_the_same_socket_refuses_to_start(contact_loop):
     assert lp.status()["cycle"] > 0 and lp.proc.poll() is None  # the first one goes on, socket and all
 
 
+def test_watch_draws_the_loop_in_a_terminal_and_quitting_changes_nothing(contact_loop):
+    """`pneuctl watch` in a pseudo-terminal: it draws the panel (state, angle, torque traces,
+    the tank bar, the loop's statistics, the last events), Ctrl-C ends it with status 0, and the
+    loop goes on as it was (watch only sends status)."""
+    import pty
+
+    lp = contact_loop
+    before = lp.status()
+    pid, fd = pty.fork()
+    if pid == 0:  # the child: watch on the pty
+        os.environ.update({"COLUMNS": "130", "LINES": "30", "TERM": "xterm"})
+        os.execv(PNEUCTL, [PNEUCTL, "watch", "--socket", str(lp.sock)])
+    screen = b""
+    end = time.monotonic() + WAIT
+    while screen.count(b"pneuctl watch") < 5 and time.monotonic() < end:  # a few frames
+        try:
+            screen += os.read(fd, 65536)
+        except OSError:
+            break
+    os.kill(pid, signal.SIGINT)
+    while True:
+        try:
+            chunk = os.read(fd, 65536)
+        except OSError:
+            break
+        if not chunk:
+            break
+        screen += chunk
+    _, status = os.waitpid(pid, 0)
+    os.close(fd)
+    text = screen.decode(errors="replace")
+    assert os.waitstatus_to_exitcode(status) == 0, text[-2000:]
+    for word in ("pneuctl watch", "state", "CONTACT", "mode unified", "angle", "desired", "estimated", "tank",
+                 "lower 1.000, upper 4.000 mJ", "rho", "wake latency p99", "events", "Ctrl-C quits"):
+        assert word in text, word
+    assert "▁" in text or "█" in text  # the traces and the bar
+    after = lp.status()
+    for key in ("tau_d_f", "stiffness", "q_d2", "mode", "state", "fault"):
+        assert after[key] == before[key], key
+    assert after["cycle"] > before["cycle"]
+
+
 def test_the_audit_trail_holds_every_command(contact_loop):
     """Stopped by `pneuctl stop` (the CLI); then events.jsonl holds one command event per
     command sent (accepted or refused, with uid, pid, result and cycle), the fuzz included."""

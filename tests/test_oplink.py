@@ -93,3 +93,12 @@ def test_a_reply_pipe_nobody_reads_drops_and_the_loop_goes_on():
     assert s.loop.result.cycles == 3000
     assert ls.replies_dropped > 0  # a pipe holds 64 KiB: most of 3000 replies could not be written
     ls.close()
+
+
+def test_a_loop_that_does_not_read_makes_submit_refuse_instead_of_block():
+    ls, ss = link_pair(ring=0)
+    tokens = [ss.submit(commands.SetTorque(0.1), "set torque 0.1", "test", {}) for _ in range(2000)]
+    assert tokens[0] == 1 and None in tokens  # the pipe filled: refused, never blocked
+    sent = [t for t in tokens if t is not None]
+    assert sent == list(range(1, len(sent) + 1)) and ss.counter[0] == len(sent)
+    ls.close()

@@ -47,9 +47,19 @@ def _mJ(x: float | None) -> float | None:
 
 
 def event_line(e: dict) -> str:
+    t = e.get("t")
+    head = f"{t:9.4f} s  " if isinstance(t, (int, float)) else " " * 13
+    kind = e.get("event", "?")
+    if kind == "command":  # an operator's or a scenario's command, with its result
+        who = f"uid {e['uid']}, " if "uid" in e else ""
+        cyc = f"cycle {e['cycle']}" if e.get("cycle") is not None else "not taken"
+        return (head + f"command {e.get('command')!r} {'accepted' if e.get('accepted') else 'refused'} "
+                f"({who}{cyc}): {e.get('message', '')}")
+    if kind == "operator refused":
+        return head + f"operator refused uid {e.get('uid')}: {e.get('why', '')}"
     skip = {"t", "event", "wall_time", "level"}
     detail = ", ".join(f"{k}={v}" for k, v in e.items() if k not in skip)
-    return f"{e.get('t', 0.0):9.4f} s  {e.get('event', '?')}" + (f": {detail}" if detail else "")
+    return head + kind + (f": {detail}" if detail else "")
 
 
 def spark(values: list[float], lo: float, hi: float) -> str:
@@ -60,12 +70,13 @@ def spark(values: list[float], lo: float, hi: float) -> str:
                    for v in values)
 
 
-def bar(value: float | None, lo: float, hi: float, width: int = 30) -> tuple[str, str]:
-    """A bar of value in [0, hi] with the lower bound lo marked: (filled, empty)."""
+def bar(value: float | None, lo: float, hi: float, width: int = 30) -> tuple[str, int]:
+    """A bar of value over [0, hi] (the tank's upper bound), and where the lower bound lo is on it."""
+    mark = max(0, min(width - 1, round(lo / hi * width))) if hi > 0 else 0
     if value is None or hi <= 0:
-        return "", "?" * width
+        return "?" * width, mark
     n = max(0, min(width, round(value / hi * width)))
-    return "█" * n, "░" * (width - n)
+    return "█" * n + "░" * (width - n), mark
 
 
 class Watch:
@@ -111,12 +122,13 @@ class Watch:
         trace.append(spark(list(self.estimated), lo, hi), style="magenta")
         trace.append(f"  estimated   [{lo:+.3f}, {hi:+.3f}] N m, last {len(self.desired) / 10:.0f} s")
         g.add_row("", trace)
-        filled, empty = bar(st["tank_energy"], st["tank_lower"], st["tank_upper"])
+        chars, mark = bar(st["tank_energy"], st["tank_lower"], st["tank_upper"])
         tank = Text()
         low = st["tank_energy"] is not None and st["tank_energy"] <= st["tank_lower"] * 1.05
-        tank.append(filled, style="red" if low else "green")
-        tank.append(empty, style="grey37")
-        tank.append(f" {_n(_mJ(st['tank_energy']), '.3f')} mJ  (lower {_mJ(st['tank_lower']):.3f}, upper "
+        for i, ch in enumerate(chars):  # the lower bound T_l as a bar of its own
+            tank.append("┃" if i == mark else ch, style="bold red" if i == mark else
+                        ("red" if low else "green") if ch == "█" else "grey37")
+        tank.append(f" {_n(_mJ(st['tank_energy']), '.3f')} mJ  (┃ lower {_mJ(st['tank_lower']):.3f}, upper "
                     f"{_mJ(st['tank_upper']):.3f} mJ)")
         g.add_row("tank", tank)
         g.add_row("rho", f"{_n(st['rho'], '.3f')}")

@@ -299,6 +299,9 @@ class OperatorServer:
         p = c.peer
         token = self.link.submit(cmd, text, f"operator uid {p.uid} pid {p.pid}",
                                  {"uid": p.uid, "gid": p.gid, "pid": p.pid, "request_id": rid})
+        if token is None:
+            self._refuse(c, rid, "the loop is not taking commands now (its queue is full); try again", text)
+            return
         self.waiting[token] = (c, rid, text, now + op.reply_timeout)
 
     def _refuse(self, c: Client, rid: Any, why: str, text: str) -> None:

@@ -49,6 +49,7 @@ COUNTER_AT = 1024  # int64: commands written into the pipe by the server (the se
 RING_AT = 4096  # the loop's wake-latency ring (int64 ns), page-aligned
 FRAME = struct.Struct("<I")
 MAX_FRAME = 1 << 16
+PIPE_ATOMIC = 4096  # PIPE_BUF on Linux: a write this small into a pipe is never split
 
 
 def shared_size(ring: int) -> int:
@@ -194,15 +195,23 @@ class ServerSide:
         self.latency = np.frombuffer(self.mm, dtype=np.int64, count=max(ring, 1), offset=RING_AT)
         self.counter = np.frombuffer(self.mm, dtype=np.int64, count=1, offset=COUNTER_AT)
         self.cmd_w = cmd_w
+        os.set_blocking(cmd_w, False)
         self.reply_r = reply_r
         self.buf = bytearray()
         self.tokens = 0
 
-    def submit(self, cmd: Any, text: str, source: str, audit: dict) -> int:
-        """Into the loop's pipe; the reply carries the returned token."""
+    def submit(self, cmd: Any, text: str, source: str, audit: dict) -> int | None:
+        """Into the loop's pipe; the reply carries the returned token. None when the pipe is
+        full (the loop has not read for a while): the command is not sent."""
+        data = pickle.dumps((self.tokens + 1, cmd, text, source, audit))
+        frame = FRAME.pack(len(data)) + data
+        if len(frame) > PIPE_ATOMIC:
+            raise ValueError(f"command frame of {len(frame)} bytes")  # texts are <= 256 characters: never
+        try:
+            os.write(self.cmd_w, frame)  # at most PIPE_BUF bytes: written whole or not at all
+        except BlockingIOError:
+            return None
         self.tokens += 1
-        data = pickle.dumps((self.tokens, cmd, text, source, audit))
-        os.write(self.cmd_w, FRAME.pack(len(data)) + data)  # blocking: at most a few KB in flight
         self.counter[0] += 1  # after the write: the loop reads when it sees the counter move
         return self.tokens
 
