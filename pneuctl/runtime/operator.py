@@ -55,7 +55,8 @@ import numpy as np
 from pneuctl import commands
 from pneuctl.control.limits import JointLimits
 from pneuctl.control.supervisor import STATE_NAMES
-from pneuctl.recording.events import ConsoleLines, JsonLines
+from pneuctl.recording.console import ConsoleWriter
+from pneuctl.recording.events import JsonLines
 from pneuctl.recording.threads import thread_scheduling
 from pneuctl.runtime.oplink import LoopSide, ServerSide, shared_size
 from pneuctl.runtime.opsocket import COMMAND, Claim, Peer, access_level, peer_of
@@ -103,7 +104,9 @@ class OperatorServer:
         self.events_fd = os.open(events, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o644) \
             if events else None
         self.json = JsonLines()
-        self.console = ConsoleLines() if console else None
+        # accepted commands on the run's console, from a thread of its own with a bounded queue:
+        # a console nobody reads (`pneuctl run | less`) must not stop the server (an estop!)
+        self.console = ConsoleWriter(sys.stderr, name="pneuctl-operator-console") if console else None
         self.requests = 0
         self.refused = 0
         self.loop_gone = False
@@ -142,6 +145,8 @@ class OperatorServer:
             sel.close()
             if self.events_fd is not None:
                 os.close(self.events_fd)
+            if self.console is not None:
+                self.console.close(timeout=0.5)
 
     def _timeout(self) -> float:
         now = time.monotonic()
@@ -388,10 +393,7 @@ class OperatorServer:
                 os.close(self.events_fd)
                 self.events_fd = None
         if console and self.console is not None:
-            try:
-                print(self.console.of(e), file=sys.stderr, flush=True)
-            except OSError:
-                self.console = None
+            self.console.put(e)  # never waits: a full queue drops the line
 
     def _remember(self, e: dict) -> None:
         self.recent.append(e)
