@@ -18,9 +18,17 @@ and a reply line; per STATUS_EVERY cycles one struct.pack_into of a few floats.
 
 The hook runs after the cycle's read and before the loop takes the port's commands, so a
 command that arrived is applied in that same cycle (an estop's safe voltages go out then).
-The status block is a seqlock: the writer makes the sequence odd, writes, makes it even; a
-reader copies and retries while it was odd or changed. Everything the loop writes here is
-bounded, and nothing it does here can block: a full reply pipe drops the line (counted).
+Nothing it does can block: the command pipe is read non-blocking, and a full reply pipe drops
+the line (counted).
+
+Memory order. The status block is a seqlock: the loop (its only writer) makes the sequence
+odd, writes, makes it even; a reader copies and retries while it was odd or changed. That
+relies on stores becoming visible in program order, which x86-64 guarantees and Python
+offers no fence for; on a weakly ordered CPU a reader could, rarely, take a block mixed from
+two publishes 10 ms apart, which a display can live with (commands do not depend on it).
+Commands do not depend on the counter's order either: the pipe is the kernel's, frames of at
+most PIPE_BUF bytes arrive whole, and the hook also reads the pipe every STATUS_EVERY cycles
+whether the counter moved or not, so a frame whose counter was seen early waits at most 10 ms.
 """
 
 from __future__ import annotations
@@ -97,6 +105,7 @@ class LoopSide:
         if self.pending:
             self._replies()
         if k % STATUS_EVERY == 0:
+            self._take(t)  # also without the counter (~3 us per 10 ms): see the module docstring
             self.publish(k, t)
             if k % EVENTS_EVERY == 0:
                 self._events()
