@@ -9,10 +9,11 @@
 cycle, the watchdog, the set-point generator, the command port; it configures the driver,
 checks what the driver declares against the config (a hardware period that differs from
 `loop.period` refuses to start), picks the clock (lockstep; real time; or the driver's own
-sample clock when its read paces the loop), and opens the recording. Fault policy
-(`watchdog.on_fault`, `stop_delay`) lives in the loop and behaves the same in both.
-`close` (or leaving the `with`) closes the driver, which writes the safe command, and the
-recorder; it runs on every path, also when `open` fails half-way.
+sample clock when its read paces the loop), and opens the recording (its directory locked
+for the run). Fault policy (`watchdog.on_fault`, `stop_delay`) lives in the loop and behaves
+the same in both. `close` closes the driver, which writes the safe command, and the
+recorder; `release` then unlocks the directory (after the caller wrote its summary).
+Leaving the `with` does both, on every path, also when `open` fails half-way.
 
 Recording directory: `telemetry` (binary rows), `events.jsonl` (structlog JSON lines),
 `config.json` (the resolved config); `pneuctl run` adds `summary.json`, `pneuctl sim`
