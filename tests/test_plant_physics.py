@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from hal.model import joint
+from hal.model.dynamics import chamber_pressure_rates, derivatives
 from hal.model.params import PlantConfig
 from hal.sil.plant import initial_pressures
 
@@ -446,3 +447,17 @@ def test_compiled_plant_matches_the_model_source(make_plant, monkeypatch):
     check(2.0, 9.0)
     plant.lock()
     check(10.0, 0.0)
+
+
+def test_chamber_pressure_rates_are_the_derivatives_own(params):
+    """chamber_pressure_rates (for the watchdog's model residual) is exactly the derivative's pressure
+    entries: one model, not a second copy."""
+    x = np.zeros(14)
+    x[0], x[1], x[2:6] = 0.2, 1.5, [2.5e5, 4.1e5, 3.3e5, 2.2e5]
+    x[6], x[8] = 0.4, -0.7
+    out = np.zeros(14)
+    derivatives(x, 5.0, 5.0, np.zeros(6), params, out)
+    xp1, xp2, v1, v2 = -params.r * x[0], params.r * x[0], -params.r * x[1], params.r * x[1]
+    got = chamber_pressure_rates(*x[2:6], xp1, xp2, v1, v2, x[6], x[8], params)
+    # the same equations compiled in two places: equal to the rounding of fastmath's contractions
+    np.testing.assert_allclose(got, out[2:6], rtol=1e-13, atol=0)

@@ -51,6 +51,18 @@ def _cylinder_rates(p_b, p_r, x_p, dx_p, xs, P):
             mi_b - mo_b, mi_r - mo_r)
 
 
+@jit_outer
+def chamber_pressure_rates(p11, p12, p21, p22, xp1, xp2, dxp1, dxp2, xs1, xs2, P):
+    """dp/dt of the four chambers (3)-(4), Pa/s, at given pressures, piston positions and
+    velocities and spool positions: exactly the plant's equations (the same `_cylinder_rates`
+    the derivative uses), for callers outside the integrator, such as the watchdog's check of
+    a measured pressure change against the sign the model expects. One compiled call for all
+    four: through `py_func` the nested model calls cost ~60 us per cylinder."""
+    a, b, _, _ = _cylinder_rates(p11, p12, xp1, dxp1, xs1, P)
+    c, d, _, _ = _cylinder_rates(p21, p22, xp2, dxp2, xs2, P)
+    return a, b, c, d
+
+
 @jit
 def derivatives(x, u1, u2, env, P, out):
     """out = dx/dt for state x, valve voltages u1, u2 (held), environment env."""
