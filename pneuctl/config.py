@@ -36,7 +36,7 @@ from hal.sil.config import SilConfig, plant_problems
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.control.limits import JointLimits, LimitError, LimitsConfig
 from pneuctl.runtime.realtime import RealtimeConfig
-from pneuctl.runtime.watchdog import WatchdogConfig
+from pneuctl.runtime.watchdog import WatchdogConfig, plausibility_limits, sensor_model_of
 
 __all__ = ["Config", "ConfigError", "LoopConfig", "config_model", "load_config"]
 
@@ -303,4 +303,7 @@ def summary(cfg: Config, tree: ConfigTree) -> list[str]:
         lines.append(f"stability   |lambda h| <= {free.lam * s.step:.2g} ({free.name.removeprefix('the ')}), "
                      f"{touch.lam * s.step:.2g} in contact (k_c {c.stiffness:g}, d_c {c.damping:g}); "
                      f"RK4 needs < {RK4_LIMIT}")
+    # the sensor plausibility limits derived from this config (pneuctl/runtime/plausibility.py)
+    lim = plausibility_limits(cfg.watchdog, cfg.controller_model, Ts, sensor_model_of(cfg))
+    lines += [f"watchdog    {line}" for line in lim.describe()]
     return lines

@@ -32,8 +32,15 @@ MS = 1_000_000  # ns
 # --- unit tests on synthetic samples ---------------------------------------------------------
 
 
+def _noise(seq: int, channel: int) -> float:
+    """A healthy sensor's noise, deterministic: never the same reading twice in a row (a
+    constant reading is a stuck sensor to the watchdog), within +-500 Pa, no trend."""
+    return 100.0 * ((7 * seq + 3 * channel) % 11 - 5)
+
+
 def good(seq: int, **kw) -> SensorSample:
-    s = SensorSample(index=seq, t_ns=seq * 400_000, p11=2.0e5, p12=2.4e5, p21=2.0e5, p22=2.4e5, x1=-0.001, x2=0.001)
+    s = SensorSample(index=seq, t_ns=seq * 400_000, p11=2.0e5 + _noise(seq, 0), p12=2.4e5 + _noise(seq, 1),
+                     p21=2.0e5 + _noise(seq, 2), p22=2.4e5 + _noise(seq, 3), x1=-0.001, x2=0.001)
     for k, v in kw.items():
         setattr(s, k, v)
     return s
@@ -99,7 +106,9 @@ def test_each_sample_cause_latches_at_once(name, change, text):
 
 
 def test_limits_are_inclusive():
-    wd = make(stroke_margin=0.001)
+    # the pistons jump to the stroke ends in one cycle here, which the encoder plausibility
+    # checks refuse (their own tests below): only the stroke limit is under test
+    wd = make(stroke_margin=0.001, encoder_rate={"enabled": False}, encoder_consistency={"enabled": False})
     f = Feed(wd)
     f.clean(1)
     assert f.bad(p11=wd.p_hi, p12=wd.p_lo) is None

@@ -7,23 +7,44 @@ the step produced is judged after it (`check_command`).
 Causes: sensor timeout or a repeated (stale) sample index, a pressure outside
 [pressure_min, p_supply + pressure_margin], a piston outside its stroke, NaN or infinity in
 the sample or the command, a driver fault, transient driver errors beyond the policy
-(`transient_cycles` in a row, or `transient_max` within `transient_window`), and lateness
-(N consecutive late cycles, or one cycle later than `late_max`). The first cause latches
+(`transient_cycles` in a row, or `transient_max` within `transient_window`), lateness
+(N consecutive late cycles, or one cycle later than `late_max`), and the sensors' analytic
+redundancy (pneuctl/runtime/plausibility.py: `encoder_consistency`, `encoder_rate`,
+`pressure_stuck`, `pressure_direction`, each a cause text starting with its name), judged
+on a sample that passed the checks before them. The first cause latches
 the fault; the loop then commands the safe voltages in that same cycle and keeps reading
 and recording. `request_reset()` clears the latch only when no cause has been present for
 `clear_cycles` consecutive cycles.
+
+The pressure-direction check needs to know what the valves are doing: the loop reports
+every command it wrote with `commanded(cmd)`, right after the write (the previous cycle's
+command is what the valves held while the next sample was taken).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field
 
 from hal.contract import ALL_VALID, CHANNEL_BIT, SensorSample, SensorStatus, ValveCommand
 from hal.model.params import ModelParams, Strict
+from pneuctl.runtime.plausibility import (
+    DEFAULT_PERIOD,
+    EncoderConsistencyConfig,
+    EncoderRateConfig,
+    Limits,
+    PressureDirectionConfig,
+    PressureStuckConfig,
+    SensorAssumptions,
+    SensorChecks,
+    SensorModel,
+)
+
+if TYPE_CHECKING:
+    from pneuctl.config import Config
 
 
 class WatchdogConfig(Strict):
@@ -43,11 +64,37 @@ class WatchdogConfig(Strict):
     on_fault: Literal["stop", "hold"] = Field("stop", description="stop the run after a fault (once stop_delay "
                                               "of it is recorded), or hold in FAULT until a reset")
     stop_delay: float = Field(0.5, ge=0, description="s of FAULT recorded before a run stops on a fault")
+    # analytic redundancy of the sensors (pneuctl/runtime/plausibility.py; docs/design.md)
+    sensors: SensorAssumptions = Field(SensorAssumptions(), description="the sensors the plausibility checks "
+                                       "assume; left out: the driver's sensor model (sil.sensors) or the "
+                                       "shipped sensors")
+    encoder_consistency: EncoderConsistencyConfig = EncoderConsistencyConfig()
+    encoder_rate: EncoderRateConfig = EncoderRateConfig()
+    pressure_stuck: PressureStuckConfig = PressureStuckConfig()
+    pressure_direction: PressureDirectionConfig = PressureDirectionConfig()
+
+
+def plausibility_limits(cfg: WatchdogConfig, P: ModelParams, period: float,
+                        sensors: SensorModel | None = None) -> Limits:
+    """The derived limits of the sensor plausibility checks of this watchdog config."""
+    sm = sensors or SensorModel.resolve(cfg.sensors)
+    return Limits.derive(cfg.encoder_consistency, cfg.encoder_rate, cfg.pressure_stuck, cfg.pressure_direction,
+                         P, period, sm)
+
+
+def sensor_model_of(cfg: Config) -> SensorModel:
+    """`watchdog.sensors` over the driver's own sensor model (`sil.sensors`) over the shipped one."""
+    return SensorModel.resolve(cfg.watchdog.sensors, getattr(cfg.driver_section, "sensors", None))
 
 
 class Watchdog:
-    def __init__(self, cfg: WatchdogConfig, P: ModelParams):
+    def __init__(self, cfg: WatchdogConfig, P: ModelParams, period: float = DEFAULT_PERIOD,
+                 sensors: SensorModel | None = None):
+        """`P`: the controller's model copy; `period`: the loop's cycle time; `sensors`: the
+        sensor model the plausibility checks assume (default: `cfg.sensors` over the shipped
+        sensors). `from_config` takes all three from a root config."""
         self.cfg = cfg
+        self.checks = SensorChecks(plausibility_limits(cfg, P, period, sensors), P, period)
         self.p_lo = cfg.pressure_min
         self.p_hi = P.P_sup + cfg.pressure_margin
         self.x_max = 0.5 * P.L + cfg.stroke_margin
@@ -67,13 +114,28 @@ class Watchdog:
         self.reset_pending = False
         self.current: str | None = None  # the cause seen in the last checked cycle
 
+    @classmethod
+    def from_config(cls, cfg: Config) -> Watchdog:
+        """The watchdog of a run: the controller's model copy, the loop period, and the sensor
+        model of `watchdog.sensors` over the driver's own (`sil.sensors`) over the shipped one."""
+        return cls(cfg.watchdog, cfg.controller_model, cfg.loop.period, sensor_model_of(cfg))
+
     def check(self, s: SensorSample | None, cmd: ValveCommand | None, lateness_ns: int,
               driver_error: str | None) -> str | None:
-        """`check_sample` then `check_command`: the cause found this cycle (None when clean)."""
+        """One whole cycle as the loop runs it: `check_sample`, then `check_command`, then (for
+        a clean command) `commanded`. The cause found this cycle (None when clean)."""
         cause = self.check_sample(s, lateness_ns, driver_error)
         if cause is None and cmd is not None:
             cause = self.check_command(cmd)
+            if cause is None:
+                self.commanded(cmd)
         return cause
+
+    def commanded(self, cmd: ValveCommand) -> None:
+        """The command just written: the valves hold it until the next write. The loop calls
+        this after every successful write (the pressure-direction check models the spool from
+        these commands and stays off until the first one arrives)."""
+        self.checks.commanded(cmd.u1, cmd.u2)
 
     def check_sample(self, s: SensorSample | None, lateness_ns: int, driver_error: str | None = None,
                      transient: str | None = None, now_ns: int = 0) -> str | None:
@@ -81,7 +143,8 @@ class Watchdog:
         when clean) and latches the first. `driver_error`: a driver fault this cycle (latches);
         `transient`: a transient driver error this cycle (latches by the policy; the sample is
         then the previous one and is not judged again); `now_ns`: the cycle's time, for the
-        transient window."""
+        transient window and the spool model."""
+        self.checks.tick(now_ns)
         cause = driver_error and f"driver error: {driver_error}"
         if cause is None and transient is not None:
             cause = self._transient(transient, now_ns)
@@ -95,6 +158,8 @@ class Watchdog:
             self._transient_run = 0
         if cause is None and s is not None:
             cause = self._sample(s)
+        elif cause is not None:
+            self.checks.forget()  # a sample that was not judged is no reference either
         late = self._late_update(lateness_ns)
         if cause is None:
             cause = late
@@ -153,6 +218,14 @@ class Watchdog:
         return cause
 
     def _sample(self, s: SensorSample) -> str | None:
+        cause = self._plain(s)
+        if cause is not None or s.status & SensorStatus.STALE:
+            self.checks.forget()  # a refused or repeated reading is never the reference of a later comparison
+            return cause
+        return self.checks.judge(s)
+
+    def _plain(self, s: SensorSample) -> str | None:
+        """Status, staleness, range and finiteness of the sample."""
         st = s.status
         if st & SensorStatus.TIMEOUT:
             return "sensor timeout"

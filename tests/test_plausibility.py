@@ -1,0 +1,262 @@
+"""The sensor plausibility checks (pneuctl/runtime/plausibility.py, issue 8 section 1): limits
+derived from the config, each detector on synthetic samples (at its limit, beyond it, and the
+healthy cases it must let pass), each one switchable, a refused sample never a reference, and
+in SIL: the loop reports every command it wrote, the checks' spool follows the plant's, and
+the model's pressure change is the plant's. The reproduced cases of the issue are in
+test_stuck_sensors.py; detection times and false alarms are measured by
+scripts/detector_stats.py (docs/design.md)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hal.contract import SensorSample, ValveCommand
+from hal.model.params import ModelParams, PlantConfig
+from hal.sil.config import SensorConfig
+from pneuctl.config import load_config
+from pneuctl.runtime import plausibility
+from pneuctl.runtime.plausibility import SensorModel, repeat_probability
+from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig, plausibility_limits
+
+REPO = Path(__file__).resolve().parent.parent
+SIL_YAML = REPO / "config" / "sil.yaml"
+P = ModelParams.from_config(PlantConfig())
+Ts = 4.0e-4
+LSB = 1.0e6 / 65535  # the shipped pressure ADC: 0..10 bar over 16 bits
+CLOSED = ValveCommand(5.0, 5.0)
+TAU_ACT = P.r * (P.P_sup - P.P_atm) * (P.A1 + P.A2)  # 1.56 N m: one tendon at full pull, the other at full push
+
+
+def make(**cfg) -> Watchdog:
+    return Watchdog(WatchdogConfig(**cfg), P)
+
+
+class Feed:
+    """One cycle at a time: fresh sample indices, pressures with deterministic noise (never
+    the same reading twice: that would be a stuck sensor), the command written after it."""
+
+    def __init__(self, wd: Watchdog, cmd: ValveCommand | None = CLOSED):
+        self.wd = wd
+        self.k = 0
+        self.cmd = cmd
+        self.p = [2.0e5, 4.0e5, 2.0e5, 4.0e5]
+        self.x = 0.0  # piston 2 position; piston 1 is -x (rigid tendons)
+
+    def __call__(self, **kw) -> str | None:
+        self.k += 1
+        k = self.k
+        n = [100.0 * ((7 * k + 3 * j) % 11 - 5) for j in range(4)]
+        s = SensorSample(index=k, t_ns=k * 400_000, p11=self.p[0] + n[0], p12=self.p[1] + n[1],
+                         p21=self.p[2] + n[2], p22=self.p[3] + n[3], x1=-self.x, x2=self.x)
+        for name, v in kw.items():
+            setattr(s, name, v)
+        cause = self.wd.check_sample(s, 0, None, None, k * 400_000)
+        if self.cmd is not None:
+            self.wd.commanded(self.cmd)
+        return cause
+
+    def run(self, n: int, **kw) -> list[str]:
+        return [c for c in (self(**kw) for _ in range(n)) if c is not None]
+
+
+# --- derived limits ------------------------------------------------------------------------------
+
+
+def test_limits_derived_from_the_shipped_config():
+    lim = plausibility_limits(WatchdogConfig(), P, Ts)
+    assert lim.tolerance == pytest.approx(3e-6)  # 3 counts, no encoder noise, rigid tendons
+    a = (TAU_ACT + P.gml + TAU_ACT) / P.J_c  # actuators, gravity, an environment as strong as the actuators
+    assert lim.accel == pytest.approx(a) and lim.accel == pytest.approx(10236, rel=1e-3)
+    assert lim.rate_limit == pytest.approx(P.r * a * Ts ** 2 + 2e-6)  # 31.5 um
+    assert lim.dither and lim.stuck_n == 6
+    assert lim.dir_threshold == pytest.approx(3 * math.sqrt(2) * 1000 + 2 * LSB)  # 4.27 kPa
+    assert (lim.window, lim.dir_cycles) == (25, 10)
+    # the same through a config file, and what check-config prints
+    wd = Watchdog.from_config(load_config(SIL_YAML))
+    assert wd.checks.limits == lim
+
+
+def test_stuck_cycles_meet_the_false_alarm_target():
+    sm = SensorModel.resolve(None)
+    n = plausibility.stuck_cycles(plausibility.PressureStuckConfig(), sm, Ts)
+    per_hour = 4 * 3600 / Ts
+    assert repeat_probability(n, sm) * per_hour < 1e-3 <= repeat_probability(n - 1, sm) * per_hour
+
+
+def test_repeat_probability_matches_a_simulated_sensor():
+    """The formula behind pressure_stuck.cycles against the SIL sensor's own quantiser, at a
+    noise of 5 ADC steps (so that repeats are frequent enough to count)."""
+    rng = np.random.Generator(np.random.PCG64(7))
+    q, sigma = 10.0, 50.0
+    sm = SensorModel(q, sigma, 1e-6, 0.0)
+    n_samples = 2_000_000
+    read = np.round((3.0e5 + rng.uniform(0, q) + rng.standard_normal(n_samples) * sigma) / q)
+    same = read[1:] == read[:-1]
+    for n, tol in ((2, 0.03), (3, 0.05), (4, 0.2)):
+        run = np.all([same[i:len(same) - (n - 2) + i] for i in range(n - 1)], axis=0)
+        assert run.mean() == pytest.approx(repeat_probability(n, sm), rel=tol), n
+
+
+def test_limits_follow_the_sensor_model(tmp_path):
+    noisy = SensorModel.resolve(None, SensorConfig(encoder_noise=1e-6, pressure_noise=200.0))
+    lim = plausibility_limits(WatchdogConfig(), P, Ts, noisy)
+    assert lim.tolerance == pytest.approx(3e-6 + 6 * math.sqrt(2) * 1e-6)
+    assert lim.rate_limit == pytest.approx(P.r * lim.accel * Ts ** 2 + 2e-6 + 6 * math.sqrt(6) * 1e-6)
+    assert lim.stuck_n > 6  # less noise per ADC step: repeats are likelier, more of them are needed
+    quiet = plausibility_limits(WatchdogConfig(), P, Ts, SensorModel.resolve(None, SensorConfig(pressure_noise=0.0)))
+    assert not quiet.dither and quiet.stuck_n == 4
+    # sil.sensors is what the watchdog of a SIL run assumes; watchdog.sensors wins over it
+    f = tmp_path / "c.yaml"
+    f.write_text(f"extends: {SIL_YAML}\nsil: {{sensors: {{pressure_noise: 200.0, encoder_noise: 1.0e-6}}}}\n")
+    assert Watchdog.from_config(load_config(f)).checks.limits.tolerance == pytest.approx(lim.tolerance)
+    f.write_text(f"extends: {SIL_YAML}\nsil: {{sensors: {{encoder_noise: 1.0e-6}}}}\n"
+                 "watchdog: {sensors: {encoder_noise: 0.0}, encoder_consistency: {stretch: 2.0e-6}}\n")
+    assert Watchdog.from_config(load_config(f)).checks.limits.tolerance == pytest.approx(5e-6)
+
+
+# --- encoders --------------------------------------------------------------------------------------
+
+
+def test_consistency_limit_is_inclusive_and_the_cause_names_both_encoders():
+    f = Feed(make())
+    f.x = 0.01
+    assert f.run(5) == []
+    assert f(x2=0.01 + 3e-6) is None  # |x1 + x2| = 3 um: at the tolerance
+    cause = f(x2=0.01 + 3.5e-6)
+    assert cause == "encoder_consistency: x1 + x2 = 3.5 um beyond +-3.0 um (x1 = -10.0000 mm, x2 = 10.0035 mm)"
+    assert f.wd.fault == cause
+
+
+def test_rate_passes_any_steady_speed_and_any_stop_but_not_a_jump():
+    wd = make()
+    f = Feed(wd)
+    lim = wd.checks.rate_limit
+    for _ in range(20):  # 0.2 mm per cycle: the piston at 0.5 m/s, the joint at 28 rad/s, steadily
+        f.x += 2e-4
+        assert f() is None
+    f.x += 0.0  # an instant stop (a hard contact): the step shrinks, never a rate fault
+    assert f() is None
+    f.x += lim  # the step grows by exactly the limit: the largest acceleration
+    assert f() is None
+    f.x += 2.5 * lim  # grows by 1.5 limits
+    cause = f()
+    assert cause is not None and cause.startswith("encoder_rate: x1 moved -78.7 um in one cycle after -31.5 um "
+                                                  "(growth limit 31.5 um at 1.024e+04 rad/s2)")
+
+
+def test_rate_names_the_channel_that_jumped():
+    f = Feed(make(encoder_consistency={"enabled": False}))
+    f.run(3)
+    cause = f(x2=5e-3)
+    assert cause == ("encoder_rate: x2 moved 5000.0 um in one cycle after 0.0 um (growth limit 31.5 um at "
+                     "1.024e+04 rad/s2)")
+
+
+def test_a_refused_or_implausible_reading_is_never_a_reference():
+    f = Feed(make())
+    f.x = 0.002
+    f.run(3)
+    assert f(x1=math.nan) == "x1 is nan"
+    assert f() is None  # the step from NaN is not compared, nor is the next one against it
+    assert f() is None
+    assert f(x1=-0.002 + 5e-3).startswith("encoder_rate: x1")  # a 5 mm glitch
+    assert f() is None and f() is None  # the way back from it is no second jump
+    assert f.wd.fault_count == 1
+
+
+def test_a_gap_restarts_the_comparison():
+    wd = make()
+    f = Feed(wd)
+    f.run(3)
+    f.k += 10  # ten lost samples: the link moved 1 mm meanwhile
+    f.x += 1e-3
+    assert f() is None  # the history restarts here
+    f.x += 1e-4
+    assert f() is None  # the first step after it: nothing to compare its growth with
+    f.x += 1e-4 + wd.checks.rate_limit * 1.01  # the next step is compared again
+    assert f().startswith("encoder_rate")
+
+
+# --- pressures -------------------------------------------------------------------------------------
+
+
+def test_stuck_after_n_bit_identical_readings():
+    f = Feed(make())
+    f.run(10)
+    frozen = 2.345678e5
+    for _ in range(5):
+        assert f(p21=frozen) is None  # five identical readings: a live sensor does that < 1e-3 times per hour
+    cause = f(p21=frozen)
+    assert cause == "pressure_stuck: p21 read 2.34568 bar 6 times in a row (limit 6; noise 1e+03 Pa, ADC step 15.3 Pa)"
+
+
+def test_stuck_without_dither_counts_only_while_the_valve_moves_the_chamber():
+    """Noise below two ADC steps: a closed chamber may read the same value for long; a repeat
+    counts only while the model's flow changes the chamber by two ADC steps per cycle."""
+    quiet = SensorModel.resolve(None, SensorConfig(pressure_noise=0.0))
+    wd = Watchdog(WatchdogConfig(), P, Ts, quiet)
+    f = Feed(wd, ValveCommand(10.0, 5.0))  # valve 1 fully open: rod side from supply, bore side to exhaust
+    f.p = [3.0e5, P.P_sup, 2.0e5, 4.0e5]  # the rod side is at supply already: no flow into it
+    f.run(30, p12=P.P_sup)  # ... so its constant reading is no fault
+    assert wd.fault is None
+    causes = f.run(4, p11=3.0e5, p12=P.P_sup)  # the bore side vents at full opening and reads constant
+    assert causes == ["pressure_stuck: p11 read 3.00000 bar 4 times in a row (limit 4; noise 0 Pa, ADC step 15.3 Pa)"]
+
+
+def _directed(wd: Watchdog, rate: float, n: int) -> list[str]:
+    """Valve 1 fully open (rod side fills, bore side vents) and p12 changing by `rate` Pa per cycle."""
+    f = Feed(wd, ValveCommand(10.0, 5.0))
+    f.p = [3.0e5, 3.0e5, 2.0e5, 4.0e5]
+    causes = []
+    for _ in range(n):
+        f.p[1] += rate
+        f.p[0] -= 1000.0  # the bore side vents, as it should
+        c = f()
+        if c is not None:
+            causes.append(c)
+    return causes
+
+
+def test_direction_fault_when_a_pressure_moves_against_its_valve():
+    wd = make()
+    causes = _directed(wd, -800.0, 100)  # the rod side falls while the valve fills it
+    assert causes and causes[0].startswith("pressure_direction: p12 changed -")
+    assert "cycles in a row (limits 4.27 kPa, 10 cycles)" in causes[0]
+    assert wd.fault == causes[0]
+    assert _directed(make(), +800.0, 100) == []  # the same change with the flow is no fault
+
+
+def test_direction_is_off_until_the_loop_reports_a_command():
+    wd = make()
+    f = Feed(wd, cmd=None)  # a loop that never calls commanded(): the valve state is unknown
+    f.p = [3.0e5, 3.0e5, 2.0e5, 4.0e5]
+    for _ in range(200):
+        f.p[1] -= 800.0
+        assert f() is None
+    assert not wd.checks.armed
+
+
+CASES = {  # a fault each detector sees, with the others unable to see it
+    "encoder_consistency": lambda f: f.run(3) + f.run(1, x2=2e-5),
+    "encoder_rate": lambda f: f.run(3) + [f(x1=1e-3, x2=-1e-3)],
+    "pressure_stuck": lambda f: f.run(3) + f.run(8, p22=4.1e5),
+    "pressure_direction": None,
+}
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_each_detector_is_on_by_default_and_can_be_switched_off(name):
+    for enabled in (True, False):
+        wd = make(**{name: {"enabled": enabled}})
+        if name == "pressure_direction":
+            causes = _directed(wd, -800.0, 100)
+        else:
+            causes = [c for c in CASES[name](Feed(wd)) if c is not None]  # type: ignore[misc]
+        if enabled:
+            assert causes and causes[0].startswith(f"{name}: "), causes
+        else:
+            assert not any(c.startswith(f"{name}: ") for c in causes), causes
