@@ -239,6 +239,7 @@ class ControlLoop:
                 c1 = perf_ns()
                 try:
                     driver.write(cmd, info)
+                    wd.commanded(cmd)  # what the valves hold while the next sample is taken
                 except TransientDriverError as e:
                     driver.on_error(e)
                     if wd.transient_error(f"write: {_text(e)}", info.start_ns):

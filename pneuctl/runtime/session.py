@@ -97,7 +97,7 @@ class Session:
         else:
             gen = SetpointGenerator(trajectory or Trajectory(start=cfg.setpoints.position),
                                     torque or TorqueProfile(offset=cfg.setpoints.torque))
-        wd = Watchdog(cfg.watchdog, cfg.controller_model)
+        wd = Watchdog.from_config(cfg)
         driver.configure(safe)
         caps = driver.capabilities
         if caps.period is not None and abs(caps.period - Ts) > PERIOD_TOLERANCE * Ts:
