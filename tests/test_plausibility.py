@@ -8,6 +8,7 @@ scripts/detector_stats.py (docs/design.md)."""
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
@@ -18,8 +19,11 @@ from hal.contract import SensorSample, ValveCommand
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil.config import SensorConfig
 from pneuctl.config import load_config
+from pneuctl.experiments.scenario import load_scenario
+from pneuctl.experiments.sim import ScenarioScript
 from pneuctl.runtime import plausibility
 from pneuctl.runtime.plausibility import SensorModel, repeat_probability
+from pneuctl.runtime.session import Session
 from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig, plausibility_limits
 
 REPO = Path(__file__).resolve().parent.parent
@@ -260,3 +264,114 @@ def test_each_detector_is_on_by_default_and_can_be_switched_off(name):
             assert causes and causes[0].startswith(f"{name}: "), causes
         else:
             assert not any(c.startswith(f"{name}: ") for c in causes), causes
+
+
+# --- in SIL: the loop's reports, the spool, the model ---------------------------------------------
+
+
+def _session_run(tmp_path: Path, duration: float, hook, overrides: dict | None = None):
+    sc = {"name": "move", "config": str(SIL_YAML), "duration": duration, "seed": 2, "overrides": overrides or {},
+          "trajectory": {"start": 0.0, "segments": [{"move_to": 0.4, "duration": 0.3}, {"move_to": -0.2,
+                                                                                          "duration": 0.2}]}}
+    f = tmp_path / "move.yaml"
+    f.write_text(json.dumps(sc))
+    ls = load_scenario(f)
+    script = ScenarioScript(ls, Ts, ls.config.model.tau_max)
+
+    class Hook:
+        def attach(self, session):
+            script.attach(session)
+            hook.attach(session)
+
+        def __call__(self, k, t):
+            script(k, t)
+            hook(k, t)
+
+    with Session.open(ls.config, realtime=False, trajectory=ls.scenario.trajectory, before_cycle=Hook()) as s:
+        res = s.run(int(round(duration / Ts)))
+        return s, res
+
+
+def test_the_loop_reports_every_command_it_wrote(tmp_path, monkeypatch):
+    """The watchdog learns each command right after the driver got it (the loop's report):
+    at the start of cycle k the SIL valves hold exactly what was reported in cycle k - 1."""
+    seen: list[tuple[float, float]] = []
+    orig = Watchdog.commanded
+
+    def spy(self, cmd):
+        seen.append((cmd.u1, cmd.u2))
+        orig(self, cmd)
+
+    monkeypatch.setattr(Watchdog, "commanded", spy)
+
+    class Held:
+        def attach(self, session):
+            self.drv = session.driver
+            self.held: list[tuple[float, float]] = []
+
+        def __call__(self, k, t):
+            c = self.drv.command
+            self.held.append((c.u1, c.u2))
+
+    hook = Held()
+    s, res = _session_run(tmp_path, 0.2, hook)
+    assert res.faults == [] and s.loop.watchdog.checks.armed
+    assert len(seen) == res.cycles  # one report per cycle
+    assert hook.held[1:] == seen[:-1]
+    assert len(set(seen)) > 100  # the controller's commands, not a constant
+
+
+def test_the_spool_model_follows_the_plants_spool(tmp_path):
+    """Before cycle k's judgement the checks' spool is the one at cycle k - 1; the plant's
+    spool at cycle k - 1 was recorded by the hook then (the same time: the sample's)."""
+
+    class Spool:
+        def attach(self, session):
+            self.plant = session.driver.plant
+            self.checks = session.loop.watchdog.checks
+            self.prev: tuple[float, float] | None = None
+            self.err = 0.0
+            self.n = 0
+
+        def __call__(self, k, t):
+            if self.prev is not None:
+                est = self.checks._xs
+                self.err = max(self.err, abs(est[0] - self.prev[0]), abs(est[1] - self.prev[1]))
+                self.n += 1
+            self.prev = (float(self.plant.x[6]), float(self.plant.x[8]))
+
+    hook = Spool()
+    s, res = _session_run(tmp_path, 0.5, hook)
+    assert hook.n == res.cycles - 1 and res.faults == []
+    assert hook.err < 1e-9
+
+
+def test_the_models_pressure_change_is_the_plants(tmp_path):
+    """Noise-free pressure sensors during fast moves: over each direction window the model's
+    change is the measured one within 1 % plus 4 ADC steps (measured: 0.5 % and 3 steps, from
+    the quantisation of the readings and of the encoder velocity, and the midpoint rule)."""
+
+    class Window:
+        def attach(self, session):
+            self.checks = session.loop.watchdog.checks
+            self.sample = session.loop.sample
+            self.M: list = []
+            self.p: list = []
+
+        def __call__(self, k, t):
+            c = self.checks  # judged up to cycle k - 1; the sample of cycle k is read, not judged
+            self.M.append(list(c._sum_m) if c._dir_live else [math.nan] * 4)
+            s = self.sample
+            self.p.append([s.p11, s.p12, s.p21, s.p22])
+
+    hook = Window()
+    W = 25
+    s, res = _session_run(tmp_path, 0.5, hook, {"sil": {"sensors": {"pressure_noise": 0.0}}})
+    assert res.faults == []
+    M = np.array(hook.M)[W + 2:]  # row i: the window ending at cycle i - 1
+    p = np.array(hook.p)
+    D = p[W + 1:-1] - p[1:-W - 1]  # p(i - 1) - p(i - 1 - W), aligned with M
+    assert M.shape == D.shape and np.all(np.isfinite(M))
+    assert np.mean(np.abs(M) > 10e3) > 0.02 and np.max(np.abs(M)) > 50e3  # the moves changed pressures fast
+    err = np.abs(D - M)
+    assert np.all(err <= 0.01 * np.abs(M) + 4 * LSB), float(np.max(err - 0.01 * np.abs(M)))

@@ -284,6 +284,17 @@ def test_every_run_completes(runs, name):
     assert np.all((tel["u1"] >= 0) & (tel["u1"] <= 10) & (tel["u2"] >= 0) & (tel["u2"] <= 10))
 
 
+@pytest.mark.parametrize("name", NAMES)
+def test_no_false_alarm_of_the_sensor_checks(runs, name):
+    """The shipped scenarios with the shipped noise raise no fault but the injected ones (the
+    plausibility checks, issue 8: longer runs in scripts/detector_stats.py)."""
+    ls, run, tel = runs[name]
+    injected = {f.at for f in ls.config.sil.faults}
+    for t, cause in run.result.faults:
+        assert any(abs(t - at) < 1e-9 for at in injected), (t, cause)
+    assert len(run.result.faults) == (1 if injected else 0)
+
+
 # --- determinism -----------------------------------------------------------------------------
 
 
