@@ -372,7 +372,7 @@ class SensorChecks:
         self._index = s.index
         cause = self._encoders(s.x1, s.x2)
         p = (s.p11, s.p12, s.p21, s.p22)
-        if self._have_p:
+        if self._have_p and (self.on_stuck or self.on_direction):  # switched off: no cost either
             c = self._pressures(p)
             if cause is None:
                 cause = c
@@ -424,7 +424,7 @@ class SensorChecks:
         pp = self._p
         Ts = self.Ts
         armed = self.armed
-        if armed:
+        if armed and (self.on_direction or not self.dither):
             xs, xs0 = self._xs, self._xs_prev
             r = chamber_pressure_rates(0.5 * (p[0] + pp[0]), 0.5 * (p[1] + pp[1]), 0.5 * (p[2] + pp[2]),
                                        0.5 * (p[3] + pp[3]), self._xm1, self._xm2, self._v1, self._v2,
@@ -432,24 +432,24 @@ class SensorChecks:
             m = (r[0] * Ts, r[1] * Ts, r[2] * Ts, r[3] * Ts)  # the model's change over this cycle
         else:
             m = (0.0, 0.0, 0.0, 0.0)
-        # stuck
-        same = self._same
-        n_rep = self.stuck_n - 1
-        dither = self.dither
-        for j in range(4):
-            if p[j] == pp[j]:
-                if dither or (armed and abs(m[j]) >= self.stuck_min_change):
-                    same[j] += 1
-                    if same[j] >= n_rep and cause is None and self.on_stuck:
-                        cause = (f"pressure_stuck: {_PRESSURES[j]} read {p[j] / 1e5:.5f} bar {same[j] + 1} times "
-                                 f"in a row (limit {self.stuck_n}; noise {self.sensors.pressure_noise:.3g} Pa, "
-                                 f"ADC step {self.sensors.pressure_resolution:.3g} Pa)")
-            else:
-                same[j] = 0
-        top = max(same)
-        if top > self.peaks["pressure_stuck"] * n_rep:
-            self.peaks["pressure_stuck"] = top / n_rep
-        if not armed:
+        if self.on_stuck:
+            same = self._same
+            n_rep = self.stuck_n - 1
+            dither = self.dither
+            for j in range(4):
+                if p[j] == pp[j]:
+                    if dither or (armed and abs(m[j]) >= self.stuck_min_change):
+                        same[j] += 1
+                        if same[j] >= n_rep and cause is None:
+                            cause = (f"pressure_stuck: {_PRESSURES[j]} read {p[j] / 1e5:.5f} bar {same[j] + 1} "
+                                     f"times in a row (limit {self.stuck_n}; noise {self.sensors.pressure_noise:.3g} "
+                                     f"Pa, ADC step {self.sensors.pressure_resolution:.3g} Pa)")
+                else:
+                    same[j] = 0
+            top = max(same)
+            if top > self.peaks["pressure_stuck"] * n_rep:
+                self.peaks["pressure_stuck"] = top / n_rep
+        if not (armed and self.on_direction):
             return cause
         # direction: ring_p[i] holds the reading W cycles ago (or at the start of the history),
         # ring_m[i] the model's change of that cycle; M and D span the same cycles
@@ -474,7 +474,7 @@ class SensorChecks:
             ring_p[i] = p[j]
             if (M > thr and D < -thr) or (M < -thr and D > thr):
                 against[j] += 1
-                if against[j] >= self.dir_cycles and cause is None and self.on_direction:
+                if against[j] >= self.dir_cycles and cause is None:
                     cause = (f"pressure_direction: {_PRESSURES[j]} changed {D / 1e3:+.1f} kPa over {W} cycles "
                              f"where the model predicts {M / 1e3:+.1f} kPa, {against[j]} cycles in a row "
                              f"(limits {thr / 1e3:.3g} kPa, {self.dir_cycles} cycles)")
