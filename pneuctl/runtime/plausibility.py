@@ -32,10 +32,11 @@ starts with it, so the event log says which one fired), each on by default:
 How a sample is judged: the watchdog runs its plain checks first; a sample that fails them
 is never the reference of a later comparison (`forget`). Only consecutive fresh samples
 (sample index + 1) are compared; after a gap (stale, lost or refused samples) the
-histories restart. The spool model runs every cycle from the commands the loop reports
-(`commanded`), through missed cycles too; until the loop has reported a command the checks
-that need it (direction, and the flow gate of a noise-free stuck check) stay off, so a
-loop that does not report them cannot make them fire on a wrong valve state.
+histories restart. The spool model (the valve's own, stepped exactly) runs every cycle
+from the commands the loop reports (`commanded`), through missed cycles too; until the
+loop has reported a command the checks that need it (direction, and the flow gate of a
+noise-free stuck check) stay off, so a loop that does not report them cannot make them
+fire on a wrong valve state.
 
 All thresholds are derived from the config (sensor resolution and noise, the controller's
 model copy, the loop period) unless set; docs/design.md gives the reasoning and the
@@ -53,11 +54,11 @@ from pydantic import Field
 from hal.contract import SensorSample
 from hal.model.dynamics import chamber_pressure_rates
 from hal.model.params import ModelParams, Strict
-from hal.model.valve import spool_accel, spool_command
+from hal.model.valve import spool_command
 from hal.sil.config import SensorConfig
+from pneuctl.control.force_control import spool_step_matrices
 
 DEFAULT_PERIOD = 4.0e-4  # s: the shipped loop.period (DESIGN 5), for a watchdog built without a config
-SPOOL_SUBSTEPS = 40  # RK4 steps per cycle when the spool's transition over one cycle is computed
 STUCK_FALSE_ALARMS_PER_HOUR = 1.0e-3  # target of the derived pressure_stuck.cycles (4 channels)
 NOISE_SIGMAS = 6.0  # a noise bound: a Gaussian exceeds 6 sigma with probability 2e-9 per sample
 DIRECTION_SIGMAS = 3.0  # threshold of a window's change in sigmas of its noise (see direction_threshold)
@@ -208,27 +209,6 @@ def direction_threshold(cfg: PressureDirectionConfig, sm: SensorModel) -> float:
     return DIRECTION_SIGMAS * math.sqrt(2.0) * sm.pressure_noise + 2.0 * sm.pressure_resolution
 
 
-def spool_transition(P: ModelParams, Ts: float) -> tuple[float, float, float, float, float, float]:
-    """The spool's exact transition over one cycle with the command held (zero-order hold),
-    x' = a x + b v + c x_cmd, v' = d x + e v + f x_cmd, found by integrating the valve model's
-    own `spool_accel` (linear in x, v and x_cmd) from unit states: no second copy of it."""
-    acc = spool_accel.py_func
-    h = Ts / SPOOL_SUBSTEPS
-
-    def run(x: float, v: float, c: float) -> tuple[float, float]:
-        for _ in range(SPOOL_SUBSTEPS):
-            k1x, k1v = v, acc(x, v, c, P)
-            k2x, k2v = v + 0.5 * h * k1v, acc(x + 0.5 * h * k1x, v + 0.5 * h * k1v, c, P)
-            k3x, k3v = v + 0.5 * h * k2v, acc(x + 0.5 * h * k2x, v + 0.5 * h * k2v, c, P)
-            k4x, k4v = v + h * k3v, acc(x + h * k3x, v + h * k3v, c, P)
-            x += h / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x)
-            v += h / 6.0 * (k1v + 2.0 * k2v + 2.0 * k3v + k4v)
-        return x, v
-
-    (a, d), (b, e), (c, f) = run(1.0, 0.0, 0.0), run(0.0, 1.0, 0.0), run(0.0, 0.0, 1.0)
-    return a, b, c, d, e, f
-
-
 # --- the detectors -----------------------------------------------------------------------------
 
 _PRESSURES = ("p11", "p12", "p21", "p22")
@@ -302,7 +282,10 @@ class SensorChecks:
         self.dir_cycles = L.dir_cycles
         self.dir_threshold = L.dir_threshold
         self._period_ns = Ts * 1e9
-        self._phi = spool_transition(P, Ts)
+        # the valve's spool over one cycle with the command held: the exact step the force
+        # controller's Smith predictor uses, of the same model (hal.model.valve.spool_accel)
+        (a, b, c), (d, e, f) = spool_step_matrices(P.w_spool, P.z_spool, Ts)
+        self._phi = (a, b, c, d, e, f)
         self._xs = [0.0, 0.0]  # spool positions now (normalised), from the commands the valves held
         self._vs = [0.0, 0.0]
         self._xs_prev = [0.0, 0.0]  # at the previous cycle
