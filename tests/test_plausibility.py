@@ -18,7 +18,7 @@ import pytest
 from hal.contract import SensorSample, ValveCommand
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil.config import SensorConfig
-from pneuctl.config import load_config
+from pneuctl.config import ConfigError, load_config
 from pneuctl.experiments.scenario import load_scenario
 from pneuctl.experiments.sim import ScenarioScript
 from pneuctl.runtime import plausibility
@@ -120,6 +120,19 @@ def test_limits_follow_the_sensor_model(tmp_path):
     f.write_text(f"extends: {SIL_YAML}\nsil: {{sensors: {{encoder_noise: 1.0e-6}}}}\n"
                  "watchdog: {sensors: {encoder_noise: 0.0}, encoder_consistency: {stretch: 2.0e-6}}\n")
     assert Watchdog.from_config(load_config(f)).checks.limits.tolerance == pytest.approx(5e-6)
+
+
+def test_bad_settings_are_one_line_config_errors(tmp_path):
+    f = tmp_path / "c.yaml"
+    for text, where in (("watchdog: {pressure_stuck: {cycles: 1}}", "watchdog.pressure_stuck.cycles"),
+                        ("watchdog: {encoder_consistency: {tolerance: 0.1}}", "watchdog.encoder_consistency.tolerance"),
+                        ("watchdog: {sensors: {pressure_noise: -1}}", "watchdog.sensors.pressure_noise"),
+                        ("watchdog: {encoder_rate: {enable: false}}", "watchdog.encoder_rate.enable")):
+        f.write_text(f"extends: {SIL_YAML}\n{text}\n")
+        with pytest.raises(ConfigError) as e:
+            load_config(f)
+        lines = str(e.value).splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"{f}: {where}: "), lines
 
 
 # --- encoders --------------------------------------------------------------------------------------

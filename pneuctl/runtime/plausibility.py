@@ -47,13 +47,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import Field
 
 from hal.contract import SensorSample
 from hal.model.dynamics import chamber_pressure_rates
-from hal.model.params import ModelParams, Strict
+from hal.model.params import ModelParams, Strict, plausible
 from hal.model.valve import spool_command
 from hal.sil.config import SensorConfig
 from pneuctl.control.force_control import spool_step_matrices
@@ -62,6 +62,7 @@ DEFAULT_PERIOD = 4.0e-4  # s: the shipped loop.period (DESIGN 5), for a watchdog
 STUCK_FALSE_ALARMS_PER_HOUR = 1.0e-3  # target of the derived pressure_stuck.cycles (4 channels)
 NOISE_SIGMAS = 6.0  # a noise bound: a Gaussian exceeds 6 sigma with probability 2e-9 per sample
 DIRECTION_SIGMAS = 3.0  # threshold of a window's change in sigmas of its noise (see direction_threshold)
+_TENTH_OF_STROKE = "a tenth of the stroke: beyond that the check would never fire"
 
 
 # --- config ------------------------------------------------------------------------------------
@@ -71,41 +72,52 @@ class SensorAssumptions(Strict):
     """The sensors the detectors assume. Fields left out come from the driver's own sensor
     model when it has one (`sil.sensors`), otherwise from the shipped sensors (DESIGN 5)."""
 
-    pressure_resolution: float | None = Field(None, gt=0, description="Pa per ADC step of the pressure sensors")
-    pressure_noise: float | None = Field(None, ge=0, description="pressure noise std, Pa (white, per sample)")
-    encoder_resolution: float | None = Field(None, gt=0, description="encoder count, m")
-    encoder_noise: float | None = Field(None, ge=0, description="encoder noise std before quantisation, m")
+    pressure_resolution: Annotated[float | None, plausible(None, 1.0e4, "0.1 bar per ADC step is a 7-bit "
+                                   "converter on a 10 bar sensor")] = Field(
+        None, gt=0, description="Pa per ADC step of the pressure sensors; at most 0.1 bar")
+    pressure_noise: Annotated[float | None, plausible(None, 1.0e5, "1 bar is 10 % of a 10 bar sensor's range")] = (
+        Field(None, ge=0, description="pressure noise std, Pa (white, per sample); at most 1 bar"))
+    encoder_resolution: Annotated[float | None, plausible(1.0e-9, 1.0e-3, "1 nm .. 1 mm per count")] = Field(
+        None, gt=0, description="encoder count, m; 1 nm .. 1 mm")
+    encoder_noise: Annotated[float | None, plausible(None, 1.0e-3, "at most 1 mm")] = Field(
+        None, ge=0, description="encoder noise std before quantisation, m; at most 1 mm")
 
 
 class EncoderConsistencyConfig(Strict):
     enabled: bool = True
-    tolerance: float | None = Field(None, gt=0, description="largest plausible |x1 + x2|, m; default 3 "
-                                    "encoder counts + 6 sqrt(2) encoder noise + stretch")
-    stretch: float = Field(0.0, ge=0, description="largest difference of the two tendons' elongations, m "
-                           "(0: the rigid tendons of the model; on a rig, the measured stretch at F_max)")
+    tolerance: Annotated[float | None, plausible(None, 5.0e-3, _TENTH_OF_STROKE)] = Field(
+        None, gt=0, description="largest plausible |x1 + x2|, m; default 3 encoder counts + 6 sqrt(2) encoder "
+        "noise + stretch; at most 5 mm")
+    stretch: Annotated[float, plausible(None, 5.0e-3, _TENTH_OF_STROKE)] = Field(
+        0.0, ge=0, description="largest difference of the two tendons' elongations, m (0: the rigid tendons of "
+        "the model; on a rig, the measured stretch at F_max); at most 5 mm")
 
 
 class EncoderRateConfig(Strict):
     enabled: bool = True
-    max_accel: float | None = Field(None, gt=0, description="largest joint acceleration, rad/s^2; default "
-                                    "(largest actuator torque + gravity + external_torque) / J_c")
-    external_torque: float | None = Field(None, ge=0, description="largest torque the environment can put "
-                                          "on the joint, N m; default the largest actuator torque")
+    max_accel: Annotated[float | None, plausible(None, 1.0e7, "the link would pass its stroke in 0.5 ms")] = (
+        Field(None, gt=0, description="largest joint acceleration, rad/s^2; default (largest actuator torque + "
+              "gravity + external_torque) / J_c; at most 1e7"))
+    external_torque: Annotated[float | None, plausible(None, 1.0e3, "1 kN m on a joint of 0.5 N m")] = Field(
+        None, ge=0, description="largest torque the environment can put on the joint, N m; default the largest "
+        "actuator torque; at most 1000")
 
 
 class PressureStuckConfig(Strict):
     enabled: bool = True
-    cycles: int | None = Field(None, ge=2, description="bit-identical readings in a row that are a fault; "
-                               "default from the ADC step and the noise")
+    cycles: int | None = Field(None, ge=2, le=100000, description="bit-identical readings in a row that are a "
+                               "fault; default from the ADC step and the noise")
 
 
 class PressureDirectionConfig(Strict):
     enabled: bool = True
     window: int = Field(25, ge=2, le=1000, description="cycles over which the measured and the model's "
                         "pressure change are compared")
-    cycles: int = Field(10, ge=1, description="consecutive cycles against the model's sign that are a fault")
-    threshold: float | None = Field(None, gt=0, description="both changes must exceed it, Pa; default "
-                                    "3 sqrt(2) pressure noise + 2 ADC steps")
+    cycles: int = Field(10, ge=1, le=100000, description="consecutive cycles against the model's sign that are "
+                        "a fault")
+    threshold: Annotated[float | None, plausible(None, 1.0e6, "more than the whole supply pressure")] = Field(
+        None, gt=0, description="both changes must exceed it, Pa; default 3 sqrt(2) pressure noise + 2 ADC "
+        "steps; at most 10 bar")
 
 
 @dataclass(frozen=True)
