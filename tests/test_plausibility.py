@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from hal.contract import SensorSample, ValveCommand
+from hal.model.dynamics import chamber_pressure_rates
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil.config import SensorConfig
 from pneuctl.config import ConfigError, load_config
@@ -245,6 +246,29 @@ def test_direction_fault_when_a_pressure_moves_against_its_valve():
     assert "cycles in a row (limits 4.27 kPa, 10 cycles)" in causes[0]
     assert wd.fault == causes[0]
     assert _directed(make(), +800.0, 100) == []  # the same change with the flow is no fault
+
+
+def test_a_chamber_at_its_source_is_no_evidence_of_flow():
+    """A rod side filled to supply with its valve open: the readings straddle supply with the
+    noise. The model at each reading predicts inflow below supply and backflow above, not
+    symmetrically; the rate within the noise's bounds is 0 there, and the window's model
+    change stays below the threshold (at the readings themselves it summed to +31 kPa)."""
+    delta = 3 * 1000.0 / math.sqrt(2)
+    args = (0.0, 0.0, 0.0, 0.0, 1.0, 0.0, P)  # pistons centred at rest, valve 1 open to supply on the rod side
+    assert plausibility.certain_rates(3e5, P.P_sup, 3e5, 3e5, delta, *args)[1] == 0.0
+    at = chamber_pressure_rates(3e5, P.P_sup - 1000.0, 3e5, 3e5, *args)[1]
+    assert at > 1e6  # the model at a reading 1 kPa below supply: > 1 bar/s of inflow
+    below = plausibility.certain_rates(3e5, P.P_sup - 20e3, 3e5, 3e5, delta, *args)[1]
+    assert 0.0 < below < chamber_pressure_rates(3e5, P.P_sup - 20e3, 3e5, 3e5, *args)[1]  # real inflow counts
+    wd = make()
+    f = Feed(wd, ValveCommand(10.0, 5.0))
+    f.p = [1.5e5, P.P_sup, 2.0e5, 4.0e5]
+    rng = np.random.Generator(np.random.PCG64(3))
+    top = 0.0
+    for _ in range(200):
+        assert f(p12=P.P_sup + 1000.0 * float(rng.standard_normal())) is None
+        top = max(top, wd.checks._sum_m[1])
+    assert top < wd.checks.dir_threshold
 
 
 def test_direction_is_off_until_the_loop_reports_a_command():

@@ -53,6 +53,7 @@ from pydantic import Field
 
 from hal.contract import SensorSample
 from hal.model.dynamics import chamber_pressure_rates
+from hal.model.jit import jit, jit_outer
 from hal.model.params import ModelParams, Strict, plausible
 from hal.model.valve import spool_command
 from hal.sil.config import SensorConfig
@@ -221,6 +222,35 @@ def direction_threshold(cfg: PressureDirectionConfig, sm: SensorModel) -> float:
     return DIRECTION_SIGMAS * math.sqrt(2.0) * sm.pressure_noise + 2.0 * sm.pressure_resolution
 
 
+@jit_outer
+def certain_rates(p11, p12, p21, p22, delta, xp1, xp2, dxp1, dxp2, xs1, xs2, P):
+    """dp/dt of the four chambers as far as its sign is certain for any pressure within
+    +-delta (the noise) of the given ones, Pa/s: dp/dt falls with p (inflow shrinks, outflow
+    grows; the piston term alpha p dV/V, which can rise with p, changes by ~0.1 Pa per cycle
+    over 2 delta), so it lies between the model's rates at p + delta and p - delta: the one
+    nearer zero counts, or 0 when they differ in sign. Why: near a source the noise of a reading straddles
+    it (a chamber filled to supply reads above and below it); at the reading itself the model
+    predicts inflow below supply and backflow above, with a bias, as the flow function is
+    steep there, that summed over a window once made the model's change +7 kPa where the
+    saturated chamber did not move (found in 60 s budget scenarios). One compiled call: the
+    parameter tuple is unboxed once."""
+    a0, a1, a2, a3 = chamber_pressure_rates(p11 - delta, p12 - delta, p21 - delta, p22 - delta, xp1, xp2,
+                                            dxp1, dxp2, xs1, xs2, P)
+    b0, b1, b2, b3 = chamber_pressure_rates(p11 + delta, p12 + delta, p21 + delta, p22 + delta, xp1, xp2,
+                                            dxp1, dxp2, xs1, xs2, P)
+    return _certain(a0, b0), _certain(a1, b1), _certain(a2, b2), _certain(a3, b3)
+
+
+@jit
+def _certain(hi, lo):
+    """The rate nearer zero of the bounds [lo, hi] of a rate, or 0 when they straddle it."""
+    if lo > 0.0:
+        return lo
+    if hi < 0.0:
+        return hi
+    return 0.0
+
+
 # --- the detectors -----------------------------------------------------------------------------
 
 _PRESSURES = ("p11", "p12", "p21", "p22")
@@ -293,6 +323,8 @@ class SensorChecks:
         self.window = L.window
         self.dir_cycles = L.dir_cycles
         self.dir_threshold = L.dir_threshold
+        # the model is evaluated at the mean of two readings +- this (noise sigma / sqrt 2)
+        self._p_delta = DIRECTION_SIGMAS * L.sensors.pressure_noise / math.sqrt(2.0)
         self._period_ns = Ts * 1e9
         # the valve's spool over one cycle with the command held: the exact step the force
         # controller's Smith predictor uses, of the same model (hal.model.valve.spool_accel)
@@ -305,7 +337,7 @@ class SensorChecks:
         self.armed = False  # a command has been reported: the valve state is known
         self._now_ns: int | None = None
         # compile (or load from numba's cache) now, never inside the first cycle
-        chamber_pressure_rates(2e5, 2e5, 2e5, 2e5, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, P)
+        certain_rates(2e5, 2e5, 2e5, 2e5, 1e3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, P)
         # the largest statistic each detector saw, as a fraction of its limit (1 = a fault):
         # how close a run came to a false alarm (scripts/detector_stats.py)
         self.peaks = {"encoder_consistency": 0.0, "encoder_rate": 0.0, "pressure_stuck": 0.0,
@@ -357,6 +389,7 @@ class SensorChecks:
         self._p = (0.0, 0.0, 0.0, 0.0)
         self._same = [0, 0, 0, 0]  # bit-identical readings in a row, beyond the first
         self._dir_live = False  # the direction windows hold a consistent history
+        self._sum_m = [0.0, 0.0, 0.0, 0.0]  # the model's change over each window
 
     def judge(self, s: SensorSample) -> str | None:
         """The first cause this sample shows (None when plausible); every detector's state is
@@ -420,11 +453,12 @@ class SensorChecks:
         Ts = self.Ts
         armed = self.armed
         if armed and (self.on_direction or not self.dither):
+            # the model's change over this cycle, as far as its sign is certain (certain_rates)
             xs, xs0 = self._xs, self._xs_prev
-            r = chamber_pressure_rates(0.5 * (p[0] + pp[0]), 0.5 * (p[1] + pp[1]), 0.5 * (p[2] + pp[2]),
-                                       0.5 * (p[3] + pp[3]), self._xm1, self._xm2, self._v1, self._v2,
-                                       0.5 * (xs[0] + xs0[0]), 0.5 * (xs[1] + xs0[1]), self.P)
-            m = (r[0] * Ts, r[1] * Ts, r[2] * Ts, r[3] * Ts)  # the model's change over this cycle
+            r = certain_rates(0.5 * (p[0] + pp[0]), 0.5 * (p[1] + pp[1]), 0.5 * (p[2] + pp[2]), 0.5 * (p[3] + pp[3]),
+                              self._p_delta, self._xm1, self._xm2, self._v1, self._v2, 0.5 * (xs[0] + xs0[0]),
+                              0.5 * (xs[1] + xs0[1]), self.P)
+            m = (r[0] * Ts, r[1] * Ts, r[2] * Ts, r[3] * Ts)
         else:
             m = (0.0, 0.0, 0.0, 0.0)
         if self.on_stuck:
