@@ -364,17 +364,20 @@ class SensorChecks:
         and persistence (in lockstep the count is exact)."""
         last = self._now_ns
         self._now_ns = now_ns
-        self._xs_prev[0], self._xs_prev[1] = self._xs[0], self._xs[1]
+        xp, xs = self._xs_prev, self._xs
+        xp[0], xp[1] = xs[0], xs[1]
         if last is None:
             return  # the first cycle: the spool is where it started
         n = round((now_ns - last) / self._period_ns)
         n = 1 if n < 1 else (64 if n > 64 else n)  # after 64 cycles (26 ms) it has settled anyway
         a, b, c, d, e, f = self._phi
-        for i in (0, 1):
-            x, v, xc = self._xs[i], self._vs[i], self._cmd[i]
-            for _ in range(n):
-                x, v = a * x + b * v + c * xc, d * x + e * v + f * xc
-            self._xs[i], self._vs[i] = x, v
+        xs, vs = self._xs, self._vs
+        c1, c2 = self._cmd
+        x1, v1, x2, v2 = xs[0], vs[0], xs[1], vs[1]
+        for _ in range(n):  # written out for both valves: this runs every cycle
+            x1, v1 = a * x1 + b * v1 + c * c1, d * x1 + e * v1 + f * c1
+            x2, v2 = a * x2 + b * v2 + c * c2, d * x2 + e * v2 + f * c2
+        xs[0], vs[0], xs[1], vs[1] = x1, v1, x2, v2
 
     # --- samples -----------------------------------------------------------------------------
     def forget(self) -> None:

@@ -74,6 +74,9 @@ class WatchdogConfig(Strict):
     pressure_direction: PressureDirectionConfig = PressureDirectionConfig()
 
 
+_STALE = int(SensorStatus.STALE)  # a plain int: `IntFlag & IntFlag` costs ~0.5 us in the hot path
+
+
 def plausibility_limits(cfg: WatchdogConfig, P: ModelParams, period: float,
                         sensors: SensorModel | None = None) -> Limits:
     """The derived limits of the sensor plausibility checks of this watchdog config."""
@@ -219,7 +222,7 @@ class Watchdog:
 
     def _sample(self, s: SensorSample) -> str | None:
         cause = self._plain(s)
-        if cause is not None or s.status & SensorStatus.STALE:
+        if cause is not None or int(s.status) & _STALE:
             self.checks.forget()  # a refused or repeated reading is never the reference of a later comparison
             return cause
         return self.checks.judge(s)
