@@ -56,6 +56,18 @@ class DriverSpec:
 BUILTIN: dict[str, DriverSpec] = {
     "sil": DriverSpec("sil", "hal.sil.driver:SilDriver", section="sil", config_model="hal.sil.config:SilConfig",
                       description="software-in-the-loop: the simulated plant behind the contract", simulated=True),
+    "daqmx": DriverSpec("daqmx", "hal.daqmx.driver:DaqmxDriver", section="daqmx",
+                        config_model="hal.daqmx.config:DaqmxConfig",
+                        description="NI-DAQmx hardware through nidaqmx (pneuctl[daqmx]): hardware-timed single "
+                                    "point on one sample clock, encoder counters, the device's watchdog"),
+    # the daqmx driver on a simulated NI device (hal.daqmx.simulated): nidaqmx's own code runs,
+    # only its interpreter layer (the C library calls) is simulated, backed by the SIL plant. Its
+    # section is `sil:` (the plant), so scenarios and the SIL plant's checks apply; it reads the
+    # rig's channels from the `daqmx:` section beside it.
+    "daqmx-sim": DriverSpec("daqmx-sim", "hal.daqmx.simulated:SimulatedDaqmxDriver", section="sil",
+                            config_model="hal.sil.config:SilConfig",
+                            description="the daqmx driver on a simulated NI device backed by the SIL plant",
+                            simulated=True),
 }
 
 

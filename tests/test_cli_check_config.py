@@ -22,7 +22,7 @@ from hal.model.params import ValveConfig
 from hal.registry import available as available_drivers
 from hal.sil.config import SilConfig
 from pneuctl.cli import main
-from pneuctl.config import Config
+from pneuctl.config import Config, config_model
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINT = ROOT / "config" / "joint.yaml"
@@ -30,7 +30,7 @@ SIL = ROOT / "config" / "sil.yaml"
 DRIVERS = ", ".join(available_drivers())
 
 # the message lists the keys the schema accepts there, sorted
-TOP_KEYS = ", ".join(sorted(Config.model_fields))
+TOP_KEYS = ", ".join(sorted(config_model().model_fields))  # with the registered drivers' sections
 VALVE_KEYS = ", ".join(sorted(ValveConfig.model_fields))
 SIL_KEYS = ", ".join(sorted(SilConfig.model_fields))
 assert "driver" in TOP_KEYS and "area_max" in VALVE_KEYS and "seed" in SIL_KEYS
