@@ -267,6 +267,35 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None, ov
         raise SystemExit(3)
 
 
+@main.command("doctor")
+@click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False),
+              help="the rig config to check for (its loop period, real-time settings, driver and channels)")
+@click.option("--seconds", default=2.0, show_default=True, type=click.FloatRange(min=0.1, max=60.0),
+              help="length of the latency test of the loop's clock")
+def doctor_cmd(config_file: str | None, seconds: float) -> None:
+    """Check this machine before a bench day: one line per check, PASS / WARN / FAIL and what to do.
+
+    The kernel's preemption model, this user's rtprio and memlock limits, the CPU governor and
+    isolated CPUs, a short latency test of the loop's own clock at the configured period, and
+    the config's driver (NI-DAQmx runtime, devices and channels; or the CAN interface). Exit
+    status 1 when a check fails, 2 when the config is invalid.
+    """
+    from pneuctl.config import load_config
+    from pneuctl.runtime.doctor import FAIL, run_checks
+
+    cfg = None
+    if config_file:
+        try:
+            cfg = load_config(config_file)
+        except ConfigError as e:
+            _fail(e.lines)
+    checks = run_checks(cfg, seconds, click.echo)
+    failed = [c for c in checks if c.status == FAIL]
+    click.echo(f"{len(checks)} checks: {len(checks) - len(failed)} passed or warned, {len(failed)} failed")
+    if failed:
+        raise SystemExit(1)
+
+
 @main.command("export")
 @click.argument("recording", type=click.Path(exists=True))
 @click.option("--csv", "csv_file", type=click.Path(dir_okay=False), default=None, help="write a CSV file")

@@ -11,6 +11,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+import resource
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -54,6 +55,53 @@ def _lib():
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
 PR_SET_TIMERSLACK = 29
+CAP_IPC_LOCK, CAP_SYS_NICE = 14, 23  # capability bits (linux/capability.h)
+
+
+def _limit_text(v: int) -> str:
+    return "unlimited" if v == resource.RLIM_INFINITY else str(v)
+
+
+def rtprio_limits() -> tuple[int, int]:
+    """This process's RLIMIT_RTPRIO (soft, hard): the highest SCHED_FIFO priority it may take."""
+    return resource.getrlimit(resource.RLIMIT_RTPRIO)
+
+
+def memlock_limits() -> tuple[int, int]:
+    """This process's RLIMIT_MEMLOCK (soft, hard) in bytes."""
+    return resource.getrlimit(resource.RLIMIT_MEMLOCK)
+
+
+def has_capability(bit: int) -> bool:
+    """The capability is in this process's effective set (root has them all)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("CapEff:"):
+                    return bool(int(line.split()[1], 16) >> bit & 1)
+    except OSError:
+        pass
+    return os.geteuid() == 0
+
+
+def fifo_privilege(priority: int) -> str:
+    """What SCHED_FIFO at `priority` needs, and what this user has (one clause, for messages)."""
+    soft, hard = rtprio_limits()
+    return (f"needs an rtprio limit >= {priority} or CAP_SYS_NICE; this user's rtprio limit is {_limit_text(soft)} "
+            f"(hard {_limit_text(hard)}): grant it for a group in /etc/security/limits.conf ('@realtime - rtprio "
+            f"99') and log in again, or 'ulimit -r 99' within the hard limit (README, bench)")
+
+
+def memlock_privilege() -> str:
+    """What mlockall needs, and what this user has."""
+    soft, hard = memlock_limits()
+
+    def kb(v: int) -> str:
+        return "unlimited" if v == resource.RLIM_INFINITY else f"{v // 1024} kB"
+
+    return (f"needs a memlock limit of unlimited or CAP_IPC_LOCK; this user's memlock limit is {kb(soft)} (hard "
+            f"{kb(hard)}): grant it for a group in /etc/security/limits.conf ('@realtime - memlock unlimited') "
+            f"and log in again, or 'ulimit -l unlimited' within the hard limit (README, bench)")
 
 
 def apply_realtime(cfg: RealtimeConfig) -> RealtimeReport:
@@ -71,8 +119,8 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeReport:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(cfg.priority))
             rep.applied.append(f"SCHED_FIFO priority {cfg.priority}")
         except (PermissionError, OSError, AttributeError) as e:
-            refused("sched_fifo", f"SCHED_FIFO priority {cfg.priority} refused ({_why(e)}; needs root or an "
-                    f"rtprio limit, e.g. 'ulimit -r 99')")
+            refused("sched_fifo", f"SCHED_FIFO priority {cfg.priority} refused ({_why(e)}; "
+                    f"{fifo_privilege(cfg.priority)})")
     elif "sched_fifo" in cfg.require:
         raise RealtimeError("loop.realtime: require lists sched_fifo but priority is 0")
     if cfg.cpus:
@@ -91,8 +139,7 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeReport:
         if _lib().mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
             rep.applied.append("memory locked (mlockall)")
         else:
-            refused("lock_memory", f"mlockall refused ({os.strerror(ctypes.get_errno())}; needs root or a "
-                    f"memlock limit, e.g. 'ulimit -l unlimited')")
+            refused("lock_memory", f"mlockall refused ({os.strerror(ctypes.get_errno())}; {memlock_privilege()})")
     if _lib().prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(cfg.timer_slack_ns), 0, 0, 0) == 0:
         rep.applied.append(f"timer slack {cfg.timer_slack_ns} ns")
     else:
