@@ -193,7 +193,7 @@ def latency(period: float, rt: RealtimeConfig, late_after: float, late_max: floa
 # --- the driver -----------------------------------------------------------------------------------
 
 
-def daqmx_checks(cfg: Any) -> list[Check]:
+def daqmx_checks(cfg: Any, simulated: bool = False) -> list[Check]:
     from hal.daqmx.driver import DaqmxSetupError, daq_text, hardware_findings, import_nidaqmx
 
     try:
@@ -202,7 +202,7 @@ def daqmx_checks(cfg: Any) -> list[Check]:
         return [Check(FAIL, "nidaqmx", str(e).removeprefix("daqmx: "), "pip install 'pneuctl[daqmx]'")]
     out = [Check(PASS, "nidaqmx", f"package {getattr(nx, '__version__', '')} installed".replace("  ", " "))]
     scope: Any = None
-    if cfg.driver == "daqmx-sim":
+    if simulated:
         from hal.daqmx.simulated import SimulatedDaqmxDriver
 
         scope = SimulatedDaqmxDriver.from_config(cfg).device.installed()
@@ -298,9 +298,12 @@ def driver_checks(cfg: Any) -> list[Check]:
     from hal import registry
 
     spec = registry.spec(cfg.driver)
-    if cfg.driver in ("daqmx", "daqmx-sim"):
-        return daqmx_checks(cfg)
-    if cfg.driver == "can" or (spec.section == "can"):
+    cls = spec.load_driver()
+    from hal.daqmx.driver import DaqmxDriver
+
+    if issubclass(cls, DaqmxDriver):  # by what the driver is, not by its name
+        return daqmx_checks(cfg, simulated=spec.simulated)
+    if spec.section == "can":  # the CAN driver's section (being written): what python-can can tell
         return can_checks(cfg.driver_section)
     if spec.simulated:
         return [Check(PASS, "driver", f"{cfg.driver}: the simulated plant, no hardware to check")]
