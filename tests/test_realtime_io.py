@@ -65,7 +65,9 @@ def test_a_pipe_nobody_reads_does_not_stall_the_loop(tmp_path):
         pass
     fcntl.fcntl(w, fcntl.F_SETFL, 0)
     rec = tmp_path / "rec"
-    proc = subprocess.Popen([PNEUCTL, "run", "--config", str(SIL_YAML), "--duration", "2", "--record", str(rec)],
+    cfg = tmp_path / "hold.yaml"  # hold: a host stall of the VM (a lateness fault) must not end the run early
+    cfg.write_text(f"extends: {SIL_YAML}\nwatchdog: {{on_fault: hold}}\n")
+    proc = subprocess.Popen([PNEUCTL, "run", "--config", str(cfg), "--duration", "2", "--record", str(rec)],
                             cwd=REPO, stdout=w, stderr=w, stdin=subprocess.DEVNULL)
     os.close(w)
     try:
