@@ -56,6 +56,15 @@ class DriverSpec:
 BUILTIN: dict[str, DriverSpec] = {
     "sil": DriverSpec("sil", "hal.sil.driver:SilDriver", section="sil", config_model="hal.sil.config:SilConfig",
                       description="software-in-the-loop: the simulated plant behind the contract", simulated=True),
+    "can": DriverSpec("can", "hal.can.driver:CanDriver", section="can", config_model="hal.can.config:CanConfig",
+                      description="CAN / CAN FD over python-can (SocketCAN on the rig), frames from a DBC file"),
+    # the can driver with its device emulator in-process: a driver of its own because scenarios
+    # need `simulated` (a property of the spec) and the plant; its section is the emulator's
+    # plant (sil:, with every SIL check), the frames come from the config's can: section
+    "can-emulated": DriverSpec("can-emulated", "hal.can.emulated:CanEmulatedDriver", section="sil",
+                               config_model="hal.sil.config:SilConfig",
+                               description="the can driver against its device emulator in this process (python-can "
+                               "virtual bus): the SIL plant behind the CAN frames", simulated=True),
 }
 
 

@@ -22,7 +22,7 @@ from hal.model.params import ValveConfig
 from hal.registry import available as available_drivers
 from hal.sil.config import SilConfig
 from pneuctl.cli import main
-from pneuctl.config import Config
+from pneuctl.config import Config, config_model
 
 ROOT = Path(__file__).resolve().parents[1]
 JOINT = ROOT / "config" / "joint.yaml"
@@ -30,7 +30,7 @@ SIL = ROOT / "config" / "sil.yaml"
 DRIVERS = ", ".join(available_drivers())
 
 # the message lists the keys the schema accepts there, sorted
-TOP_KEYS = ", ".join(sorted(Config.model_fields))
+TOP_KEYS = ", ".join(sorted(config_model().model_fields))  # the registered drivers' sections too
 VALVE_KEYS = ", ".join(sorted(ValveConfig.model_fields))
 SIL_KEYS = ", ".join(sorted(SilConfig.model_fields))
 assert "driver" in TOP_KEYS and "area_max" in VALVE_KEYS and "seed" in SIL_KEYS
@@ -515,7 +515,7 @@ def test_check_config_accepts_every_shipped_scenario(scenario):
     lines = r.output.splitlines()
     assert lines[0] == "ok"
     assert lines[1].strip().startswith(f"scenario    {scenario.stem}:")
-    assert any("driver      sil" in line for line in lines)
+    assert any(re.fullmatch(r"  driver      (sil|can-emulated)", line) for line in lines)  # a simulated plant
 
 
 def test_check_config_on_a_bad_scenario_names_the_scenario_field(tmp_path):

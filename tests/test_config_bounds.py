@@ -24,6 +24,7 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
+from hal import registry
 from hal.configfile import ECHO_MAX, MAX_DEPTH, MAX_FILE_BYTES, MAX_FILES, MAX_NODES, ConfigError, load_tree
 from pneuctl.cli import main
 from pneuctl.experiments.scenario import MAX_DURATION, MAX_FAULTS, MAX_PIECES, expanded_duration, expanded_pieces
@@ -287,7 +288,7 @@ def test_echoed_values_and_keys_are_cut(in_tmp):
     lines = r.stderr.splitlines()
     assert len(lines) == 3, lines
     cut = f"'{'x' * (ECHO_MAX - 4)}... (5002 characters)"
-    assert lines[0] == f"v.yaml: driver: must be one of sil (got {cut})"
+    assert lines[0] == f"v.yaml: driver: must be one of {', '.join(registry.available())} (got {cut})"
     assert lines[1] == f"v.yaml: plant.valve.area_max: must be a number (got {cut})"
     assert lines[2].startswith(f"v.yaml: plant.valve.{'k' * (ECHO_MAX - 3)}... (900 characters): unknown key (got 1)")
     assert all(len(line) < 400 for line in lines)
