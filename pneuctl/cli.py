@@ -267,6 +267,99 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None, ov
         raise SystemExit(3)
 
 
+@main.command("emulate-can")
+@click.option("--config", "config_file", required=True, type=click.Path(dir_okay=False),
+              help="the config the loop runs (its can: section and its sil: plant), e.g. config/can-sil.yaml")
+@click.option("--duration", type=SECONDS, default=None, help="stop after this many seconds (default: until "
+              "Ctrl-C / SIGTERM)")
+@click.option("--interface", default=None, help="override can.interface (e.g. socketcan)")
+@click.option("--channel", default=None, help="override can.channel (e.g. vcan0)")
+@click.option("--priority", type=click.IntRange(0, 99), default=85, show_default=True,
+              help="SCHED_FIFO priority (0: normal scheduling); above the loop's 80: the nodes are hardware of "
+              "their own that never wait for the host's CPU (the emulator blocks between frames)")
+def emulate_can(config_file: str, duration: float | None, interface: str | None, channel: str | None,
+                priority: int) -> None:
+    """Serve the rig's CAN nodes with the simulated plant behind them, in real time.
+
+    The sensor node answers each valve command with a sensor frame, the valve node applies it,
+    sends heartbeats and goes to the safe state when commands stop for its command timeout;
+    faults from can.emulator.faults are injected. Start it before `pneuctl run --config FILE`
+    (over interface pneuctl-unix it serves the socket the loop connects to).
+    """
+    import signal
+
+    from hal.can.config import CanConfig
+    from hal.can.frames import LayoutError, build_layouts
+    from hal.configfile import problem_lines
+    from hal.model.params import ModelParams
+    from hal.sil.config import SilConfig, plant_problems
+    from hal.sil.plant import Plant
+    from pneuctl.config import load_tree_and_config
+
+    try:
+        tree, cfg = load_tree_and_config(config_file)
+    except ConfigError as e:
+        _fail(e.lines)
+    section = getattr(cfg, "can", None) or CanConfig()
+    over = {k: v for k, v in (("interface", interface), ("channel", channel)) if v is not None}
+    if over:
+        section = CanConfig.model_validate({**section.model_dump(), **over})
+    if section.interface == "virtual":
+        _fail([f"{config_file}: can.interface: virtual lives inside one process; for two processes use "
+               f"pneuctl-unix (a Unix socket) or socketcan (vcan0), or driver: can-emulated for one"])
+    sil = cfg.sil or SilConfig()
+    problems = plant_problems(cfg.plant, sil)
+    if problems:
+        _fail(problem_lines(tree, problems))
+    try:
+        layouts = build_layouts(section, section.dbc_path())
+    except LayoutError as e:
+        _fail([f"{config_file}: can.{path}: {msg}" for path, msg in e.problems])
+    import can
+
+    from hal.can.emulator import DeviceEmulator
+
+    kw: dict = {"fd": section.fd, "bitrate": section.bitrate, **section.options}
+    if section.interface == "pneuctl-unix":
+        kw["serve"] = True  # the node side listens; the loop connects
+    try:
+        bus = can.Bus(interface=section.interface, channel=section.channel, **kw)
+    except (can.CanError, OSError, ValueError, NotImplementedError) as e:
+        _fail([f"emulate-can: cannot open {section.interface}:{section.channel} ({e})"])
+    import os
+
+    sched = "normal scheduling"
+    if priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+            sched = f"SCHED_FIFO priority {priority}"
+        except (PermissionError, OSError) as e:
+            sched = f"normal scheduling (SCHED_FIFO {priority} refused: {e.strerror or e})"
+    stop: list[str] = []
+
+    def on_signal(signum, frame) -> None:
+        stop.append(signal.Signals(signum).name)
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+
+    def say(line: str) -> None:
+        click.echo(line)
+        sys.stdout.flush()  # a person or a test reads these as they happen
+
+    emu = DeviceEmulator(section, layouts, Plant(ModelParams.from_config(cfg.plant), sil), bus,
+                         cfg.plant.valve.safe_command, echo=say)
+    say(f"emulate-can: sensor and valve nodes on {section.interface}:{section.channel} ({layouts.version}), "
+        f"command timeout {section.valve_node.command_timeout * 1e3:g} ms, {len(section.emulator.faults)} faults "
+        f"to inject, {sched}; waiting for the loop")
+    try:
+        emu.run_realtime(duration, should_stop=lambda: bool(stop))
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+        bus.shutdown()
+    say(f"emulate-can: stopped ({stop[0] if stop else 'duration'}): {emu.summary()}")
+
+
 @main.command("export")
 @click.argument("recording", type=click.Path(exists=True))
 @click.option("--csv", "csv_file", type=click.Path(dir_okay=False), default=None, help="write a CSV file")

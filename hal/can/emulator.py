@@ -151,7 +151,13 @@ class DeviceEmulator:
                     self._send_payload(p)
 
     def _plant_to(self, t_ns: int) -> None:
-        """The plant in whole RK4 steps up to t_ns (the rest carries over to the next advance)."""
+        """The plant in whole RK4 steps up to t_ns (the rest carries over to the next advance).
+        Before the first command the plant waits: a run starts from the config's initial state,
+        as with the sil driver, however long the emulator waited for the loop (from then on it
+        runs on, between runs too, as the rig would)."""
+        if self.cmd_c is None:
+            self._plant_ns = t_ns - t_ns % self.h_ns
+            return
         n = (t_ns - self._plant_ns) // self.h_ns
         if n > 0:
             self.plant.advance(self.u[0], self.u[1], n * self.plant.h)

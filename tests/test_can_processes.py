@@ -1,0 +1,172 @@
+"""The CAN driver and the device emulator as two processes, in real time: `pneuctl emulate-can`
+and `pneuctl run` over the pneuctl-unix bridge (a Unix socket: no network), as on the bench.
+
+No wall-clock asserts: a run must end without a fault, and a loop killed with kill -9 must
+leave the valve node to time out into the safe state by itself (its command timeout, the
+hardware safe state: nothing tells the node that the loop died). SocketCAN (vcan0) runs the
+same two commands where a vcan interface exists; elsewhere that test is skipped with the reason.
+"""
+
+from __future__ import annotations
+
+import os
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+PNEUCTL = [sys.executable, "-m", "pneuctl.cli"]
+WAIT = 30.0  # s: an upper bound for a step on a busy machine, never a measurement
+
+
+class Proc:
+    """A subprocess whose output lines are collected as they come."""
+
+    def __init__(self, args: list[str]):
+        self.p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                                  bufsize=1)
+        self.lines: list[str] = []
+        self.q: queue.Queue[str] = queue.Queue()
+        self.t = threading.Thread(target=self._pump, daemon=True)
+        self.t.start()
+
+    def _pump(self):
+        assert self.p.stdout is not None
+        for line in self.p.stdout:
+            self.lines.append(line.rstrip("\n"))
+            self.q.put(line)
+
+    def wait_for(self, text: str, timeout: float = WAIT) -> str:
+        end = time.monotonic() + timeout
+        for line in list(self.lines):
+            if text in line:
+                return line
+        while time.monotonic() < end:
+            try:
+                line = self.q.get(timeout=0.1)
+            except queue.Empty:
+                if self.p.poll() is not None and self.q.empty():
+                    break
+                continue
+            if text in line:
+                return line
+        raise AssertionError(f"no line with {text!r} in:\n" + "\n".join(self.lines))
+
+    def stop(self) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGTERM)
+            try:
+                self.p.wait(timeout=WAIT)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        self.t.join(timeout=5)
+        return self.p.returncode
+
+
+def rehearsal_config(tmp_path: Path, interface: str = "pneuctl-unix", channel: str | None = None) -> Path:
+    sock = channel or str(tmp_path / "can.sock")
+    p = tmp_path / "rehearsal.yaml"
+    p.write_text(f"extends: {REPO / 'config' / 'can-sil.yaml'}\ncan:\n  interface: {interface}\n"
+                 f"  channel: {sock}\n")
+    return p
+
+
+@pytest.fixture
+def emulator(tmp_path):
+    procs: list[Proc] = []
+
+    def start(cfg: Path, *extra: str) -> Proc:
+        e = Proc(PNEUCTL + ["emulate-can", "--config", str(cfg), *extra])
+        procs.append(e)
+        e.wait_for("waiting for the loop")
+        return e
+
+    yield start
+    for e in procs:
+        e.stop()
+
+
+def test_two_processes_run_in_real_time_without_a_fault(tmp_path, emulator):
+    cfg = rehearsal_config(tmp_path)
+    emu = emulator(cfg)
+    run = subprocess.run(PNEUCTL + ["run", "--config", str(cfg), "--duration", "3", "--record",
+                                    str(tmp_path / "rec")], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "faults      0" in run.stdout and "stopped by  duration" in run.stdout
+    emu.wait_for("OPERATIONAL (reset by the host)")
+    emu.wait_for("host disconnected")
+    assert emu.stop() == 0
+    summary = emu.wait_for("emulate-can: stopped")
+    n = int(summary.split(": ", 2)[2].split(" commands")[0])
+    cycles = int(run.stdout.split("cycles      ")[1].split(" run")[0])
+    # one command per cycle, and four safe ones: the reset at activation, activate's first write,
+    # the loop's exit path and the driver's close: every command the loop sent reached the node
+    assert n == cycles + 4
+    # the recording says where the samples came from: the CAN driver's device clock
+    import json
+
+    header_caps = json.loads((tmp_path / "rec" / "config.json").read_text())["driver"]
+    assert header_caps == "can"
+
+
+def test_the_valve_node_goes_safe_when_the_loop_is_killed(tmp_path, emulator):
+    cfg = rehearsal_config(tmp_path)
+    emu = emulator(cfg)
+    loop = Proc(PNEUCTL + ["run", "--config", str(cfg), "--duration", "60"])
+    try:
+        emu.wait_for("WAITING -> OPERATIONAL (reset by the host)")
+        time.sleep(0.5)  # running: commands flow
+        os.kill(loop.p.pid, signal.SIGKILL)  # no exit path runs: no safe command is sent
+        loop.p.wait(timeout=WAIT)
+        assert loop.p.returncode == -signal.SIGKILL
+        line = emu.wait_for("-> TIMEOUT")
+        assert "OPERATIONAL -> TIMEOUT: command timeout: no command for 150 ms" in line
+        assert "valves to the safe state 5.000/5.000 V" in line
+    finally:
+        if loop.p.poll() is None:
+            loop.p.kill()
+        loop.stop()
+    # the node holds it: a new loop must reset it (and does, at its activation)
+    emu.stop()
+    assert "valve node TIMEOUT, valves 5.000/5.000 V" in emu.wait_for("emulate-can: stopped")
+
+
+def _has_vcan() -> str | None:
+    if not Path("/sys/class/net/vcan0").exists():
+        return ("no vcan0 interface on this machine (Linux: ip link add dev vcan0 type vcan && ip link set vcan0 "
+                "mtu 72 up); the pneuctl-unix bridge above runs the same two commands")
+    return None
+
+
+@pytest.mark.skipif(_has_vcan() is not None, reason=_has_vcan() or "")
+def test_two_processes_over_socketcan_vcan0(tmp_path, emulator):
+    cfg = rehearsal_config(tmp_path, interface="socketcan", channel="vcan0")
+    emu = emulator(cfg)
+    run = subprocess.run(PNEUCTL + ["run", "--config", str(cfg), "--duration", "2"], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "faults      0" in run.stdout
+    emu.wait_for("OPERATIONAL (reset by the host)")
+
+
+def test_the_loop_refuses_to_start_without_the_node(tmp_path):
+    cfg = rehearsal_config(tmp_path)
+    run = subprocess.run(PNEUCTL + ["run", "--config", str(cfg), "--duration", "1"], cwd=REPO,
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode != 0
+    err = run.stderr.strip().splitlines()
+    assert any("nothing serves" in ln and "pneuctl emulate-can" in ln for ln in err), run.stderr
+
+
+def test_emulate_can_refuses_the_virtual_interface(tmp_path):
+    cfg = rehearsal_config(tmp_path, interface="virtual", channel="x")
+    r = subprocess.run(PNEUCTL + ["emulate-can", "--config", str(cfg), "--duration", "1"], cwd=REPO,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "virtual lives inside one process" in r.stderr
