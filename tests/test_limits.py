@@ -112,3 +112,38 @@ def test_check_config_shows_the_limits():
     assert r.exit_code == 0
     assert "  limits      angle [-1.177, 1.177] rad (67.4 deg), speed <= 8 rad/s, |tau_d_f| <= 0.522 N m" in r.stdout
     assert "stiffness <= 2.75 N m/rad (15 Hz on J_c), damping <= 0.387 N m s/rad, damping ratio <= 2" in r.stdout
+
+
+def test_the_measured_angle_leaving_the_soft_limits_latches_a_fault(tmp_path):
+    """The soft-limit watchdog cause: a link that starts (or is pushed) past the soft angle
+    limit is a fault at once, before any end stop is reached; inside them, none."""
+    import math
+
+    from hal.model.params import ModelParams, PlantConfig
+    from pneuctl.experiments.sim import run_scenario
+    from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig
+
+    lim = JointLimits.from_config(load_config(SIL_YAML))
+    P = ModelParams.from_config(PlantConfig())
+    wd = Watchdog(WatchdogConfig(encoder_rate={"enabled": False}, encoder_consistency={"enabled": False}), P,
+                  soft_limits=(lim.q_min, lim.q_max))
+    from hal.contract import SensorSample
+
+    def at(i, q):
+        return SensorSample(index=i, p11=2e5 + 17 * i, p12=2.4e5 + 31 * i, p21=2e5 + 13 * i, p22=2.4e5 + 7 * i,
+                            x1=-P.r * q, x2=P.r * q)
+
+    assert wd.check_sample(at(1, lim.q_max - 1e-4), 0) is None
+    cause = wd.check_sample(at(2, lim.q_max + 2e-3), 0)
+    assert cause == f"soft limit: q = {lim.q_max + 2e-3:.4f} rad outside [-1.177, 1.177] rad (limits.angle_margin " \
+                    "inside the end stops)" and wd.fault == cause
+    assert lim.q_max < P.q_stop  # the end stops engage beyond it
+    # in a run: a link that starts past the soft limit (1.2 rad, inside the stroke)
+    f = tmp_path / "start.yaml"
+    f.write_text(json.dumps({"name": "past", "config": str(SIL_YAML), "duration": 0.2,
+                             "overrides": {"sil": {"initial": {"q": 1.2}}, "setpoints": {"position": 1.17},
+                                           "watchdog": {"on_fault": "hold"}},
+                             "trajectory": {"start": 1.17}}))
+    run = run_scenario(load_scenario(f), tmp_path / "run")
+    assert [(round(t / 4e-4), c.split(":")[0]) for t, c in run.result.faults] == [(0, "soft limit")]
+    assert math.isclose(run.result.faults[0][0], 0.0, abs_tol=1e-12)

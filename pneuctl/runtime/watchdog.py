@@ -5,7 +5,9 @@ goes straight to the fault step and never reaches a filter or the energy tank; t
 the step produced is judged after it (`check_command`).
 
 Causes: sensor timeout or a repeated (stale) sample index, a pressure outside
-[pressure_min, p_supply + pressure_margin], a piston outside its stroke, NaN or infinity in
+[pressure_min, p_supply + pressure_margin], a piston outside its stroke, the measured angle
+outside the joint's soft limits (`soft limit`: they lie inside the end stops, so under
+control no end stop is ever reached; pneuctl/control/limits.py), NaN or infinity in
 the sample or the command, a driver fault, transient driver errors beyond the policy
 (`transient_cycles` in a row, or `transient_max` within `transient_window`), lateness
 (N consecutive late cycles, or one cycle later than `late_max`), and the sensors' analytic
@@ -31,6 +33,7 @@ from pydantic import Field
 
 from hal.contract import ALL_VALID, CHANNEL_BIT, SensorSample, SensorStatus, ValveCommand
 from hal.model.params import ModelParams, Strict
+from pneuctl.control.limits import JointLimits
 from pneuctl.runtime.plausibility import (
     DEFAULT_PERIOD,
     EncoderConsistencyConfig,
@@ -64,6 +67,8 @@ class WatchdogConfig(Strict):
     on_fault: Literal["stop", "hold"] = Field("stop", description="stop the run after a fault (once stop_delay "
                                               "of it is recorded), or hold in FAULT until a reset")
     stop_delay: float = Field(0.5, ge=0, description="s of FAULT recorded before a run stops on a fault")
+    soft_limit: bool = Field(True, description="a fault when the measured angle leaves the joint's soft angle "
+                             "limits (pneuctl/control/limits.py), so no end stop is reached under control")
     # analytic redundancy of the sensors (pneuctl/runtime/plausibility.py; docs/design.md)
     sensors: SensorAssumptions = Field(SensorAssumptions(), description="the sensors the plausibility checks "
                                        "assume; left out: the driver's sensor model (sil.sensors) or the "
@@ -92,11 +97,15 @@ def sensor_model_of(cfg: Config) -> SensorModel:
 
 class Watchdog:
     def __init__(self, cfg: WatchdogConfig, P: ModelParams, period: float = DEFAULT_PERIOD,
-                 sensors: SensorModel | None = None):
+                 sensors: SensorModel | None = None, soft_limits: tuple[float, float] | None = None):
         """`P`: the controller's model copy; `period`: the loop's cycle time; `sensors`: the
         sensor model the plausibility checks assume (default: `cfg.sensors` over the shipped
-        sensors). `from_config` takes all three from a root config."""
+        sensors); `soft_limits`: the joint's soft angle limits (q_min, q_max), rad, which the
+        measured angle must not leave (None: no soft-limit cause). `from_config` takes them
+        all from a root config."""
         self.cfg = cfg
+        self.q_soft = soft_limits if cfg.soft_limit else None
+        self.inv_2r = 1.0 / (2.0 * P.r)
         self.checks = SensorChecks(plausibility_limits(cfg, P, period, sensors), P, period)
         self.p_lo = cfg.pressure_min
         self.p_hi = P.P_sup + cfg.pressure_margin
@@ -121,7 +130,8 @@ class Watchdog:
     def from_config(cls, cfg: Config) -> Watchdog:
         """The watchdog of a run: the controller's model copy, the loop period, and the sensor
         model of `watchdog.sensors` over the driver's own (`sil.sensors`) over the shipped one."""
-        return cls(cfg.watchdog, cfg.controller_model, cfg.loop.period, sensor_model_of(cfg))
+        lim = JointLimits.from_config(cfg)
+        return cls(cfg.watchdog, cfg.controller_model, cfg.loop.period, sensor_model_of(cfg), (lim.q_min, lim.q_max))
 
     def check(self, s: SensorSample | None, cmd: ValveCommand | None, lateness_ns: int,
               driver_error: str | None) -> str | None:
@@ -257,6 +267,12 @@ class Watchdog:
                 return f"piston {name} = {x * 1e3:.2f} mm outside the stroke +-{self.x_max * 1e3:.1f} mm"
         if st & SensorStatus.ENCODER_INVALID:
             return "encoder channel reported invalid"
+        if self.q_soft is not None:
+            q = (s.x2 - s.x1) * self.inv_2r  # (8)
+            lo, hi = self.q_soft
+            if q < lo or q > hi:
+                return (f"soft limit: q = {q:.4f} rad outside [{lo:g}, {hi:g}] rad (limits.angle_margin inside "
+                        f"the end stops)")
         if s.valid != ALL_VALID:
             bad = [n for n, bit in CHANNEL_BIT.items() if not s.valid & bit]
             return f"driver marked {', '.join(bad)} invalid"
