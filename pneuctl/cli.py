@@ -169,6 +169,14 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
             bar.update(bar.length - progress.done)
     except ConfigError as e:
         _fail(e.lines)
+    except OSError as e:  # the disk filled or went away after the recording started
+        click.echo(f"pneuctl sim: {e.filename or out_dir}: {e.strerror or e}; the recording up to the failure "
+                   f"is in {out_dir}", err=True)
+        raise SystemExit(1) from None
+    if run.result.stopped_by.startswith("recording failed"):
+        click.echo(f"pneuctl sim: {run.result.stopped_by}; the run stopped there, metrics cover what was "
+                   f"recorded", err=True)
+        raise SystemExit(1)
     for e in run.events:
         if e["event"] == "transition":
             click.echo(f"  {e['t']:8.4f} s  {e['from']} -> {e['to']}: {e['cause']}")
