@@ -102,9 +102,14 @@ def test_two_processes_run_in_real_time_without_a_fault(tmp_path, emulator):
                                     str(tmp_path / "rec")], cwd=REPO, capture_output=True, text=True, timeout=120)
     summary = json.loads((tmp_path / "rec" / "summary.json").read_text())
     # 0; or 3 when the host stalled the VM long enough for a lateness fault (as tests/test_run_cli.py
-    # allows for the sil driver): no fault of the CAN path itself
-    host_stall = run.returncode == 3 and all(re.search(r"ms late|consecutive late cycles", c)
-                                             for _, c in summary["faults"])
+    # allows for the sil driver), or for longer than the valve node's command timeout, so that
+    # the node rightly went safe by itself (the stall is in the summary's worst lateness): no
+    # fault of the CAN path itself
+    node_ms = 150.0  # the valve node's command timeout in the rehearsal config
+    host_stall = run.returncode == 3 and all(
+        re.search(r"ms late|consecutive late cycles", c)
+        or ("valve node is in TIMEOUT" in c and summary["worst_lateness_ms"] >= node_ms)
+        for _, c in summary["faults"])
     assert run.returncode == 0 or host_stall, run.stdout + run.stderr
     emu.wait_for("OPERATIONAL (reset by the host)")
     emu.wait_for("host disconnected")

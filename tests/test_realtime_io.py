@@ -41,7 +41,9 @@ Ts = 4.0e-4
 def _cfg(tmp_path: Path):
     # normal scheduling in the test process; the SIL lateness policy of config/sil.yaml
     f = tmp_path / "rt.yaml"
-    f.write_text(f"extends: {SIL_YAML}\nloop: {{realtime: {{priority: 0, lock_memory: false}}}}\n")
+    # hold: a host stall of the VM (a lateness fault) must not end the run early
+    f.write_text(f"extends: {SIL_YAML}\nloop: {{realtime: {{priority: 0, lock_memory: false}}}}\n"
+                 "watchdog: {on_fault: hold}\n")
     return load_config(f)
 
 
@@ -158,7 +160,7 @@ def test_a_slow_disk_does_not_stall_the_loop(tmp_path, monkeypatch):
     _with_opener(monkeypatch, opener)
     s = run(_cfg(tmp_path), 1.5, tmp_path / "rec", console=None)
     res = s.result
-    assert res.stopped_by == "duration" and _no_fault_of_our_own(res.faults), res.faults
+    assert res.stopped_by == "duration" and _no_fault_of_our_own(res.faults), (res.stopped_by, res.faults)
     assert files and files[0].writes >= 3  # the writes really were slow ones
     rc = s.stats["recording"]
     assert rc["rows_dropped"] == 0 and rc["error"] is None  # the ring (4 s) outlasted the slow disk
