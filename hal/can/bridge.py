@@ -87,7 +87,10 @@ class UnixBridgeBus(can.BusABC):
             except BlockingIOError:
                 continue
             except ConnectionResetError:
-                n = 0
+                # Linux reports the reset (the peer closed with frames of ours unread) before
+                # the frames the peer sent before closing; reading the error clears it, so read
+                # on: those frames come first, then the end of the stream
+                continue
             if n == 0:  # the peer closed the connection
                 self._close_conn()
                 if not self.serve:

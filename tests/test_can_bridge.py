@@ -1,0 +1,67 @@
+"""The pneuctl-unix bridge at python-can's boundary: frames between a node side and a host side
+in one process, over a Unix socket in the test's directory (no network)."""
+
+from __future__ import annotations
+
+import can
+import pytest
+
+from hal.can.bridge import BridgeClosedError
+
+
+def _pair(tmp_path):
+    path = str(tmp_path / "can.sock")
+    node = can.Bus(interface="pneuctl-unix", channel=path, serve=True)
+    host = can.Bus(interface="pneuctl-unix", channel=path)
+    return node, host
+
+
+def test_frames_pass_both_ways_with_their_fields(tmp_path):
+    node, host = _pair(tmp_path)
+    try:
+        host.send(can.Message(arbitration_id=0x123, data=bytes(range(12)), is_fd=True, bitrate_switch=True,
+                              is_extended_id=False))
+        got = node.recv(1.0)
+        assert got is not None and got.arbitration_id == 0x123 and bytes(got.data) == bytes(range(12))
+        assert got.is_fd and got.bitrate_switch and not got.is_extended_id
+        node.send(can.Message(arbitration_id=0x1ABCDE, data=b"\x01\x02", is_extended_id=True))
+        back = host.recv(1.0)
+        assert back is not None and back.arbitration_id == 0x1ABCDE and back.is_extended_id
+        assert bytes(back.data) == b"\x01\x02"
+    finally:
+        host.shutdown()
+        node.shutdown()
+
+
+def test_frames_sent_before_the_host_closes_all_arrive_even_with_frames_of_the_node_unread(tmp_path):
+    # the host's last frames (the safe command of its close) must reach the node, although the
+    # host closed with the node's sensor frames still unread, which makes the kernel report a
+    # reset to the node before those frames
+    node, host = _pair(tmp_path)
+    try:
+        host.send(can.Message(arbitration_id=1, data=b"\x00", is_extended_id=False))
+        assert node.recv(1.0) is not None  # the connection is accepted
+        for _ in range(3):
+            node.send(can.Message(arbitration_id=2, data=b"\x00", is_extended_id=False))  # never read
+        for i in range(5):
+            host.send(can.Message(arbitration_id=1, data=bytes([i]), is_extended_id=False))
+        host.shutdown()
+        got = []
+        while (m := node.recv(0.2)) is not None:
+            got.append(m.data[0])
+        assert got == [0, 1, 2, 3, 4]
+        assert node.peer_closed and not node.connected
+    finally:
+        node.shutdown()
+
+
+def test_the_host_side_sees_a_dead_node_as_a_closed_bridge(tmp_path):
+    node, host = _pair(tmp_path)
+    try:
+        host.send(can.Message(arbitration_id=1, data=b"\x00", is_extended_id=False))
+        assert node.recv(1.0) is not None
+        node.shutdown()
+        with pytest.raises(BridgeClosedError, match="closed the connection"):
+            host.recv(1.0)
+    finally:
+        host.shutdown()
