@@ -56,6 +56,27 @@ class DriverSpec:
 BUILTIN: dict[str, DriverSpec] = {
     "sil": DriverSpec("sil", "hal.sil.driver:SilDriver", section="sil", config_model="hal.sil.config:SilConfig",
                       description="software-in-the-loop: the simulated plant behind the contract", simulated=True),
+    "daqmx": DriverSpec("daqmx", "hal.daqmx.driver:DaqmxDriver", section="daqmx",
+                        config_model="hal.daqmx.config:DaqmxConfig",
+                        description="NI-DAQmx hardware through nidaqmx (pneuctl[daqmx]): hardware-timed single "
+                                    "point on one sample clock, encoder counters, the device's watchdog"),
+    # the daqmx driver on a simulated NI device (hal.daqmx.simulated): nidaqmx's own code runs,
+    # only its interpreter layer (the C library calls) is simulated, backed by the SIL plant. Its
+    # section is `sil:` (the plant), so scenarios and the SIL plant's checks apply; it reads the
+    # rig's channels from the `daqmx:` section beside it.
+    "daqmx-sim": DriverSpec("daqmx-sim", "hal.daqmx.simulated:SimulatedDaqmxDriver", section="sil",
+                            config_model="hal.sil.config:SilConfig",
+                            description="the daqmx driver on a simulated NI device backed by the SIL plant",
+                            simulated=True),
+    "can": DriverSpec("can", "hal.can.driver:CanDriver", section="can", config_model="hal.can.config:CanConfig",
+                      description="CAN / CAN FD over python-can (SocketCAN on the rig), frames from a DBC file"),
+    # the can driver with its device emulator in-process: a driver of its own because scenarios
+    # need `simulated` (a property of the spec) and the plant; its section is the emulator's
+    # plant (sil:, with every SIL check), the frames come from the config's can: section
+    "can-emulated": DriverSpec("can-emulated", "hal.can.emulated:CanEmulatedDriver", section="sil",
+                               config_model="hal.sil.config:SilConfig",
+                               description="the can driver against its device emulator in this process (python-can "
+                               "virtual bus): the SIL plant behind the CAN frames", simulated=True),
 }
 
 

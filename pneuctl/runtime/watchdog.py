@@ -5,28 +5,52 @@ goes straight to the fault step and never reaches a filter or the energy tank; t
 the step produced is judged after it (`check_command`).
 
 Causes: sensor timeout or a repeated (stale) sample index, a pressure outside
-[pressure_min, p_supply + pressure_margin], a piston outside its stroke, NaN or infinity in
+[pressure_min, p_supply + pressure_margin], a piston outside its stroke, the measured angle
+outside the joint's soft limits (`soft limit`: they lie inside the end stops, so under
+control no end stop is ever reached; pneuctl/control/limits.py), NaN or infinity in
 the sample or the command, a driver fault, transient driver errors beyond the policy
-(`transient_cycles` in a row, or `transient_max` within `transient_window`), and lateness
-(N consecutive late cycles, or one cycle later than `late_max`), and an operator's
-emergency stop (`estop()`: the cause "estop", latched by the next check_sample, so the
-safe voltages go out in the cycle that takes the command). The first cause latches
-the fault; the loop then commands the safe voltages in that same cycle and keeps reading
-and recording. `request_reset()` clears the latch only when no cause has been present for
-`clear_cycles` consecutive cycles; an estop is cleared by the same rule (its cause is gone
-once it has latched: a reset clears it after `clear_cycles` clean cycles).
+(`transient_cycles` in a row, or `transient_max` within `transient_window`), lateness
+(N consecutive late cycles, or one cycle later than `late_max`), the sensors' analytic
+redundancy (pneuctl/runtime/plausibility.py: `encoder_consistency`, `encoder_rate`,
+`pressure_stuck`, `pressure_direction`, each a cause text starting with its name), judged
+on a sample that passed the checks before them, and an operator's emergency stop
+(`estop()`: the cause "estop", latched by the next check_sample, so the safe voltages go out
+in the cycle that takes the command). The first cause latches the fault; the loop then
+commands the safe voltages in that same cycle and keeps reading and recording.
+`request_reset()` clears the latch only when no cause has been present for `clear_cycles`
+consecutive cycles; an estop is cleared by the same rule (its cause is gone once it has
+latched: a reset clears it after `clear_cycles` clean cycles).
+
+The pressure-direction check needs to know what the valves are doing: the loop reports
+every command it wrote with `commanded(cmd)`, right after the write (the previous cycle's
+command is what the valves held while the next sample was taken).
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import Field
 
 from hal.contract import ALL_VALID, CHANNEL_BIT, SensorSample, SensorStatus, ValveCommand
 from hal.model.params import ModelParams, Strict
+from pneuctl.control.limits import JointLimits
+from pneuctl.runtime.plausibility import (
+    DEFAULT_PERIOD,
+    EncoderConsistencyConfig,
+    EncoderRateConfig,
+    Limits,
+    PressureDirectionConfig,
+    PressureStuckConfig,
+    SensorAssumptions,
+    SensorChecks,
+    SensorModel,
+)
+
+if TYPE_CHECKING:
+    from pneuctl.config import Config
 
 ESTOP = "estop"  # the cause text of an operator's emergency stop (a prefix: the requester may follow)
 
@@ -48,11 +72,46 @@ class WatchdogConfig(Strict):
     on_fault: Literal["stop", "hold"] = Field("stop", description="stop the run after a fault (once stop_delay "
                                               "of it is recorded), or hold in FAULT until a reset")
     stop_delay: float = Field(0.5, ge=0, description="s of FAULT recorded before a run stops on a fault")
+    soft_limit: bool = Field(True, description="a fault when the measured angle leaves the joint's soft angle "
+                             "limits (pneuctl/control/limits.py), so no end stop is reached under control")
+    # analytic redundancy of the sensors (pneuctl/runtime/plausibility.py; docs/design.md)
+    sensors: SensorAssumptions = Field(SensorAssumptions(), description="the sensors the plausibility checks "
+                                       "assume; left out: the driver's sensor model (sil.sensors) or the "
+                                       "shipped sensors")
+    encoder_consistency: EncoderConsistencyConfig = EncoderConsistencyConfig()
+    encoder_rate: EncoderRateConfig = EncoderRateConfig()
+    pressure_stuck: PressureStuckConfig = PressureStuckConfig()
+    pressure_direction: PressureDirectionConfig = PressureDirectionConfig()
+
+
+_STALE = int(SensorStatus.STALE)  # a plain int: `IntFlag & IntFlag` costs ~0.5 us in the hot path
+
+
+def plausibility_limits(cfg: WatchdogConfig, P: ModelParams, period: float,
+                        sensors: SensorModel | None = None) -> Limits:
+    """The derived limits of the sensor plausibility checks of this watchdog config."""
+    sm = sensors or SensorModel.resolve(cfg.sensors)
+    return Limits.derive(cfg.encoder_consistency, cfg.encoder_rate, cfg.pressure_stuck, cfg.pressure_direction,
+                         P, period, sm)
+
+
+def sensor_model_of(cfg: Config) -> SensorModel:
+    """`watchdog.sensors` over the driver's own sensor model (`sil.sensors`) over the shipped one."""
+    return SensorModel.resolve(cfg.watchdog.sensors, getattr(cfg.driver_section, "sensors", None))
 
 
 class Watchdog:
-    def __init__(self, cfg: WatchdogConfig, P: ModelParams):
+    def __init__(self, cfg: WatchdogConfig, P: ModelParams, period: float = DEFAULT_PERIOD,
+                 sensors: SensorModel | None = None, soft_limits: tuple[float, float] | None = None):
+        """`P`: the controller's model copy; `period`: the loop's cycle time; `sensors`: the
+        sensor model the plausibility checks assume (default: `cfg.sensors` over the shipped
+        sensors); `soft_limits`: the joint's soft angle limits (q_min, q_max), rad, which the
+        measured angle must not leave (None: no soft-limit cause). `from_config` takes them
+        all from a root config."""
         self.cfg = cfg
+        self.q_soft = soft_limits if cfg.soft_limit else None
+        self.inv_2r = 1.0 / (2.0 * P.r)
+        self.checks = SensorChecks(plausibility_limits(cfg, P, period, sensors), P, period)
         self.p_lo = cfg.pressure_min
         self.p_hi = P.P_sup + cfg.pressure_margin
         self.x_max = 0.5 * P.L + cfg.stroke_margin
@@ -73,13 +132,29 @@ class Watchdog:
         self.current: str | None = None  # the cause seen in the last checked cycle
         self._estop: str | None = None  # an operator's estop, judged by the next check_sample
 
+    @classmethod
+    def from_config(cls, cfg: Config) -> Watchdog:
+        """The watchdog of a run: the controller's model copy, the loop period, and the sensor
+        model of `watchdog.sensors` over the driver's own (`sil.sensors`) over the shipped one."""
+        lim = JointLimits.from_config(cfg)
+        return cls(cfg.watchdog, cfg.controller_model, cfg.loop.period, sensor_model_of(cfg), (lim.q_min, lim.q_max))
+
     def check(self, s: SensorSample | None, cmd: ValveCommand | None, lateness_ns: int,
               driver_error: str | None) -> str | None:
-        """`check_sample` then `check_command`: the cause found this cycle (None when clean)."""
+        """One whole cycle as the loop runs it: `check_sample`, then `check_command`, then (for
+        a clean command) `commanded`. The cause found this cycle (None when clean)."""
         cause = self.check_sample(s, lateness_ns, driver_error)
         if cause is None and cmd is not None:
             cause = self.check_command(cmd)
+            if cause is None:
+                self.commanded(cmd)
         return cause
+
+    def commanded(self, cmd: ValveCommand) -> None:
+        """The command just written: the valves hold it until the next write. The loop calls
+        this after every successful write (the pressure-direction check models the spool from
+        these commands and stays off until the first one arrives)."""
+        self.checks.commanded(cmd.u1, cmd.u2)
 
     def check_sample(self, s: SensorSample | None, lateness_ns: int, driver_error: str | None = None,
                      transient: str | None = None, now_ns: int = 0) -> str | None:
@@ -87,9 +162,12 @@ class Watchdog:
         when clean) and latches the first. `driver_error`: a driver fault this cycle (latches);
         `transient`: a transient driver error this cycle (latches by the policy; the sample is
         then the previous one and is not judged again); `now_ns`: the cycle's time, for the
-        transient window. A pending estop is this cycle's cause, before anything else."""
+        transient window and the spool model. A pending estop is this cycle's cause, before
+        anything else."""
+        self.checks.tick(now_ns)
         if self._estop is not None:
             cause, self._estop = self._estop, None
+            self.checks.forget()  # a sample that was not judged is no reference either
             self._late_update(lateness_ns)
             return self._judge(cause)
         cause = driver_error and f"driver error: {driver_error}"
@@ -105,6 +183,8 @@ class Watchdog:
             self._transient_run = 0
         if cause is None and s is not None:
             cause = self._sample(s)
+        elif cause is not None:
+            self.checks.forget()  # a sample that was not judged is no reference either
         late = self._late_update(lateness_ns)
         if cause is None:
             cause = late
@@ -163,6 +243,14 @@ class Watchdog:
         return cause
 
     def _sample(self, s: SensorSample) -> str | None:
+        cause = self._plain(s)
+        if cause is not None or int(s.status) & _STALE:
+            self.checks.forget()  # a refused or repeated reading is never the reference of a later comparison
+            return cause
+        return self.checks.judge(s)
+
+    def _plain(self, s: SensorSample) -> str | None:
+        """Status, staleness, range and finiteness of the sample."""
         st = s.status
         if st & SensorStatus.TIMEOUT:
             return "sensor timeout"
@@ -191,6 +279,12 @@ class Watchdog:
                 return f"piston {name} = {x * 1e3:.2f} mm outside the stroke +-{self.x_max * 1e3:.1f} mm"
         if st & SensorStatus.ENCODER_INVALID:
             return "encoder channel reported invalid"
+        if self.q_soft is not None:
+            q = (s.x2 - s.x1) * self.inv_2r  # (8)
+            lo, hi = self.q_soft
+            if q < lo or q > hi:
+                return (f"soft limit: q = {q:.4f} rad outside [{lo:g}, {hi:g}] rad (limits.angle_margin inside "
+                        f"the end stops)")
         if s.valid != ALL_VALID:
             bad = [n for n, bit in CHANNEL_BIT.items() if not s.valid & bit]
             return f"driver marked {', '.join(bad)} invalid"
