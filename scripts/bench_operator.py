@@ -139,8 +139,11 @@ def main() -> None:
         probe.request("stop")
         probe.close()
         proc.wait(timeout=60)
-    except Unreachable as e:
-        sys.exit(f"bench_operator: {e}; the run's log: {base / 'run.log'}")
+    except (Unreachable, OSError) as e:
+        log.flush()
+        tail = (base / "run.log").read_text().splitlines()[-15:]
+        sys.exit(f"bench_operator: the loop went away ({type(e).__name__}: {e}); the end of its log "
+                 f"({base / 'run.log'}):\n" + "\n".join(tail))
     finally:
         if proc.poll() is None:
             proc.kill()

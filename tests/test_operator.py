@@ -352,6 +352,13 @@ def test_a_second_loop_on_the_same_socket_refuses_to_start(contact_loop):
     assert lp.status()["cycle"] > 0 and lp.proc.poll() is None  # the first one goes on, socket and all
 
 
+def test_uptime_counts_from_the_loops_start(contact_loop):
+    # the paced clock reaches cycle k no earlier than k periods after the first one, so the
+    # loop's time t is a lower bound of the wall time since pneuctl run started
+    st = contact_loop.status()
+    assert st["t"] > 0 and st["uptime_s"] >= st["t"], st
+
+
 def test_watch_draws_the_loop_in_a_terminal_and_quitting_changes_nothing(contact_loop):
     """`pneuctl watch` in a pseudo-terminal: it draws the panel (state, angle, torque traces,
     the tank bar, the loop's statistics, the last events), Ctrl-C ends it with status 0, and the
@@ -437,7 +444,7 @@ def test_the_audit_trail_holds_every_command(contact_loop):
 FAULTY = """
 setpoints: {position: 0.2}
 watchdog: {on_fault: hold, late_max: 5.0, late_cycles: 1000000}
-sil: {faults: [{at: 2.0, kind: drop, channel: x1, duration: 1.5}]}
+sil: {faults: [{at: 2.0, kind: drop, channel: x1, duration: 4.0}]}   # long: a CLI may start slowly
 """
 
 
@@ -458,7 +465,7 @@ def test_reset_clears_only_when_the_cause_is_gone(faulty_loop):
     assert p.returncode == 1 and p.stderr.startswith("refused: reset refused: the cause is still present ("), p
     assert "encoder" in p.stderr and len(p.stderr.splitlines()) == 1
     assert lp.status()["fault"] == st["fault"]
-    lp.wait(lambda st: st["t"] >= 3.7, "the encoder back")
+    lp.wait(lambda st: st["t"] >= 6.2, "the encoder back")
     r = lp.send("reset")
     assert r["ok"] and r["message"] == "reset: fault cleared", r
     st = lp.wait(lambda st: st["fault"] is None, "the fault cleared")

@@ -88,7 +88,8 @@ class OperatorServer:
     """Serve the listening socket `listen` for the loop behind `link` until the loop is gone."""
 
     def __init__(self, listen: socket.socket, link: ServerSide, op, limits: JointLimits, *, period: float,
-                 record: str | None = None, events: str | None = None, loop_pid: int = 0, console: bool = True):
+                 record: str | None = None, events: str | None = None, loop_pid: int = 0, console: bool = True,
+                 started: float | None = None):
         self.listen = listen
         self.link = link
         self.op = op
@@ -99,7 +100,9 @@ class OperatorServer:
         self.clients: dict[int, Client] = {}
         self.waiting: dict[int, tuple[Client, Any, str, float]] = {}  # token -> (client, id, text, deadline)
         self.sel = selectors.DefaultSelector()
-        self.started = time.monotonic()
+        # CLOCK_MONOTONIC is the machine's: the loop process's start, not this process's (its
+        # imports take seconds on a busy machine)
+        self.started = time.monotonic() if started is None else started
         self.recent: list[dict] = []
         self.events_fd = os.open(events, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o644) \
             if events else None
@@ -493,7 +496,8 @@ def start(claim: Claim, cfg, *, record: Path | None, ring: int, cpus: list[int] 
         spec = {"listen": claim.sock.fileno(), "shm": fd_shm, "ring": ring, "cmd_w": cmd_w, "reply_r": reply_r,
                 "operator": cfg.operator.model_dump(mode="json"), "limits": vars(JointLimits.from_config(cfg)),
                 "period": cfg.loop.period, "record": str(record) if record else None,
-                "events": str(record / "events.jsonl") if record else None, "loop_pid": os.getpid(), "cpus": cpus}
+                "events": str(record / "events.jsonl") if record else None, "loop_pid": os.getpid(), "cpus": cpus,
+                "started": time.monotonic()}
         proc = subprocess.Popen([sys.executable, "-m", "pneuctl.runtime.operator", json.dumps(spec)],
                                 pass_fds=(claim.sock.fileno(), fd_shm, cmd_w, reply_r), stdin=subprocess.DEVNULL)
         os.close(cmd_w)
@@ -515,7 +519,7 @@ def main(argv: list[str]) -> int:
     link = ServerSide(spec["shm"], spec["ring"], spec["cmd_w"], spec["reply_r"])
     server = OperatorServer(listen, link, OperatorConfig.model_validate(spec["operator"]),
                             JointLimits(**spec["limits"]), period=spec["period"], record=spec["record"],
-                            events=spec["events"], loop_pid=spec["loop_pid"])
+                            events=spec["events"], loop_pid=spec["loop_pid"], started=spec["started"])
     signal.signal(signal.SIGTERM, server.stop)
     server.serve()
     return 0
