@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 import yaml
 
-from pneuctl.control.config import SupervisorConfig
+from pneuctl.control.config import SupervisorConfig, TorquePIDConfig
 from pneuctl.control.supervisor import State, Supervisor, smooth_step
 from pneuctl.experiments.scenario import load_scenario
 from pneuctl.experiments.sim import run_scenario
@@ -314,14 +314,16 @@ def test_pid_enabled_exactly_in_contact(contact_loss):
 
 
 def test_integral_reset_at_enabling(contact_loss, two_contacts):
+    ff = TorquePIDConfig().feedforward
     for tel in (contact_loss[2], two_contacts[1]):
         on = np.nonzero(np.diff(tel["pid_enabled"].astype(int)) == 1)[0] + 1
         assert len(on) >= 1
         for i in on:
             # the enabling cycle: e = 0 (the filtered reference starts at the estimate), de = 0,
-            # so the command is -K_i * integral: zero only if the integral was reset
-            assert tel["tau_trq"][i] == 0.0
-            assert tel["tau_trq"][i + 1] != 0.0
+            # so the command is -K_i * integral - ff tau_d_f: the feedforward alone only if
+            # the integral was reset
+            assert tel["tau_d_f"][i] != 0.0 and tel["tau_trq"][i] == -(ff * tel["tau_d_f"][i])
+            assert tel["tau_trq"][i + 1] != tel["tau_trq"][i]
     tel = two_contacts[1]
     on = np.nonzero(np.diff(tel["pid_enabled"].astype(int)) == 1)[0] + 1
     off = np.nonzero(np.diff(tel["pid_enabled"].astype(int)) == -1)[0] + 1

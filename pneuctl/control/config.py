@@ -33,8 +33,9 @@ class TorquePIDConfig(Strict):
     ki: float = Field(180.0, ge=0, description="K_i, 1/s (paper 180)")
     derivative_filter: float = Field(0.02, ge=0, description="time constant of the derivative's low-pass, s "
                                      "(0 = the paper's unfiltered derivative)")
-    feedforward: float = Field(0.0, ge=0, le=1, description="fraction of -tau_d_f added to the output "
-                               "(the static motor torque a contact torque needs); 0 = the paper's PID")
+    feedforward: float = Field(0.1, ge=0, le=1, description="fraction of -tau_d_f added to the output "
+                               "(the static motor torque a contact torque needs); 0 = the paper's PID; 0.1 "
+                               "takes the 5 Hz peak from 1.092 to 1.080 and the phase lag from 13.8 to 12.6 deg")
     reference_filter: bool = Field(True, description="pass tau_d_f through the observer's lag before the error, "
                                    "so the true contact torque (not the estimate) follows it")
 
