@@ -102,3 +102,28 @@ def test_a_loop_that_does_not_read_makes_submit_refuse_instead_of_block():
     sent = [t for t in tokens if t is not None]
     assert sent == list(range(1, len(sent) + 1)) and ss.counter[0] == len(sent)
     ls.close()
+
+
+def test_status_events_keep_transitions_and_commands_in_view_of_overrun_summaries(tmp_path):
+    """On a busy host an overrun summary comes every second; status (and watch) show the last
+    events without them (their counts are status fields), so a transition stays in view."""
+    import socket
+
+    from pneuctl.config import OperatorConfig
+    from pneuctl.control.limits import JointLimits
+    from pneuctl.runtime.operator import OperatorServer
+
+    cfg = load_config(SIL)
+    _, ss = link_pair(ring=100)
+    listen = socket.socket(socket.AF_UNIX)
+    listen.bind(str(tmp_path / "s.sock"))
+    server = OperatorServer(listen, ss, OperatorConfig(), JointLimits.from_config(cfg), period=4e-4, console=False)
+    try:
+        server._remember({"t": 1.0, "event": "transition", "from": "TRACKING", "to": "CONTACT"})
+        for i in range(20):
+            server._remember({"t": 2.0 + i, "event": "overruns", "missed_cycles": 3})
+        server._remember({"t": 30.0, "event": "diagnostics", "lost_samples": 60})
+        events = server.snapshot()["events"]
+        assert [e["event"] for e in events] == ["transition", "diagnostics"]
+    finally:
+        listen.close()

@@ -421,7 +421,10 @@ class OperatorServer:
             "recording": self.record, "pid": self.loop_pid, "period_ms": Ts * 1e3, "clients": len(self.clients),
         }
         if events:
-            out["events"] = [{k: v for k, v in e.items() if k != "level"} for e in self.recent[-10:]]
+            # overrun summaries come every second on a busy host and would push the
+            # transitions, faults and commands out of view; their counts are in the status
+            notable = [e for e in self.recent if e.get("event") != "overruns"]
+            out["events"] = [{k: v for k, v in e.items() if k != "level"} for e in notable[-10:]]
         return out
 
     def _latency_p99(self, st: dict) -> float | None:
