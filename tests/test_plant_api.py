@@ -13,7 +13,9 @@ import pytest
 
 import hal
 from hal.contract import ALL_VALID, CycleInfo, LifecycleError, LifecycleState, SensorStatus, ValveCommand
-from hal.model.dynamics import rk4
+import hal.sil.plant
+from hal.model.dynamics import new_scratch, rk4
+from hal.model.flat import flatten, unflatten
 from hal.sil import Plant, PlantDivergedError
 from hal.sil.driver import SilDriver
 from pneuctl.config import load_config
@@ -96,6 +98,76 @@ def test_advance_time_bookkeeping(make_plant):
     assert plant.t == pytest.approx(4.025e-3, rel=1e-12)
     with pytest.raises(ValueError):
         plant.advance(5.0, 5.0, -1e-3)
+
+
+def test_flat_params_rebuild_the_same_model_params_in_compiled_code(make_params):
+    # unflatten lists the fields by position: a field added to ModelParams, or two swapped,
+    # must fail here rather than integrate the wrong physics
+    import numba
+
+    P = make_params(link={"inertia": 2.5e-4}, gas={"temperature": 300.0})
+    back = numba.njit(lambda pv: unflatten(pv))(flatten(P))
+    assert type(back) is type(P) and back == P
+    with pytest.raises(ValueError, match="psi_poly"):
+        flatten(P._replace(psi_poly=(1.0, 2.0)))
+
+
+def _counting_rk4(monkeypatch):
+    calls = []
+
+    def counted(*a):
+        calls.append(a[5:8])  # (h, n, h_rest)
+        return rk4(*a)
+
+    monkeypatch.setattr(hal.sil.plant, "rk4", counted)
+    return calls
+
+
+def test_a_shorter_last_step_is_folded_into_the_one_call_and_integrates_as_its_own_step(make_plant, monkeypatch):
+    """A duration that is no whole number of steps: n steps of h and one of the rest, in one
+    compiled call, bit-identical to integrating the two parts separately."""
+    a, b = make_plant(contact={"enabled": True, "angle": -0.01}), make_plant(contact={"enabled": True, "angle": -0.01})
+    h = a.h
+    calls = _counting_rk4(monkeypatch)
+    for k in range(30):
+        a.advance(4.0 + 0.1 * k, 6.5 - 0.05 * k, 4.3e-4 / 3.0)  # 14 steps and a third of a step
+    assert len(calls) == 30
+    n = int(4.3e-4 / 3.0 / h + 1e-9)
+    rest = 4.3e-4 / 3.0 - n * h
+    assert n == 14 and 0.3 * h < rest < 0.4 * h
+    pv, scratch, t = flatten(b.params), new_scratch(), 0.0
+    for k in range(30):
+        u1, u2 = 4.0 + 0.1 * k, 6.5 - 0.05 * k
+        assert rk4(b.x, u1, u2, b.env, pv, h, n, 0.0, scratch) == (n, -1)
+        assert rk4(b.x, u1, u2, b.env, pv, rest, 1, 0.0, scratch) == (1, -1)
+        t += n * h
+        t += rest
+    assert a.x.tobytes() == b.x.tobytes()
+    assert a.t == t
+
+
+def test_the_real_time_driver_across_missed_cycles_equals_lockstep_to_the_bit(make_plant, monkeypatch):
+    """After an overrun the sil driver advances through the missed periods in one call (one
+    compiled call per read); the plant ends exactly where period-by-period stepping ends."""
+    period = 4e-4
+    rt, ls = SilDriver(make_plant(), period), SilDriver(make_plant(), period)
+    for d in (rt, ls):
+        d.configure()
+        d.activate()
+    calls = _counting_rk4(monkeypatch)
+    rt_index = (0, 1, 4, 5, 9, 10)  # cycles 2-3 and 6-8 missed
+    for i in rt_index:
+        rt.read(CycleInfo(index=i))
+        rt.write(ValveCommand(5.0 + 0.3 * i, 5.0 - 0.2 * i), CycleInfo(index=i))
+    assert [c[1] for c in calls] == [40, 120, 40, 160, 40]
+    u = (5.0, 5.0)
+    for i in range(11):
+        ls.read(CycleInfo(index=i, lockstep=True))
+        if i in rt_index:
+            u = (5.0 + 0.3 * i, 5.0 - 0.2 * i)
+        ls.write(ValveCommand(*u), CycleInfo(index=i, lockstep=True))
+    assert rt.plant.x.tobytes() == ls.plant.x.tobytes()
+    assert rt.plant.t == pytest.approx(ls.plant.t, rel=1e-15)
 
 
 # --- sensors -------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ import pytest
 
 from hal.model import joint
 from hal.model.dynamics import chamber_pressure_rates, derivatives
+from hal.model.flat import flatten
 from hal.model.params import PlantConfig
 from hal.sil.plant import initial_pressures
 
@@ -426,7 +427,7 @@ def test_compiled_plant_matches_the_model_source(make_plant, monkeypatch):
         x = plant.x.copy()
         ref = rk4_reference(x, u1, u2, plant.env, 1e-4)
         got = x.copy()
-        dynamics.rk4(got, u1, u2, plant.env, P, 1e-4, 1, dynamics.new_scratch())
+        dynamics.rk4(got, u1, u2, plant.env, flatten(P), 1e-4, 1, 0.0, dynamics.new_scratch())
         # the compiled code uses fastmath (reassociation, FMA): ~1e-16 relative per operation,
         # on terms of the size of the state's typical magnitudes (an increment can be a tiny
         # difference of large terms, e.g. a spool at its command). A changed equation (sign,

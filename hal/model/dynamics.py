@@ -14,6 +14,7 @@ import math
 import numpy as np
 
 from hal.model.cylinder import chamber_volume_rates, chamber_volumes, piston_positions, tension
+from hal.model.flat import unflatten
 from hal.model.gas import chamber_flows, pressure_rate
 from hal.model.jit import jit, jit_outer
 from hal.model.joint import contact_torque, end_stop_torque, joint_accel
@@ -102,33 +103,42 @@ def check_state(x, P):
 
 
 @jit_outer
-def rk4(x, u1, u2, env, P, h, n, scratch):
-    """Advance x in place by n classical Runge-Kutta steps of h seconds with u1, u2 held.
+def rk4(x, u1, u2, env, pv, h, n, h_rest, scratch):
+    """Advance x in place by n classical Runge-Kutta steps of h seconds, then (when h_rest > 0)
+    one step of h_rest, with u1, u2 held: a whole `Plant.advance` in one call from Python.
 
-    scratch: (3, N_STATE) work array, so no call allocates. Returns (steps done, index of the
-    diverged state variable or -1); stops at the first step that leaves the physical domain.
-    The four stages share one call site of `derivatives`, so it is inlined once, not four times.
+    pv: the parameters as `hal.model.flat.flatten(P)`; a ModelParams argument would be
+    converted field by field on every call (~4.5 us). A duration that is not a whole number
+    of steps ends with the shorter step in this same call: it used to be a second call, which
+    paid that conversion again. The shorter step runs the same loop body as the others.
+    scratch: (3, N_STATE) work array, so no call allocates. Returns (steps done, the shorter
+    one included; index of the diverged state variable or -1); stops at the first step that
+    leaves the physical domain. The four stages share one call site of `derivatives`, so it
+    is inlined once, not four times.
     """
+    P = unflatten(pv)
     k = scratch[0]
     acc = scratch[1]
     tmp = scratch[2]
-    for step in range(n):
+    m = n + 1 if h_rest > 0.0 else n
+    for step in range(m):
+        hh = h if step < n else h_rest
         for i in range(N_STATE):
             tmp[i] = x[i]
             acc[i] = 0.0
         for stage in range(4):
             derivatives(tmp, u1, u2, env, P, k)
             w = 1.0 if stage == 0 or stage == 3 else 2.0
-            c = 0.5 * h if stage < 2 else h
+            c = 0.5 * hh if stage < 2 else hh
             for i in range(N_STATE):
                 acc[i] += w * k[i]
                 tmp[i] = x[i] + c * k[i]
         for i in range(N_STATE):
-            x[i] += h / 6.0 * acc[i]
+            x[i] += hh / 6.0 * acc[i]
         bad = check_state(x, P)
         if bad >= 0:
             return step + 1, bad
-    return n, -1
+    return m, -1
 
 
 def new_scratch() -> np.ndarray:

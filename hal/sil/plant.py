@@ -43,10 +43,10 @@ from hal.model.dynamics import (
     XS2,
     Q,
     check_state,
-    env_torque,
     new_scratch,
     rk4,
 )
+from hal.model.flat import flatten
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil.config import SilConfig, plant_problems
 from hal.sil.sensors import SensorModel
@@ -105,6 +105,7 @@ class Plant:
     def __init__(self, params: ModelParams, sil: SilConfig | None = None):
         sil = sil or SilConfig()
         self.params = params
+        self._pv = flatten(params)  # what the compiled integrator takes (hal/model/flat.py)
         self.sil = sil
         self.h = sil.step
         self.x = np.zeros(N_STATE)
@@ -145,7 +146,7 @@ class Plant:
     def _warm_up(self) -> None:
         # compile (or load from numba's cache) now, never inside a timed loop
         x = self.x.copy()
-        rk4(x, 5.0, 5.0, self.env, self.params, self.h, 1, self._scratch)
+        rk4(x, 5.0, 5.0, self.env, self._pv, self.h, 1, 0.5 * self.h, self._scratch)
 
     # --- state ------------------------------------------------------------------------------
     def set_state(self, *, q: float | None = None, dq: float | None = None, p11: float | None = None,
@@ -235,17 +236,18 @@ class Plant:
         # new ~10 s compile here, inside the loop, despite the warm-up
         u1 = float(u1)
         u2 = float(u2)
-        n = int(duration / self.h + 1e-9)
-        rest = duration - n * self.h
-        self._run(u1, u2, self.h, n)
-        if rest > 1e-9 * self.h:
-            self._run(u1, u2, rest, 1)
-
-    def _run(self, u1: float, u2: float, h: float, n: int) -> None:
-        if n <= 0:
+        h = self.h
+        n = int(duration / h + 1e-9)
+        rest = duration - n * h
+        if rest <= 1e-9 * h:
+            rest = 0.0
+        if n <= 0 and rest == 0.0:
             return
-        done, bad = rk4(self.x, u1, u2, self.env, self.params, h, n, self._scratch)
-        self.t += done * h
+        # one compiled call per advance, the shorter last step included (rk4)
+        done, bad = rk4(self.x, u1, u2, self.env, self._pv, h, n, rest, self._scratch)
+        self.t += min(done, n) * h
+        if done > n:
+            self.t += rest
         if bad >= 0:
             name = STATE_NAMES[bad]
             self._diverged = (f"SIL plant diverged at t = {self.t:.6f} s: {name} = {self.x[bad]:.6g} "
@@ -267,24 +269,36 @@ class Plant:
 
     def truth(self, out: GroundTruth | None = None) -> GroundTruth:
         """Ground truth now: tensions, motor torque, environment torques, contact flag."""
+        # Plain Python (the equations' py_func) on Python floats: this runs every cycle, and a
+        # compiled model function called from Python converts ModelParams on each call (~3 us)
         out = out or GroundTruth()
         P = self.params
-        x, env = self.x, self.env
-        q, dq = float(x[Q]), float(x[DQ])
-        F1, F2 = self.tensions()
+        q, dq, p11, p12, p21, p22 = self.x[:P22 + 1].tolist()
+        contact, q_c, k_c, d_c, tau, _ = self.env.tolist()
+        F1 = _tension(p11, p12, P)
+        F2 = _tension(p21, p22, P)
+        tau_env = tau + _end_stop_torque(q, dq, P)  # env_torque, written out for Python floats
         tau_c = 0.0
         touching = False
-        if env[ENV_CONTACT] != 0.0 and q < env[ENV_QC]:
-            tau_c = joint.contact_torque.py_func(q, dq, env[ENV_QC], env[ENV_KC], env[ENV_DC])
-            touching = True
+        if contact != 0.0:
+            c = _contact_torque(q, dq, q_c, k_c, d_c)
+            tau_env += c
+            if q < q_c:
+                tau_c = c
+                touching = True
         out.t, out.q, out.dq = self.t, q, dq
         out.F_t1, out.F_t2 = F1, F2
         out.tau_m = P.r * (F1 - F2)
         out.tau_contact = tau_c
-        out.tau_env = env_torque.py_func(q, dq, env, P)
+        out.tau_env = tau_env
         out.contact = touching
-        out.slack = bool(F1 < 0.0 or F2 < 0.0)  # a plain bool, not numpy.bool_ (telemetry, JSON)
+        out.slack = F1 < 0.0 or F2 < 0.0
         return out
+
+
+_tension = cylinder.tension.py_func
+_contact_torque = joint.contact_torque.py_func
+_end_stop_torque = joint.end_stop_torque.py_func
 
 
 def _bound_text(name: str, P: ModelParams) -> str:
