@@ -44,6 +44,8 @@ from typing import Any
 
 import numpy as np
 
+from pneuctl.recording.telemetry import RowPacker
+
 
 def require_gil() -> None:
     """Raise on an interpreter without the GIL: the hand-off below depends on it (module docstring)."""
@@ -63,6 +65,7 @@ class RowRing:
         self.capacity = int(capacity)
         self.rows = np.empty(self.capacity, dtype=dtype)
         self.rows.view(np.uint8)[:] = 0  # touch every page now, so the loop takes no page fault on a first write
+        self._put = RowPacker(self.rows).put
         self.head = 0  # rows published (producer only)
         self.tail = 0  # rows released (consumer only)
         self.dropped = 0  # rows refused because the ring was full (producer only)
@@ -75,7 +78,7 @@ class RowRing:
         if head - self.tail >= self.capacity:
             self.dropped += 1
             return False
-        self.rows[head % self.capacity] = row  # (1) write the slot ...
+        self._put(head % self.capacity, row)  # (1) write the slot ...
         self.head = head + 1  # (3) ... then publish it
         return True
 
