@@ -17,6 +17,7 @@ import pytest
 
 from hal.contract import SensorSample, ValveCommand
 from hal.model.dynamics import chamber_pressure_rates
+from hal.model.flat import flatten
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil.config import SensorConfig
 from pneuctl.config import ConfigError, load_config
@@ -255,10 +256,11 @@ def test_a_chamber_at_its_source_is_no_evidence_of_flow():
     change stays below the threshold (at the readings themselves it summed to +31 kPa)."""
     delta = 3 * 1000.0 / math.sqrt(2)
     args = (0.0, 0.0, 0.0, 0.0, 1.0, 0.0, P)  # pistons centred at rest, valve 1 open to supply on the rod side
-    assert plausibility.certain_rates(3e5, P.P_sup, 3e5, 3e5, delta, *args)[1] == 0.0
+    flat = (*args[:-1], flatten(P))
+    assert plausibility.certain_rates(3e5, P.P_sup, 3e5, 3e5, delta, *flat)[1] == 0.0
     at = chamber_pressure_rates(3e5, P.P_sup - 1000.0, 3e5, 3e5, *args)[1]
     assert at > 1e6  # the model at a reading 1 kPa below supply: > 1 bar/s of inflow
-    below = plausibility.certain_rates(3e5, P.P_sup - 20e3, 3e5, 3e5, delta, *args)[1]
+    below = plausibility.certain_rates(3e5, P.P_sup - 20e3, 3e5, 3e5, delta, *flat)[1]
     assert 0.0 < below < chamber_pressure_rates(3e5, P.P_sup - 20e3, 3e5, 3e5, *args)[1]  # real inflow counts
     wd = make()
     f = Feed(wd, ValveCommand(10.0, 5.0))

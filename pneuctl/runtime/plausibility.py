@@ -53,6 +53,7 @@ from pydantic import Field
 
 from hal.contract import SensorSample
 from hal.model.dynamics import chamber_pressure_rates
+from hal.model.flat import flatten, unflatten
 from hal.model.jit import jit, jit_outer
 from hal.model.params import ModelParams, Strict, plausible
 from hal.model.valve import spool_command
@@ -223,7 +224,7 @@ def direction_threshold(cfg: PressureDirectionConfig, sm: SensorModel) -> float:
 
 
 @jit_outer
-def certain_rates(p11, p12, p21, p22, delta, xp1, xp2, dxp1, dxp2, xs1, xs2, P):
+def certain_rates(p11, p12, p21, p22, delta, xp1, xp2, dxp1, dxp2, xs1, xs2, pv):
     """dp/dt of the four chambers as far as its sign is certain for any pressure within
     +-delta (the noise) of the given ones, Pa/s: dp/dt falls with p (inflow shrinks, outflow
     grows; the piston term alpha p dV/V, which can rise with p, changes by ~0.1 Pa per cycle
@@ -232,8 +233,10 @@ def certain_rates(p11, p12, p21, p22, delta, xp1, xp2, dxp1, dxp2, xs1, xs2, P):
     it (a chamber filled to supply reads above and below it); at the reading itself the model
     predicts inflow below supply and backflow above, with a bias, as the flow function is
     steep there, that summed over a window once made the model's change +7 kPa where the
-    saturated chamber did not move (found in 60 s budget scenarios). One compiled call: the
-    parameter tuple is unboxed once."""
+    saturated chamber did not move (found in 60 s budget scenarios). One compiled call, with
+    the parameters as `hal.model.flat.flatten(P)`: a ModelParams argument costs ~3 us of
+    conversion per call from Python."""
+    P = unflatten(pv)
     a0, a1, a2, a3 = chamber_pressure_rates(p11 - delta, p12 - delta, p21 - delta, p22 - delta, xp1, xp2,
                                             dxp1, dxp2, xs1, xs2, P)
     b0, b1, b2, b3 = chamber_pressure_rates(p11 + delta, p12 + delta, p21 + delta, p22 + delta, xp1, xp2,
@@ -337,13 +340,20 @@ class SensorChecks:
         self.armed = False  # a command has been reported: the valve state is known
         self._now_ns: int | None = None
         # compile (or load from numba's cache) now, never inside the first cycle
-        certain_rates(2e5, 2e5, 2e5, 2e5, 1e3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, P)
+        self._pv = flatten(P)
+        certain_rates(2e5, 2e5, 2e5, 2e5, 1e3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self._pv)
         # the largest statistic each detector saw, as a fraction of its limit (1 = a fault):
         # how close a run came to a false alarm (scripts/detector_stats.py)
-        self.peaks = {"encoder_consistency": 0.0, "encoder_rate": 0.0, "pressure_stuck": 0.0,
-                      "pressure_direction": 0.0}
+        # (attributes, not a dict: four dict look-ups per cycle cost ~0.3 us)
+        self._pk_consistency = self._pk_rate = self._pk_stuck = self._pk_direction = 0.0
         self._xm1 = self._xm2 = 0.0
         self.forget()
+
+    @property
+    def peaks(self) -> dict[str, float]:
+        """{detector: the largest statistic it saw / its limit} (1 = a fault)."""
+        return {"encoder_consistency": self._pk_consistency, "encoder_rate": self._pk_rate,
+                "pressure_stuck": self._pk_stuck, "pressure_direction": self._pk_direction}
 
     def describe(self) -> list[str]:
         return self.limits.describe()
@@ -420,16 +430,16 @@ class SensorChecks:
             g1 = abs(d1) - abs(self._d1)
             g2 = abs(d2) - abs(self._d2)
             g = g1 if g1 > g2 else g2
-            if g > self.peaks["encoder_rate"] * lim:
-                self.peaks["encoder_rate"] = g / lim
+            if g > self._pk_rate * lim:
+                self._pk_rate = g / lim
             if self.on_rate and g > lim:
                 name, d, dp = ("x1", d1, self._d1) if g1 >= g2 else ("x2", d2, self._d2)
                 cause = (f"encoder_rate: {name} moved {d * 1e6:.1f} um in one cycle after {dp * 1e6:.1f} um "
                          f"(growth limit {lim * 1e6:.1f} um at {self.accel:.4g} rad/s2)")
         e = x1 + x2
         tol = self.tolerance
-        if abs(e) > self.peaks["encoder_consistency"] * tol:
-            self.peaks["encoder_consistency"] = abs(e) / tol
+        if abs(e) > self._pk_consistency * tol:
+            self._pk_consistency = abs(e) / tol
         if cause is None and self.on_consistency and abs(e) > tol:
             cause = (f"encoder_consistency: x1 + x2 = {e * 1e6:.1f} um beyond +-{tol * 1e6:.1f} um "
                      f"(x1 = {x1 * 1e3:.4f} mm, x2 = {x2 * 1e3:.4f} mm)")
@@ -460,11 +470,11 @@ class SensorChecks:
             xs, xs0 = self._xs, self._xs_prev
             r = certain_rates(0.5 * (p[0] + pp[0]), 0.5 * (p[1] + pp[1]), 0.5 * (p[2] + pp[2]), 0.5 * (p[3] + pp[3]),
                               self._p_delta, self._xm1, self._xm2, self._v1, self._v2, 0.5 * (xs[0] + xs0[0]),
-                              0.5 * (xs[1] + xs0[1]), self.P)
+                              0.5 * (xs[1] + xs0[1]), self._pv)
             m = (r[0] * Ts, r[1] * Ts, r[2] * Ts, r[3] * Ts)
         else:
             m = (0.0, 0.0, 0.0, 0.0)
-        if self.on_stuck:
+        if self.on_stuck and (p[0] == pp[0] or p[1] == pp[1] or p[2] == pp[2] or p[3] == pp[3]):
             same = self._same
             n_rep = self.stuck_n - 1
             dither = self.dither
@@ -479,8 +489,13 @@ class SensorChecks:
                 else:
                     same[j] = 0
             top = max(same)
-            if top > self.peaks["pressure_stuck"] * n_rep:
-                self.peaks["pressure_stuck"] = top / n_rep
+            if top > self._pk_stuck * n_rep:
+                self._pk_stuck = top / n_rep
+        elif self.on_stuck:
+            # no reading repeated (nearly every cycle: the noise dithers the ADC): every run ends,
+            # and a top of 0 never raises the peak
+            same = self._same
+            same[0] = same[1] = same[2] = same[3] = 0
         if not (armed and self.on_direction):
             return cause
         # direction: ring_p[i] holds the reading W cycles ago (or at the start of the history),
@@ -497,13 +512,15 @@ class SensorChecks:
         self._slot = i + 1 if i + 1 < W else 0
         thr = self.dir_threshold
         against = self._against
+        sum_m, rings_m, rings_p = self._sum_m, self._ring_m, self._ring_p
         for j in range(4):
-            ring_m, ring_p = self._ring_m[j], self._ring_p[j]
-            M = self._sum_m[j] + m[j] - ring_m[i]  # the model's change over the last W cycles
-            self._sum_m[j] = M
-            D = p[j] - ring_p[i]  # the measured change over the same cycles
-            ring_m[i] = m[j]
-            ring_p[i] = p[j]
+            ring_m, ring_p = rings_m[j], rings_p[j]
+            mj, pj = m[j], p[j]
+            M = sum_m[j] + mj - ring_m[i]  # the model's change over the last W cycles
+            sum_m[j] = M
+            D = pj - ring_p[i]  # the measured change over the same cycles
+            ring_m[i] = mj
+            ring_p[i] = pj
             if (M > thr and D < -thr) or (M < -thr and D > thr):
                 against[j] += 1
                 if against[j] >= self.dir_cycles and cause is None:
@@ -513,6 +530,6 @@ class SensorChecks:
             else:
                 against[j] = 0
         top = max(against)
-        if top > self.peaks["pressure_direction"] * self.dir_cycles:
-            self.peaks["pressure_direction"] = top / self.dir_cycles
+        if top > self._pk_direction * self.dir_cycles:
+            self._pk_direction = top / self.dir_cycles
         return cause

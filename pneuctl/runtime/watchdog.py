@@ -84,7 +84,12 @@ class WatchdogConfig(Strict):
     pressure_direction: PressureDirectionConfig = PressureDirectionConfig()
 
 
-_STALE = int(SensorStatus.STALE)  # a plain int: `IntFlag & IntFlag` costs ~0.5 us in the hot path
+# plain ints: `IntFlag & IntFlag` costs ~0.5 us each in the hot path
+_STALE = int(SensorStatus.STALE)
+_TIMEOUT = int(SensorStatus.TIMEOUT)
+_DRIVER_ERROR = int(SensorStatus.DRIVER_ERROR)
+_PRESSURE_INVALID = int(SensorStatus.PRESSURE_INVALID)
+_ENCODER_INVALID = int(SensorStatus.ENCODER_INVALID)
 
 
 def plausibility_limits(cfg: WatchdogConfig, P: ModelParams, period: float,
@@ -251,36 +256,42 @@ class Watchdog:
 
     def _plain(self, s: SensorSample) -> str | None:
         """Status, staleness, range and finiteness of the sample."""
-        st = s.status
-        if st & SensorStatus.TIMEOUT:
+        st = int(s.status)
+        if st & _TIMEOUT:
             return "sensor timeout"
-        if st & SensorStatus.DRIVER_ERROR:
+        if st & _DRIVER_ERROR:
             return "driver reported an error in the sample"
-        if (self._last_index is not None and s.index == self._last_index) or st & SensorStatus.STALE:
+        if (self._last_index is not None and s.index == self._last_index) or st & _STALE:
             self._stale += 1
             if self._stale >= self.cfg.stale_cycles:
                 return f"stale sensor data: sample index {s.index} repeated {self._stale} times"
         else:
             self._stale = 0
         self._last_index = s.index
-        for name in ("p11", "p12", "p21", "p22"):
-            p = getattr(s, name)
-            if not math.isfinite(p):
-                return f"{name} is {p}"
-            if p < self.p_lo or p > self.p_hi:
-                return (f"{name} = {p / 1e5:.3f} bar abs outside [{self.p_lo / 1e5:g}, {self.p_hi / 1e5:.3f}] bar")
-        if st & SensorStatus.PRESSURE_INVALID:
+        lo, hi = self.p_lo, self.p_hi
+        # one chained comparison per value in the common case (NaN fails it too); the loop
+        # below finds which value failed and why, in the order the causes have always had
+        if not (lo <= s.p11 <= hi and lo <= s.p12 <= hi and lo <= s.p21 <= hi and lo <= s.p22 <= hi):
+            for name in ("p11", "p12", "p21", "p22"):
+                p = getattr(s, name)
+                if not math.isfinite(p):
+                    return f"{name} is {p}"
+                if p < lo or p > hi:
+                    return (f"{name} = {p / 1e5:.3f} bar abs outside [{lo / 1e5:g}, {hi / 1e5:.3f}] bar")
+        if st & _PRESSURE_INVALID:
             return "pressure channel reported invalid"
-        for name in ("x1", "x2"):
-            x = getattr(s, name)
-            if not math.isfinite(x):
-                return f"{name} is {x}"
-            if abs(x) > self.x_max:
-                return f"piston {name} = {x * 1e3:.2f} mm outside the stroke +-{self.x_max * 1e3:.1f} mm"
-        if st & SensorStatus.ENCODER_INVALID:
+        x1, x2, xm = s.x1, s.x2, self.x_max
+        if not (-xm <= x1 <= xm and -xm <= x2 <= xm):
+            for name in ("x1", "x2"):
+                x = getattr(s, name)
+                if not math.isfinite(x):
+                    return f"{name} is {x}"
+                if abs(x) > xm:
+                    return f"piston {name} = {x * 1e3:.2f} mm outside the stroke +-{xm * 1e3:.1f} mm"
+        if st & _ENCODER_INVALID:
             return "encoder channel reported invalid"
         if self.q_soft is not None:
-            q = (s.x2 - s.x1) * self.inv_2r  # (8)
+            q = (x2 - x1) * self.inv_2r  # (8)
             lo, hi = self.q_soft
             if q < lo or q > hi:
                 return (f"soft limit: q = {q:.4f} rad outside [{lo:g}, {hi:g}] rad (limits.angle_margin inside "
