@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 import hal
-from hal.contract import ALL_VALID, CycleInfo, LifecycleError, LifecycleState, SensorStatus, ValveCommand
 import hal.sil.plant
+from hal.contract import ALL_VALID, CycleInfo, LifecycleError, LifecycleState, SensorStatus, ValveCommand
 from hal.model.dynamics import new_scratch, rk4
 from hal.model.flat import flatten, unflatten
 from hal.sil import Plant, PlantDivergedError

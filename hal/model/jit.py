@@ -17,9 +17,35 @@ Why these options (measured on the 2-vCPU VMs, see scripts/bench_plant.py):
 
 import hashlib
 import os
+import sys
 from pathlib import Path
 
-import numba
+
+def _import_numba_without_scipy() -> None:
+    """Import numba without letting it import scipy, when nothing has imported scipy yet.
+
+    numba imports scipy for a version check, and its array maths module imports
+    scipy.linalg to see whether BLAS is there for np.dot & co., which no model equation
+    uses: measured 90-180 ms of every command's start-up (scripts/bench_sim.py,
+    `-X importtime`). With scipy blocked during these imports numba treats it as absent
+    (np.dot in compiled code would then fail to compile; no compiled code here uses it),
+    and afterwards scipy imports normally for those who need it (`pneuctl export --mat`).
+    """
+    if "scipy" in sys.modules or "numba.np.arraymath" in sys.modules:
+        import numba  # noqa: F401
+        return
+    sys.modules["scipy"] = None  # type: ignore[assignment]  # makes `import scipy...` raise ImportError
+    try:
+        import numba
+        import numba.np.arraymath  # noqa: F401  (numba loads it at the first compile or cache load)
+    finally:
+        if sys.modules.get("scipy", 0) is None:
+            del sys.modules["scipy"]
+
+
+_import_numba_without_scipy()
+
+import numba  # noqa: E402
 
 # numba invalidates a cached function only when its *own* file changes, but rk4 inlines the
 # equations of gas.py, valve.py, ...: after an edit there, the plant would keep integrating

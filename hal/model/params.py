@@ -286,6 +286,18 @@ class ModelParams(NamedTuple):
 
     @classmethod
     def from_config(cls, c: PlantConfig) -> "ModelParams":
+        """The parameters of a plant config, memoised on its values: one command derives them
+        ~14 times (each validation of a config, the plant, the controller's copy, the watchdog)."""
+        key = c.model_dump_json()
+        p = _FROM_CONFIG.get(key)
+        if p is None:
+            if len(_FROM_CONFIG) >= 64:
+                _FROM_CONFIG.clear()
+            p = _FROM_CONFIG[key] = cls._derive(c)
+        return p
+
+    @classmethod
+    def _derive(cls, c: PlantConfig) -> "ModelParams":
         g, cy, v, lk = c.gas, c.cylinder, c.valve, c.link
         k = g.kappa
         r_crit = (2.0 / (k + 1.0)) ** (k / (k - 1.0))
@@ -327,6 +339,7 @@ class ModelParams(NamedTuple):
         return self.L / 2.0 / self.r
 
 
+_FROM_CONFIG: dict[str, ModelParams] = {}
 _PSI_POLY: dict[tuple[float, float, float], tuple] = {}
 
 
