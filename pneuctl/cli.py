@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -56,7 +57,57 @@ def _fail(lines: list[str]) -> None:
     sys.exit(EXIT_USAGE)
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+class _Cli(click.Group):
+    """The command group; as the process's entry point it exits promptly when done.
+
+    Interpreter teardown after a command has finished takes 125-160 ms, nearly all of it
+    numba's and LLVM's objects being finalised after every file is written (a sixth of a
+    10 s `pneuctl sim`). So when the command line is the process (`main()` with no
+    arguments, as the `pneuctl` script calls it) and the command ended normally (any exit
+    code), the exit handlers run, the standard streams are flushed, and the process ends with
+    `os._exit` and the same code. Not when a thread other than a daemon or a child process is
+    still alive (something was not closed: the normal teardown waits for it), not for an
+    exception that escaped a command (its traceback and teardown go the normal way), not
+    under `CliRunner` (tests pass arguments), not with PNEUCTL_NORMAL_EXIT=1 (profilers,
+    coverage). Every command closes its recorder, files, console and operator server before
+    it returns.
+    """
+
+    def main(self, args=None, *a, **kw):  # type: ignore[no-untyped-def, override]
+        if args is not None or a or kw or os.environ.get("PNEUCTL_NORMAL_EXIT"):
+            return super().main(args, *a, **kw)
+        try:
+            super().main()
+        except SystemExit as e:
+            _exit_promptly(e)
+            raise
+        return None
+
+
+def _exit_promptly(e: SystemExit) -> None:
+    import atexit
+    import threading
+
+    code = e.code
+    if code is None:
+        code = 0
+    if not isinstance(code, int):
+        return  # a message to print: the normal path prints it
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        return
+    mp = sys.modules.get("multiprocessing")
+    if mp is not None and mp.active_children():
+        return
+    atexit._run_exitfuncs()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a closed pipe: nothing left to save
+            pass
+    os._exit(code)
+
+
+@click.group(cls=_Cli, context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(package_name="pneuctl")
 def main() -> None:
     """Controller runtime for a pneumatically actuated antagonistic robot joint."""
