@@ -22,14 +22,14 @@ N_FLAT = len(ModelParams._fields) - 1 + N_POLY
 
 def flatten(P: ModelParams) -> np.ndarray:
     """The fields of P in declaration order, psi_poly expanded in place (read-only array)."""
+    if len(P.psi_poly) != N_POLY:
+        raise ValueError(f"psi_poly must have {N_POLY} coefficients (got {len(P.psi_poly)})")
     out: list[float] = []
-    for name, v in zip(ModelParams._fields, P):
+    for name in ModelParams._fields:
         if name == "psi_poly":
-            if len(v) != N_POLY:
-                raise ValueError(f"psi_poly must have {N_POLY} coefficients (got {len(v)})")
-            out.extend(float(c) for c in v)
+            out.extend(float(c) for c in P.psi_poly)
         else:
-            out.append(float(v))
+            out.append(float(getattr(P, name)))
     a = np.array(out, dtype=np.float64)
     a.flags.writeable = False
     return a
