@@ -2,8 +2,10 @@
 """Real-time loop quality: the SIL loop at 2.5 kHz against a reference measured right after it.
 
 1. `pneuctl run` on config/sil.yaml (simulated plant in real time, full control chain,
-   watchdog, recording off) for --seconds; wake-up latency after each absolute deadline,
-   compute time per cycle, overruns, faults.
+   watchdog), alternately with recording off and on (telemetry and events to a temporary
+   directory through the background recorder), --windows windows of --seconds each; wake-up
+   latency after each absolute deadline, compute time per cycle, overruns, faults, per
+   condition over all its windows, and telemetry's cost in the loop (on - off).
 2. Reference, same period and priority: `cyclictest` (rt-tests) when installed, otherwise
    the project's own minimal sleep-then-spin loop (pneuctl.runtime.clock.RealtimeClock) with no
    work in it.
@@ -11,7 +13,11 @@
 Prints the distributions and, as its last line, `loop p99 / reference p99: X`.
 These machines are noisy VMs: figures vary run to run; nothing here is asserted.
 
-    .venv/bin/python scripts/bench_loop.py [--seconds 30] [--config config/sil.yaml]
+    .venv/bin/python scripts/bench_loop.py [--seconds 10] [--windows 2] [--config config/sil.yaml]
+                                           [--code ../base13]
+
+`--code DIR` runs another checkout's code (e.g. a `git worktree` of the commit before a change)
+under this script, for a before/after in the same machine state (run both in turn).
 """
 
 from __future__ import annotations
@@ -21,17 +27,77 @@ import re
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+CODE = ROOT
+if "--code" in sys.argv:  # before the imports below: they must come from that checkout
+    CODE = Path(sys.argv[sys.argv.index("--code") + 1]).resolve()
+sys.path.insert(0, str(CODE))
 
 from pneuctl.config import load_config  # noqa: E402
 from pneuctl.runtime.clock import RealtimeClock  # noqa: E402
 from pneuctl.runtime.realtime import GcFreeze, apply_realtime, release_realtime  # noqa: E402
 from pneuctl.runtime.run import percentiles, run  # noqa: E402
+
+_sessions: list = []
+
+
+def _capture_sessions() -> None:
+    """Keep each session `run` opens, to read its loop's per-cycle timing afterwards (the
+    summary holds only percentiles, and the windows are pooled)."""
+    import pneuctl.runtime.run as run_module
+
+    opened = run_module.Session.open
+
+    def open_and_keep(*a, **kw):
+        s = opened(*a, **kw)
+        _sessions.append(s)
+        return s
+
+    run_module.Session.open = open_and_keep  # type: ignore[method-assign]
+
+
+class _BusyTime:
+    """The loop's busy time per cycle: from the clock's return (the cycle starts) to its next
+    wait (everything the cycle did: read, plant, watchdog, control step, write, truth and
+    telemetry row, housekeeping). The loop's own `compute` spans only watchdog and control
+    step, so telemetry's cost shows here. Measured by wrapping RealtimeClock.wait (two
+    perf_counter_ns calls per cycle, in every condition alike)."""
+
+    def __init__(self, n: int):
+        self.ns = np.zeros(n, dtype=np.int64)
+        self.i = 0
+        self.t_ret: int | None = None
+
+    def install(self) -> None:
+        import time
+
+        from pneuctl.runtime import clock as clock_module
+
+        wait = clock_module.RealtimeClock.wait
+        perf = time.perf_counter_ns
+        me = self
+
+        def timed_wait(clock, k):
+            t = perf()
+            if me.t_ret is not None and me.i < len(me.ns):
+                me.ns[me.i] = t - me.t_ret
+                me.i += 1
+            r = wait(clock, k)
+            me.t_ret = perf()
+            return r
+
+        clock_module.RealtimeClock.wait = timed_wait  # type: ignore[method-assign]
+
+    def take(self) -> np.ndarray:
+        out = self.ns[:self.i].copy()
+        self.i = 0
+        self.t_ret = None
+        return out
 
 
 def fmt(name: str, p: dict | None) -> str:
@@ -94,27 +160,61 @@ def cyclictest_reference(period: float, seconds: float, priority: int) -> dict |
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--seconds", type=float, default=10.0, help="seconds per window")
+    ap.add_argument("--windows", type=int, default=2, help="windows per condition (recording off, on), alternating")
     ap.add_argument("--config", default=str(ROOT / "config" / "sil.yaml"))
+    ap.add_argument("--code", default=None, help="checkout whose code runs (default: this one)")
     args = ap.parse_args()
+    _capture_sessions()
     cfg = load_config(args.config)
     Ts = cfg.loop.period
-    print(f"1) real-time SIL loop, {args.seconds:g} s at {1 / Ts:.0f} Hz ({args.config}) ...", flush=True)
-    summary = run(cfg, args.seconds, None)
-    r = summary.result
-    lat, comp = summary.stats["latency"], summary.stats["compute"]
-    print(f"   real-time settings: {', '.join(summary.applied) or 'none'}"
-          + (f"; refused: {'; '.join(summary.warnings)}" if summary.warnings else ""))
+    busy_time = _BusyTime(int(args.seconds / Ts) + 1000)
+    busy_time.install()
+    busy: dict[str, list[np.ndarray]] = {"off": [], "on": []}
+    comp: dict[str, list[np.ndarray]] = {"off": [], "on": []}
+    lat: dict[str, list[np.ndarray]] = {"off": [], "on": []}
+    res: dict[str, list] = {"off": [], "on": []}
+    applied = ""
+    print(f"code: {CODE}")
+    with tempfile.TemporaryDirectory(prefix="bench_loop_") as tmp:
+        for w in range(args.windows):
+            for cond in (("off", "on") if w % 2 == 0 else ("on", "off")):
+                print(f"1) real-time SIL loop, recording {cond}, window {w + 1}: {args.seconds:g} s at "
+                      f"{1 / Ts:.0f} Hz ({args.config}) ...", flush=True)
+                rec = str(Path(tmp) / f"rec{w}") if cond == "on" else None
+                busy_time.take()
+                summary = run(cfg, args.seconds, rec, console=None)
+                busy[cond].append(busy_time.take()[50:])  # without the first cycles' start-up
+                applied = (", ".join(summary.applied) or "none") + (
+                    f"; refused: {'; '.join(summary.warnings)}" if summary.warnings else "")
+                res[cond].append(summary.result)
+                st = _sessions[-1].loop.stats()
+                comp[cond].append(st["compute_ns"])
+                lat[cond].append(st["latency_ns"])
+    print(f"   real-time settings: {applied}")
     print("2) reference ...", flush=True)
     ref = cyclictest_reference(Ts, args.seconds, cfg.loop.realtime.priority) or own_reference(Ts, args.seconds, cfg)
-    print(fmt("loop wake latency", lat))
-    print(fmt("loop compute", comp))
-    print(f"{'loop':<28} {r.cycles} cycles, {r.missed} missed in {r.overruns} overruns, {len(r.faults)} faults"
-          + "".join(f"\n    fault at {t:.4f} s: {c}" for t, c in r.faults))
+    out = {}
+    for cond in ("off", "on"):
+        c, la = percentiles(np.concatenate(comp[cond])), percentiles(np.concatenate(lat[cond]))
+        b = percentiles(np.concatenate(busy[cond]))
+        out[cond] = (c, la, b)
+        rs = res[cond]
+        print(fmt(f"recording {cond}: wake latency", la))
+        print(fmt(f"recording {cond}: compute", c))
+        print(fmt(f"recording {cond}: busy", b))
+        print(f"{'':<28} {sum(r.cycles for r in rs)} cycles, {sum(r.missed for r in rs)} missed in "
+              f"{sum(r.overruns for r in rs)} overruns, {sum(len(r.faults) for r in rs)} faults"
+              + "".join(f"\n    fault at {t:.4f} s: {cause}" for r in rs for t, cause in r.faults))
+    on, off = out["on"][2], out["off"][2]
+    print(f"telemetry's cost in the loop (busy time, on - off): p50 {on['p50_us'] - off['p50_us']:+.2f}  "
+          f"p99 {on['p99_us'] - off['p99_us']:+.2f} us")
     print(fmt("reference wake latency", ref) + (f", {ref.get('missed', 0)} missed" if "missed" in ref else ""))
     print(f"reference: {ref['what']}")
-    ratio = lat["p99_us"] / ref["p99_us"] if ref["p99_us"] > 0 else float("inf")
-    print(f"loop p99 / reference p99: {ratio:.2f}")
+    for cond in ("off", "on"):
+        la = out[cond][1]
+        ratio = la["p99_us"] / ref["p99_us"] if ref["p99_us"] > 0 else float("inf")
+        print(f"loop p99 / reference p99 (recording {cond}): {ratio:.2f}")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,10 @@ Reference, measured in the same run: the same RK4 integrator structure on a line
 14-state ODE (so the ratio is what the gas and joint equations cost on top of the
 integrator itself).
 
-    .venv/bin/python scripts/bench_plant.py [--config config/sil.yaml] [--runs 5] [--seconds 1]
+    .venv/bin/python scripts/bench_plant.py [--config config/sil.yaml] [--runs 5] [--seconds 1] [--code ../base13]
+
+`--code DIR` runs another checkout's plant (e.g. a `git worktree` of the commit before a
+change) under this script: run both in turn for a before/after against the same reference.
 """
 
 from __future__ import annotations
@@ -26,7 +29,10 @@ import numba
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+CODE = ROOT
+if "--code" in sys.argv:  # before the imports below: they must come from that checkout
+    CODE = Path(sys.argv[sys.argv.index("--code") + 1]).resolve()
+sys.path.insert(0, str(CODE))
 
 from hal.model.dynamics import N_STATE  # noqa: E402
 from hal.sil import Plant  # noqa: E402
@@ -65,6 +71,7 @@ def main() -> None:
     ap.add_argument("--runs", type=int, default=5)
     ap.add_argument("--seconds", type=float, default=1.0, help="simulated seconds per run")
     ap.add_argument("--period", type=float, default=4e-4, help="control period between voltage changes, s")
+    ap.add_argument("--code", default=None, help="checkout whose plant runs (default: this one)")
     args = ap.parse_args()
 
     plant = Plant.from_config(args.config)  # compiles or loads the numba cache here, untimed
@@ -105,7 +112,7 @@ def main() -> None:
     print(f"  ratio plant / reference (median): {statistics.median(per_cycle_us) / statistics.median(ref_us):.1f}")
     print(f"runs: {', '.join(f'{r:.1f}' for r in rtfs)}")
     print(f"plant real-time factor: {statistics.median(rtfs):.1f} (median of {args.runs} runs, RK4 step {h:g} s, "
-          f"target >= 20)")
+          f"target >= 30; code {CODE})")
 
 
 if __name__ == "__main__":
