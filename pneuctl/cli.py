@@ -65,8 +65,8 @@ class _Cli(click.Group):
     10 s `pneuctl sim`). So when the command line is the process (`main()` with no
     arguments, as the `pneuctl` script calls it) and the command ended normally (any exit
     code), the exit handlers run, the standard streams are flushed, and the process ends with
-    `os._exit` and the same code. Not when a thread other than a daemon or a child process is
-    still alive (something was not closed: the normal teardown waits for it), not for an
+    `os._exit` and the same code. Not when another thread (daemons included) or a child
+    process is still alive (something was not closed: the normal teardown waits for it), not for an
     exception that escaped a command (its traceback and teardown go the normal way), not
     under `CliRunner` (tests pass arguments), not with PNEUCTL_NORMAL_EXIT=1 (profilers,
     coverage). Every command closes its recorder, files, console and operator server before
@@ -93,7 +93,9 @@ def _exit_promptly(e: SystemExit) -> None:
         code = 0
     if not isinstance(code, int):
         return  # a message to print: the normal path prints it
-    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+    # daemons too: a recorder or console thread still alive means a close that timed out (a
+    # write still in flight), and the normal teardown gives it that much longer
+    if any(t.is_alive() for t in threading.enumerate() if t is not threading.main_thread()):
         return
     mp = sys.modules.get("multiprocessing")
     if mp is not None and mp.active_children():
