@@ -163,6 +163,10 @@ def false_alarm_runs(args: tuple[str, float]) -> dict[str, Any]:
     base = json.loads(json.dumps(_load_yaml(Path(path))))
     base.pop("faults", None)  # injected faults are not false alarms; they are removed
     base["config"] = str((Path(path).parent / base["config"]).resolve())
+    if base.get("extends"):  # relative to the scenario's own directory, not to where it runs
+        ext = base["extends"]
+        base["extends"] = [str((Path(path).parent / e).resolve()) for e in ext] if isinstance(ext, list) \
+            else str((Path(path).parent / ext).resolve())
     total, seed, alarms, runs = 0.0, 0, [], 0
     peaks = dict.fromkeys(DETECTORS, 0.0)
     limits: list[str] = []
