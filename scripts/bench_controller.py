@@ -1,13 +1,15 @@
 #!/usr/bin/env python3
 """Cost of one control cycle (sample in -> valve voltages out, every block), in microseconds.
 
-Inputs are recorded: a closed-loop SIL run of config/scenarios/contact-loss.yaml (tracking,
-contact, torque control, contact loss, hold, realign), replayed sample by sample through a
-fresh ControlCycle, with the scenario's set points, for `--cycles` cycles (the recording is
-repeated if shorter). The garbage collector is frozen and off, as in the real-time loop.
+Inputs are recorded: the calls the loop made on the cycle in config/scenarios/contact-loss.yaml
+(tracking, contact, torque control, contact loss, hold, realign), as stored for the parity
+test (tests/data/parity_pre13.npz), replayed sample by sample with their set points.
 
-Reference, measured in the same run: one call of the impedance law (9), a single small
-Python function, so the ratio says how many such calls one cycle costs on this machine.
+Reference, measured in the same run: the cycle as it was before issue 13 compiled it, kept
+frozen as the parity reference (tests/reference/control_pre13). The two alternate in windows
+of WINDOW cycles, each replaying the same stretch of the recording from its own state, so
+host noise (the other sessions on this machine, frequency changes) lands on both alike. The
+garbage collector is frozen and off, as in the real-time loop.
 
     .venv/bin/python scripts/bench_controller.py [--cycles 100000]
 """
@@ -17,7 +19,6 @@ from __future__ import annotations
 import argparse
 import gc
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -25,11 +26,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hal.contract import SensorSample  # noqa: E402
-from pneuctl.control.cycle import ControlCycle  # noqa: E402
-from pneuctl.control.impedance import impedance_torque  # noqa: E402
-from pneuctl.experiments.scenario import load_scenario  # noqa: E402
-from pneuctl.experiments.sim import run_scenario  # noqa: E402
-from pneuctl.recording.telemetry import load  # noqa: E402
+from pneuctl.config import Config  # noqa: E402
+from pneuctl.control.cycle import ControlCycle, safe_command_of  # noqa: E402
+from tests.reference import parity  # noqa: E402
+from tests.reference.control_pre13.cycle import ControlCycle as ReferenceCycle  # noqa: E402
+
+WINDOW = 1000
 
 
 def pct(sorted_v: list[int], p: float) -> float:
@@ -38,58 +40,61 @@ def pct(sorted_v: list[int], p: float) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--cycles", type=int, default=100_000)
-    ap.add_argument("--scenario", default=str(ROOT / "config" / "scenarios" / "contact-loss.yaml"))
+    ap.add_argument("--cycles", type=int, default=100_000, help="cycles measured for each of the two")
     args = ap.parse_args()
 
-    ls = load_scenario(args.scenario)
-    with tempfile.TemporaryDirectory() as d:
-        run_scenario(ls, d)
-        tel = load(d).cycles()
-    n_rec = len(tel["t"])
-    cols = [tel[c].tolist() for c in ("p11", "p12", "p21", "p22", "xp1", "xp2", "sample_index", "q_d2", "tau_d_f")]
-    rows = list(zip(*cols))
-    Ts_ns = round(ls.config.loop.period * 1e9)
-    samples = [SensorSample(index=int(r[6]), t_ns=i * Ts_ns, p11=r[0], p12=r[1], p21=r[2], p22=r[3],
-                            x1=r[4], x2=r[5]) for i, r in enumerate(rows)]
-    print(f"inputs: {n_rec} recorded cycles of {ls.scenario.name}, replayed {args.cycles} times in total")
+    rec, configs = parity.load()
+    cfg = Config.model_validate(configs["contact-loss"])
+    seq = [c for c in parity.calls(rec, "contact-loss") if c[0] == "step"]
+    samples = []
+    for _op, k, sv, _spv, _u, _c in seq:
+        samples.append(SensorSample(index=k, t_ns=k * 400_000, p11=sv[0], p12=sv[1], p21=sv[2], p22=sv[3],
+                                    x1=sv[4], x2=sv[5]))
+    sps = [c[3] for c in seq]
+    n_rec = len(seq)
+    print(f"inputs: {n_rec} recorded cycles of contact-loss, {args.cycles} measured per cycle kind, "
+          f"alternating in windows of {WINDOW}")
 
-    cycle = ControlCycle.from_config(ls.config)
-    sp = cycle.setpoints
-    times = [0] * args.cycles
+    def make(cls):
+        return cls(cfg.controller_model, cfg.controller, cfg.supervisor, cfg.loop.period, safe_command_of(cfg.plant))
+
+    kinds = {"new": ControlCycle, "reference": ReferenceCycle}
+    cycles = {name: make(cls) for name, cls in kinds.items()}
+    times: dict[str, list[int]] = {name: [] for name in kinds}
+    make(ControlCycle).step(samples[0], 0)  # compiled (or loaded from its cache) before measuring
     perf = time.perf_counter_ns
     gc.collect()
     gc.freeze()
     gc.disable()
     try:
-        for k in range(args.cycles):
-            i = k % n_rec
-            if i == 0 and k:
-                cycle = ControlCycle.from_config(ls.config)  # start the recording over from its first state
+        for w0 in range(0, args.cycles, WINDOW):
+            for name, cls in kinds.items():
+                cycle = cycles[name]
                 sp = cycle.setpoints
-            r = rows[i]
-            sp.q_d2 = r[7]
-            sp.tau_d_f = r[8]
-            t0 = perf()
-            cycle.step(samples[i], k)
-            times[k] = perf() - t0
-        ref = [0] * args.cycles
-        for k in range(args.cycles):
-            t0 = perf()
-            impedance_torque(0.25, 0.01, 0.1, 0.05, 0.2, 0.04)
-            ref[k] = perf() - t0
+                tl = times[name]
+                for k in range(w0, min(w0 + WINDOW, args.cycles)):
+                    i = k % n_rec
+                    if i == 0 and k:
+                        cycle = cycles[name] = make(cls)  # the recording over again from its first state
+                        sp = cycle.setpoints
+                    sp.q_d2, sp.tau_d_f, sp.stiffness, sp.damping = sps[i]
+                    s = samples[i]
+                    t0 = perf()
+                    cycle.step(s, i)
+                    tl.append(perf() - t0)
     finally:
         gc.enable()
         gc.unfreeze()
-    times.sort()
-    ref.sort()
-    med = pct(times, 50)
-    print(f"control cycle  median {med:6.2f}  p99 {pct(times, 99):6.2f}  p99.9 {pct(times, 99.9):6.2f}  "
-          f"max {times[-1] / 1e3:8.2f}  us   (target: median <= 30, p99.9 <= 100)")
-    print(f"reference      median {pct(ref, 50):6.2f}  p99 {pct(ref, 99):6.2f}  p99.9 {pct(ref, 99.9):6.2f}  "
-          f"max {ref[-1] / 1e3:8.2f}  us   (one call of the impedance law)")
-    print(f"ratio cycle / reference (median): {med / pct(ref, 50):.1f}")
-    print(f"controller median: {med:.2f} us, p99.9: {pct(times, 99.9):.2f} us")
+    res = {}
+    for name in kinds:
+        t = sorted(times[name])
+        res[name] = (pct(t, 50), pct(t, 99), pct(t, 99.9), t[-1] / 1e3)
+        print(f"{name:10s} median {res[name][0]:6.2f}  p99 {res[name][1]:6.2f}  p99.9 {res[name][2]:6.2f}  "
+              f"max {res[name][3]:8.2f}  us")
+    new, ref = res["new"], res["reference"]
+    print(f"ratio new / reference: median {new[0] / ref[0]:.3f}  p99 {new[1] / ref[1]:.3f}  "
+          f"p99.9 {new[2] / ref[2]:.3f}   (targets: median <= 3 us, p99.9 <= 30 us)")
+    print(f"controller median: {new[0]:.2f} us, p99.9: {new[2]:.2f} us")
 
 
 if __name__ == "__main__":

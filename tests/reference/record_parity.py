@@ -92,6 +92,7 @@ class Recorder:
         self.unified: list[int] = []
         self.out: list[list[float]] = []
         self.causes: list[str] = []
+        self.transitions: list = []
 
     def take(self, c, op: str, k: int, s=None, cause: str = "") -> None:
         sp = c.setpoints
@@ -102,11 +103,11 @@ class Recorder:
         self.unified.append(int(c.sup.unified))
         self.causes.append(cause)
 
-    def arrays(self, transitions) -> dict:
+    def arrays(self) -> dict:
         return {"op": np.array(self.op, np.uint8), "k": np.array(self.k, np.int64),
                 "s": np.array(self.s, np.float64), "sp": np.array(self.sp, np.float64),
                 "unified": np.array(self.unified, np.uint8), "out": digests(np.array(self.out, np.float64)),
-                "causes": np.array(json.dumps(self.causes)), "transitions": np.array(json.dumps(transitions))}
+                "causes": np.array(json.dumps(self.causes)), "transitions": np.array(json.dumps(self.transitions))}
 
 
 def record_scenario(name: str) -> tuple[dict, object]:
@@ -124,8 +125,10 @@ def record_scenario(name: str) -> tuple[dict, object]:
             s = a[0] if op in ("step", "fault_step") else None
             k = a[-1] if op in ("step", "fault_step") else a[0]
             rec.take(self, op, k, s, a[1] if op == "enter_fault" else "")
+            n0 = len(self.sup.transitions)  # the loop drains the list into its event log
             r = f(self, *a)
             rec.out.append(outputs(self))
+            rec.transitions += self.sup.transitions[n0:]
             return r
         return call
 
@@ -138,7 +141,7 @@ def record_scenario(name: str) -> tuple[dict, object]:
         for op in OPS:
             setattr(ControlCycle, op, orig[op])
     assert len(cycles) == 1
-    return rec.arrays(cycles[0].sup.transitions), ls.config
+    return rec.arrays(), ls.config
 
 
 def replay_injected(base: dict, cfg) -> dict:
@@ -175,7 +178,8 @@ def replay_injected(base: dict, cfg) -> dict:
         else:
             getattr(c, op)(k)
         rec.out.append(outputs(c))
-    return rec.arrays(c.sup.transitions)
+    rec.transitions = list(c.sup.transitions)
+    return rec.arrays()
 
 
 def main() -> None:
