@@ -12,15 +12,54 @@ allocates zero torque (both tensions at the pretension: the tendons stay taut an
 pulls the link) and leaves `saturated` as it was, since the PID's anti-windup reads that
 flag about the last torque actually allocated. The test costs nothing on the unsaturated
 path: the saturation comparisons already sort NaN and +-inf into their own branches.
+
+State (`saturated`, a float: the compiled cycle passes it to the PID's finite test, whose
+arguments must share one type) and parameters are arrays (pneuctl/control/jit.py).
 """
 
 from __future__ import annotations
 
+import numpy as np
+
+from pneuctl.control.jit import block, state_array
+
 _INF = float("inf")
+
+SATURATED = 0
+NX = 1
+R, F_MIN, F_MAX, F_P, TAU_MAX = range(5)
+NP = 5
+
+
+@block
+def allocate(x, p, tau_d):
+    """Returns (tau actually allocated, F_d1, F_d2); (0, F_P, F_P) for a NaN or +-inf tau_d."""
+    lim = p[TAU_MAX]
+    if tau_d > lim:
+        if tau_d == _INF:
+            return 0.0, p[F_P], p[F_P]
+        tau_d = lim
+        x[SATURATED] = 1.0
+    elif tau_d >= -lim:  # inside the range; NaN fails this comparison as it failed the one above
+        x[SATURATED] = 0.0
+    elif tau_d > -_INF:
+        tau_d = -lim
+        x[SATURATED] = -1.0
+    else:  # -inf or NaN
+        return 0.0, p[F_P], p[F_P]
+    half = tau_d / (2.0 * p[R])
+    F1 = p[F_P] + half
+    F2 = p[F_P] - half
+    # guard against rounding at the limits
+    lo, hi = p[F_MIN], p[F_MAX]  # comparisons, not min(max()): cheaper, same values
+    F1 = lo if F1 < lo else hi if F1 > hi else F1
+    F2 = lo if F2 < lo else hi if F2 > hi else F2
+    return tau_d, F1, F2
 
 
 class ForceAllocation:
-    def __init__(self, r: float, F_min: float, F_max: float, pretension: float):
+    def __init__(self, r: float, F_min: float, F_max: float, pretension: float,
+                 x: np.ndarray | None = None, p: np.ndarray | None = None):
         if not F_min < pretension < F_max:
             raise ValueError(f"pretension must lie inside ({F_min}, {F_max}) N (got {pretension})")
         self.r = r
@@ -29,28 +68,16 @@ class ForceAllocation:
         self.F_P = pretension
         # largest |tau| keeping both tendons in range: limited by the nearer bound
         self.tau_max = 2.0 * r * min(F_max - pretension, pretension - F_min)
-        self.saturated = 0  # +1 / -1 when the last tau_d was cut at +/- tau_max
+        self.x = state_array(NX, x)
+        self.p = state_array(NP, p)
+        self.p[:] = (r, F_min, F_max, pretension, self.tau_max)
+
+    @property
+    def saturated(self) -> int:
+        """+1 / -1 when the last tau_d was cut at +/- tau_max, else 0."""
+        return int(self.x[SATURATED])
 
     def allocate(self, tau_d: float) -> tuple[float, float, float]:
         """Returns (tau actually allocated, F_d1, F_d2); (0, F_P, F_P) for a NaN or +-inf tau_d."""
-        lim = self.tau_max
-        if tau_d > lim:
-            if tau_d == _INF:
-                return 0.0, self.F_P, self.F_P
-            tau_d = lim
-            self.saturated = 1
-        elif tau_d >= -lim:  # inside the range; NaN fails this comparison as it failed the one above
-            self.saturated = 0
-        elif tau_d > -_INF:
-            tau_d = -lim
-            self.saturated = -1
-        else:  # -inf or NaN
-            return 0.0, self.F_P, self.F_P
-        half = tau_d / (2.0 * self.r)
-        F1 = self.F_P + half
-        F2 = self.F_P - half
-        # guard against rounding at the limits
-        lo, hi = self.F_min, self.F_max  # comparisons, not min(max()): cheaper, same values
-        F1 = lo if F1 < lo else hi if F1 > hi else F1
-        F2 = lo if F2 < lo else hi if F2 > hi else F2
-        return tau_d, F1, F2
+        tau, F1, F2 = allocate.py_func(self.x, self.p, tau_d)
+        return float(tau), float(F1), float(F2)

@@ -10,6 +10,14 @@ of the last cycle stay on the object as named attributes, which the telemetry ch
 (q_d2, tau_d_f, stiffness, damping) are plain attributes of `setpoints`, read once per
 cycle, so a change lands at a cycle boundary.
 
+Composition (docs/design.md, "The compiled cycle"): each block keeps its state in a slice of
+one state array and its parameters in a slice of one parameter array; `cycle_step` below
+calls the blocks' functions on their slices, compiled as one function with every block
+inlined, so a cycle is one call from Python. The blocks' objects (`est`, `obs`, ...) hold
+views of the same slices, so their Python methods (the fault, reset and exit paths, tests)
+act on the state the compiled step works on: one implementation of every block. After the
+step, `step` copies the values the telemetry reads into plain attributes.
+
 The safe command is the one of the valves' config (`plant.valve.safe_voltage`), the same
 object the driver writes on its exit paths: FAULT and exit never disagree on what is safe.
 """
@@ -19,18 +27,100 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from hal.contract import SensorSample, ValveCommand
 from hal.model.params import ModelParams
+from pneuctl.control import allocation as al
+from pneuctl.control import estimation as es
+from pneuctl.control import force_control as fc
+from pneuctl.control import observer as ob
+from pneuctl.control import supervisor as sv
+from pneuctl.control import tank as tk
+from pneuctl.control import torque_pid as pd
 from pneuctl.control.allocation import ForceAllocation
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.control.estimation import StateEstimator
 from pneuctl.control.force_control import SlidingModeForceController
 from pneuctl.control.impedance import damping_from_ratio, impedance_torque
+from pneuctl.control.jit import cached, model_record
 from pneuctl.control.observer import MomentumObserver
 from pneuctl.control.shaping import shaping
 from pneuctl.control.supervisor import State, Supervisor
 from pneuctl.control.tank import EnergyTank
 from pneuctl.control.torque_pid import TorquePID
+
+# The state array: each block's slice, then the cycle's own slots.
+_XE = 0
+_XO = _XE + es.NX
+_XS = _XO + ob.NX
+_XP = _XS + sv.NX
+_XT = _XP + pd.NX
+_XA = _XT + tk.NX
+_XF1 = _XA + al.NX
+_XF2 = _XF1 + fc.NX
+STARTED = _XF2 + fc.NX
+NX = STARTED + 1
+# The parameter array, likewise.
+_PE = 0
+_PO = _PE + es.NP
+_PS = _PO + ob.NP
+_PP = _PS + sv.NP
+_PT = _PP + pd.NP
+_PA = _PT + tk.NP
+_PF1 = _PA + al.NP
+_PF2 = _PF1 + fc.NP
+BAND = _PF2 + fc.NP
+WIDTH, U_MIN, U_MAX = BAND + 1, BAND + 2, BAND + 3
+NP = BAND + 4
+
+HOLD = -1  # cycle_step's code for a refused sample (no block ran past the estimator)
+
+
+@cached
+def cycle_step(X, PP, rec, p11, p12, p21, p22, x1, x2, t, q_d2, tau_d_f, k_imp, d_imp, unified):
+    """One cycle of the whole chain (module docstring). Returns the transition code (HOLD for a
+    refused sample) and the values the telemetry reads, in the order ControlCycle.step unpacks."""
+    P = rec[0]
+    xe, xo, xs, xp = X[_XE:_XO], X[_XO:_XS], X[_XS:_XP], X[_XP:_XT]
+    xt, xa, xf1, xf2 = X[_XT:_XA], X[_XA:_XF1], X[_XF1:_XF2], X[_XF2:STARTED]
+    pe, po, ps, pp = PP[_PE:_PO], PP[_PO:_PS], PP[_PS:_PP], PP[_PP:_PT]
+    pt, pa, pf1, pf2 = PP[_PT:_PA], PP[_PA:_PF1], PP[_PF1:_PF2], PP[_PF2:BAND]
+    if not es.estimate(xe, pe, P, p11, p12, p21, p22, x1, x2):
+        # a non-finite sample (the loop's watchdog judges samples first, so this is the
+        # defence behind it): no block runs on it, the valves hold the last command
+        z = 0.0
+        return HOLD, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, False
+    q, dq = xe[es.Q], xe[es.DQ]
+    if X[STARTED] == 0.0:
+        X[STARTED] = 1.0
+        es.estimator_reset(xe, q)
+        dq = 0.0
+        ob.observer_reset(xo, po, 0.0)
+        xs[sv.Q_D] = q_d2
+    g_hat = P.gml * math.cos(q)
+    tau_ext_hat = ob.observe(xo, po, dq, xe[es.TAU_M], g_hat)
+    rho = shaping(q, xs[sv.Q_D], xs[sv.PUSH], PP[BAND], PP[WIDTH]) if xp[pd.ENABLED] != 0.0 else 1.0
+    code = sv.supervise(xs, ps, t, q, tau_ext_hat, rho, q_d2, unified)
+    q_d = xs[sv.Q_D]
+    if xs[sv.PID_CHANGED] != 0.0:
+        if xs[sv.PID_ON] != 0.0:
+            pd.pid_enable(xp, pp, tau_ext_hat, tau_d_f)
+            rho = 1.0
+        else:
+            pd.pid_disable(xp)
+    tau_imp = impedance_torque(k_imp, d_imp, q_d, q, dq, g_hat)
+    tau_trq = pd.pid_update(xp, pp, tau_d_f, tau_ext_hat, xa[al.SATURATED])
+    Gamma, p_in, p_out, limited = tk.tank_step(xt, pt, dq, rho * tau_trq, d_imp)
+    tau_d, F_d1, F_d2 = al.allocate(xa, pa, tau_imp + Gamma)
+    rdq = P.r * dq  # piston velocities: x_p1' = -r q', x_p2' = r q'
+    u1 = fc.force_control(xf1, pf1, P, F_d1, p11, p12, x1, -rdq)
+    u2 = fc.force_control(xf2, pf2, P, F_d2, p21, p22, x2, rdq)
+    lo, hi = PP[U_MIN], PP[U_MAX]
+    u1 = lo if u1 < lo else hi if u1 > hi else u1
+    u2 = lo if u2 < lo else hi if u2 > hi else u2
+    return (code, xe[es.Q], xe[es.DQ], xe[es.TAU_M], xe[es.F_T1], xe[es.F_T2], g_hat, tau_ext_hat, rho, q_d,
+            tau_imp, tau_trq, Gamma, tau_d, F_d1, F_d2, u1, u2, xt[tk.T], p_in, p_out, limited)
 
 
 @dataclass
@@ -47,29 +137,32 @@ class ControlCycle:
         self.P = P
         self.Ts = Ts
         self.cfg = ctrl
-        self.est = StateEstimator(P, Ts, ctrl.estimator.velocity_cutoff)
-        self.obs = MomentumObserver(P.J_c, ctrl.observer.gain, Ts)
+        self.X = X = np.zeros(NX)
+        self.PP = PP = np.zeros(NP)
+        self.rec = model_record(P)
+        self.est = StateEstimator(P, Ts, ctrl.estimator.velocity_cutoff, X[_XE:_XO], PP[_PE:_PO])
+        self.obs = MomentumObserver(P.J_c, ctrl.observer.gain, Ts, X[_XO:_XS], PP[_PO:_PS])
         pretension = ctrl.allocation.pretension or 0.5 * (P.F_min + P.F_max)
-        self.alloc = ForceAllocation(P.r, P.F_min, P.F_max, pretension)
+        self.alloc = ForceAllocation(P.r, P.F_min, P.F_max, pretension, X[_XA:_XF1], PP[_PA:_PF1])
         pid = ctrl.torque_pid
         self.pid = TorquePID(pid.kp, pid.kd, pid.ki, Ts, pid.derivative_filter, self.alloc.tau_max,
-                             ctrl.observer.gain if pid.reference_filter else 0.0, pid.feedforward)
-        tk = ctrl.tank
-        self.tank = EnergyTank(tk.initial, tk.lower, tk.upper, Ts)
-        fc = ctrl.force
-        self.fc1 = SlidingModeForceController.from_config(P, Ts, fc)
-        self.fc2 = SlidingModeForceController.from_config(P, Ts, fc)
-        self.sup = Supervisor(sup)
-        self.band = ctrl.shaping.band
-        self.width = ctrl.shaping.width
+                             ctrl.observer.gain if pid.reference_filter else 0.0, pid.feedforward,
+                             X[_XP:_XT], PP[_PP:_PT])
+        tkc = ctrl.tank
+        self.tank = EnergyTank(tkc.initial, tkc.lower, tkc.upper, Ts, X[_XT:_XA], PP[_PT:_PA])
+        fcc = ctrl.force
+        self.fc1 = SlidingModeForceController.from_config(P, Ts, fcc, X[_XF1:_XF2], PP[_PF1:_PF2])
+        self.fc2 = SlidingModeForceController.from_config(P, Ts, fcc, X[_XF2:STARTED], PP[_PF2:BAND])
+        self.sup = Supervisor(sup, X[_XS:_XP], PP[_PS:_PP])
+        self.band = PP[BAND] = ctrl.shaping.band
+        self.width = PP[WIDTH] = ctrl.shaping.width
         imp = ctrl.impedance
         self.setpoints = Setpoints(stiffness=imp.stiffness)
         self.damping_ratio: float | None = None
         self.set_impedance(imp.stiffness, damping_ratio=imp.damping_ratio, damping=imp.damping)
         self.safe = safe if safe is not None else ValveCommand(P.u_center, P.u_center)
         self.cmd = ValveCommand(self.safe.u1, self.safe.u2)  # until the first step: what activate wrote
-        self.u_min, self.u_max = P.u_min, P.u_max
-        self._started = False
+        self.u_min, self.u_max = PP[U_MIN], PP[U_MAX] = P.u_min, P.u_max
         # outputs of the last cycle (telemetry)
         self.t = 0.0
         self.g_hat = 0.0
@@ -129,48 +222,30 @@ class ControlCycle:
         self.sup.resume(k * self.Ts, q)
 
     def step(self, s: SensorSample, k: int) -> ValveCommand:
-        P = self.P
         t = k * self.Ts
         self.t = t
-        sp = self.setpoints
-        est = self.est
-        if self.sup.state is State.FAULT:
-            return self.fault_step(s, k)
-        est.update(s.p11, s.p12, s.p21, s.p22, s.x1, s.x2)
-        if not est.valid:
-            # a non-finite sample (the loop's watchdog judges samples first, so this is the
-            # defence behind it): no block runs on it, the valves hold the last command
-            return self.hold_step(k)
-        q, dq = est.q, est.dq
-        if not self._started:
-            self._started = True
-            est.reset(q)
-            dq = 0.0
-            self.obs.reset(0.0)
-            self.sup.start(sp.q_d2)
-        g_hat = P.gml * math.cos(q)
-        tau_ext_hat = self.obs.update(dq, est.tau_m, g_hat)
         sup = self.sup
-        rho = shaping(q, sup.q_d, sup.push, self.band, self.width) if self.pid.enabled else 1.0
-        q_d = sup.update(t, q, tau_ext_hat, rho, sp.q_d2)
-        if sup.pid_changed:
-            if sup.pid_on:
-                self.pid.enable(tau_ext_hat, sp.tau_d_f)
-                rho = 1.0
-            else:
-                self.pid.disable()
-        k_imp, d_imp = sp.stiffness, sp.damping
-        tau_imp = impedance_torque(k_imp, d_imp, q_d, q, dq, g_hat)
-        tau_trq = self.pid.update(sp.tau_d_f, tau_ext_hat, self.alloc.saturated)
-        Gamma = self.tank.step(dq, rho * tau_trq, d_imp)
-        tau_d, F_d1, F_d2 = self.alloc.allocate(tau_imp + Gamma)
-        rdq = P.r * dq  # piston velocities: x_p1' = -r q', x_p2' = r q'
-        u1 = self.fc1.update(F_d1, s.p11, s.p12, s.x1, -rdq)
-        u2 = self.fc2.update(F_d2, s.p21, s.p22, s.x2, rdq)
+        old = sup.state
+        if old is State.FAULT:
+            return self.fault_step(s, k)
+        sp = self.setpoints
+        (code, q, dq, tau_m, F_t1, F_t2, g_hat, tau_ext_hat, rho, q_d, tau_imp, tau_trq, Gamma, tau_d,
+         F_d1, F_d2, u1, u2, T, p_in, p_out, limited) = cycle_step(
+            self.X, self.PP, self.rec, s.p11, s.p12, s.p21, s.p22, s.x1, s.x2, t,
+            sp.q_d2, sp.tau_d_f, sp.stiffness, sp.damping, sup.unified)
+        est = self.est
+        if code == HOLD:
+            est.valid = False
+            return self.hold_step(k)
+        est.valid = True
+        est.q, est.dq, est.tau_m, est.F_t1, est.F_t2 = q, dq, tau_m, F_t1, F_t2
+        tank = self.tank
+        tank.T, tank.power_in, tank.power_out, tank.limited = T, p_in, p_out, limited
+        if code:  # the PID is switched only with a transition
+            sup.record(t, old, code, tau_ext_hat, q)
+            self.pid.enabled = self.X[_XP + pd.ENABLED] != 0.0
         cmd = self.cmd
-        lo, hi = self.u_min, self.u_max  # comparisons, not min(max()): a third of the cost, same values
-        cmd.u1 = lo if u1 < lo else hi if u1 > hi else u1
-        cmd.u2 = lo if u2 < lo else hi if u2 > hi else u2
+        cmd.u1, cmd.u2 = u1, u2
         self.g_hat, self.tau_ext_hat, self.rho, self.q_d = g_hat, tau_ext_hat, rho, q_d
         self.tau_imp, self.tau_trq, self.Gamma, self.tau_d = tau_imp, tau_trq, Gamma, tau_d
         self.F_d1, self.F_d2 = F_d1, F_d2
@@ -199,6 +274,7 @@ class ControlCycle:
         """The exit path wrote the safe command: record that as the state STOPPED."""
         self.t = k * self.Ts
         self.sup.state = State.STOPPED
+        self.X[_XS + sv.STATE] = float(State.STOPPED)
         self._outputs_off()
         return self.cmd
 

@@ -24,14 +24,20 @@ let their comparisons sort NaN and inf into branches they already have (allocati
 Measured on CPython 3.11 (5 float arguments): `isfinite` of the sum costs ~30 ns, the same
 sum tested with `s - s != 0.0` ~45 ns (a store and two loads more), `isfinite` per argument
 ~40 ns, `(a - a) + (b - b) + ...` ~63 ns. Finite but absurd values are not refused here:
-judging a sensor's range is the watchdog's job.
+judging a sensor's range is the watchdog's job. In the compiled cycle (pneuctl/control/jit.py)
+the same test is inlined; its arguments must all be floats there (numba iterates a tuple of
+one type only), which is why flags such as the allocation's `saturated` are floats.
 """
 
 from __future__ import annotations
 
 from math import isfinite
 
+import numba
 
+
+# compiled, not inlined: numba's inliner takes no *args, and this runs only on the rare path
+@numba.njit
 def all_finite(*values: float) -> bool:
     """True when no value is NaN or +-inf (the exact test behind the blocks' fast sum check)."""
     for v in values:

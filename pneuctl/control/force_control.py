@@ -48,6 +48,13 @@ small leak), so the tension stays near where it is, the one command that needs n
 measurement to be safe. reset() (leaving a fault) defines every piece of state, S and
 x_spool included: during the fault the valves got the safe command, not this controller's,
 so a spool position remembered from before it would gate the first integration wrongly.
+
+State and parameters are arrays (pneuctl/control/jit.py): `force_control` is compiled into
+the cycle with the model equations it shares with the plant inlined (hal.model.gas,
+hal.model.valve: lowered there without the plant's fast math, so the cycle computes what
+their Python form computes); the class calls the same function in Python. From Python the
+shared equations run compiled, with numba's conversion of ModelParams per call: fine for a
+block tested alone, and no cycle pays it.
 """
 
 from __future__ import annotations
@@ -55,24 +62,21 @@ from __future__ import annotations
 import math
 from math import isfinite
 
+import numpy as np
+
 from hal.model.gas import psi
 from hal.model.params import ModelParams
-from hal.model.valve import path_area, path_opening, spool_for_rate, spool_voltage
+from hal.model.valve import net_rate, path_opening, spool_for_rate, spool_voltage
 from pneuctl.control.finite import all_finite
+from pneuctl.control.jit import block, slots, state_array
 
-_psi = psi.py_func
-_opening = path_opening.py_func
-_voltage = spool_voltage.py_func
-_path_area = path_area.py_func
-
-
-def _net_rate(x: float, g_plus: float, g_minus: float, P: ModelParams) -> float:
-    """hal.model.valve.net_rate in Python. Not net_rate.py_func: its body calls the *compiled*
-    path_area, and every such call from Python pays numba's conversion of ModelParams
-    (~3 us); four calls per cycle made the whole control cycle 4x slower. A test pins this
-    to net_rate on a grid."""
-    return _path_area(x, P) * g_plus - _path_area(-x, P) * g_minus
-_spool_for_rate = spool_for_rate.py_func
+# state
+FD_PREV, HAS_FD, DFD, S, X_SPOOL, S_INT, XS, VS, E_PRED = range(9)
+NX = 9
+# parameters; LEAK_MODEL and SPOOL_MODEL are 0.0 / 1.0
+(TS, LAM, K, PHI, A_F, K_FLOW, KI, S_INT_MAX, LEAK_MODEL, SPOOL_MODEL,
+ A0, A1, A3, B0, B1, B3, LAG, V_TO_X, LEAD) = range(19)
+NP = 19
 
 
 def spool_step_matrices(w: float, zeta: float, Ts: float) -> tuple[tuple[float, ...], ...]:
@@ -83,8 +87,6 @@ def spool_step_matrices(w: float, zeta: float, Ts: float) -> tuple[tuple[float, 
     (Taylor series after scaling by 2^-8, then squaring: w Ts = 0.25 for the shipped valve,
     so 20 terms are exact to rounding).
     """
-    import numpy as np
-
     M = np.zeros((3, 3))
     M[0, 1] = 1.0
     M[1, 0], M[1, 1], M[1, 2] = -w * w, -2.0 * zeta * w, w * w
@@ -99,138 +101,168 @@ def spool_step_matrices(w: float, zeta: float, Ts: float) -> tuple[tuple[float, 
     return tuple(tuple(float(v) for v in row) for row in E[:2])
 
 
+def force_control_params(p: np.ndarray, P: ModelParams, Ts: float, surface_gain: float, switching_gain: float,
+                         boundary_layer: float, rate_filter: float, integral_gain: float, leak_model: bool,
+                         spool_model: bool, reference_lead: bool) -> None:
+    p[TS], p[LAM], p[K], p[PHI], p[KI] = Ts, surface_gain, switching_gain, boundary_layer, integral_gain
+    p[A_F] = math.exp(-Ts / rate_filter) if rate_filter > 0 else 0.0
+    p[K_FLOW] = P.R * P.T * P.inv_sqrt_T  # R T / sqrt(T): (3) times (4)
+    p[S_INT_MAX] = 2.0 * boundary_layer / Ts  # bound: the integral alone never asks more than ~2 Phi per cycle
+    p[LEAK_MODEL] = 1.0 if leak_model else 0.0
+    p[SPOOL_MODEL] = 1.0 if spool_model else 0.0
+    (p[A0], p[A1], p[A3]), (p[B0], p[B1], p[B3]) = spool_step_matrices(P.w_spool, P.z_spool, Ts)
+    p[LAG] = 2.0 * P.z_spool / P.w_spool  # the spool's equivalent delay, s
+    p[V_TO_X] = 1.0 / (2.0 * P.z_spool * P.w_spool)
+    # the tension follows the predictor's loop through the spool lag, ~ a delay of 2 zeta / w
+    # at low frequency, plus half a cycle of the zero-order hold: aim that far ahead
+    p[LEAD] = (2.0 * P.z_spool / P.w_spool + 0.5 * Ts) if (reference_lead and spool_model) else 0.0
+
+
+@block
+def force_control_reset(x):
+    """Every piece of state defined: no F_d history, filters and integral 0, spool centred."""
+    x[:] = 0.0
+
+
+@block
+def gains(P, kf, p_b, p_r, V_b, V_r):
+    """(g_plus, g_minus): tension rate per unit effective area, N/(s m^2), of the paths a
+    positive spool opens (supply -> rod side, bore side -> exhaust) and of those a
+    negative one opens, from (3)-(4) at these pressures and volumes (both > 0)."""
+    return (kf * (P.A2 * P.alpha_in * P.P_sup * psi(min(p_r / P.P_sup, 1.0), P) / V_r
+                  + P.A1 * P.alpha_out * p_b * psi(min(P.P_atm / p_b, 1.0), P) / V_b),
+            kf * (P.A1 * P.alpha_in * P.P_sup * psi(min(p_b / P.P_sup, 1.0), P) / V_b
+                  + P.A2 * P.alpha_out * p_r * psi(min(P.P_atm / p_r, 1.0), P) / V_r))
+
+
+@block
+def opening_only(v, g_plus, g_minus, P):
+    """The plain law's inverse (opening paths only), for spool_model without leak_model."""
+    if v >= 0.0:
+        return 1.0 if g_plus <= 0.0 else path_opening(v / g_plus, P)
+    return -1.0 if g_minus <= 0.0 else -path_opening(-v / g_minus, P)
+
+
+@block
+def force_control(x, p, P, F_d, p_b, p_r, x_p, dx_p):
+    """Valve voltage for this cylinder to make its tension follow F_d.
+
+    A NaN or +-inf argument: state held, returns u_center, the closed valve (module docstring).
+    """
+    # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
+    if not isfinite(F_d + p_b + p_r + x_p + dx_p) and not all_finite(F_d, p_b, p_r, x_p, dx_p):
+        return P.u_center
+    Ts = p[TS]
+    if x[HAS_FD] == 0.0:
+        x[FD_PREV] = F_d
+        x[HAS_FD] = 1.0
+    a_f = p[A_F]
+    dFd = a_f * x[DFD] + (1.0 - a_f) * (F_d - x[FD_PREV]) / Ts
+    x[DFD] = dFd
+    x[FD_PREV] = F_d
+    # a dead sensor reads 0 Pa; keep the arithmetic finite (the watchdog judges the sensor)
+    if p_b < 1.0e3:
+        p_b = 1.0e3
+    if p_r < 1.0e3:
+        p_r = 1.0e3
+    V_b = P.V0 + P.A1 * (0.5 * P.L + x_p)
+    V_r = P.V0 + P.A2 * (0.5 * P.L - x_p)
+    F = -p_b * P.A1 + p_r * P.A2 + P.P_atm * P.Ar
+    f = P.alpha * (P.A1 * p_b * P.A1 * dx_p / V_b + P.A2 * p_r * P.A2 * dx_p / V_r)
+    Sm = F - F_d
+    x[S] = Sm
+    S_ = Sm
+    kf = p[K_FLOW]
+    leak_model = p[LEAK_MODEL] != 0.0
+    spool_model = p[SPOOL_MODEL] != 0.0
+    modelled = leak_model or spool_model
+    g_plus = g_minus = 0.0
+    if modelled:
+        # both directions' gains: the closing paths' leak acts against the opening ones
+        g_plus, g_minus = gains(P, kf, p_b, p_r, V_b, V_r)
+        if spool_model:
+            ahead = x[XS] + x[VS] * p[V_TO_X]
+            e_pred = p[LAG] * (net_rate(ahead, g_plus, g_minus, P) - net_rate(0.0, g_plus, g_minus, P))
+            x[E_PRED] = e_pred
+            S_ = S_ + e_pred - p[LEAD] * dFd
+    sat = S_ / p[PHI]
+    if sat > 1.0:
+        sat = 1.0
+    elif sat < -1.0:
+        sat = -1.0
+    # integrate only while the valve is not saturated in the direction the error drives it
+    # (the valve at full opening cannot do more: integrating then only winds up); on the
+    # measured error, never the predicted one, so no steady error can stay
+    ki = p[KI]
+    if ki > 0.0 and not ((Sm < 0.0 and x[X_SPOOL] >= 1.0) or (Sm > 0.0 and x[X_SPOOL] <= -1.0)):
+        S_int = x[S_INT] + Sm * Ts
+        lim = p[S_INT_MAX] / ki if ki > 0 else 0.0
+        x[S_INT] = min(max(S_int, -lim), lim)
+    v = dFd - f - p[LAM] * S_ - p[K] * sat - ki * x[S_INT]
+    if modelled:
+        if leak_model:
+            xs = spool_for_rate(v, g_plus, g_minus, P)
+        else:
+            xs = opening_only(v, g_plus, g_minus, P)
+        x[X_SPOOL] = xs
+        if spool_model:
+            xm, vm = x[XS], x[VS]
+            x[XS] = p[A0] * xm + p[A1] * vm + p[A3] * xs
+            x[VS] = p[B0] * xm + p[B1] * vm + p[B3] * xs
+        return spool_voltage(xs, P)
+    if v >= 0.0:  # sigma = +1: fill the rod side, vent the bore side
+        g = kf * (P.A2 * P.alpha_in * P.P_sup * psi(min(p_r / P.P_sup, 1.0), P) / V_r
+                  + P.A1 * P.alpha_out * p_b * psi(min(P.P_atm / p_b, 1.0), P) / V_b)
+        sign = 1.0
+    else:  # sigma = -1: fill the bore side, vent the rod side
+        g = kf * (P.A1 * P.alpha_in * P.P_sup * psi(min(p_b / P.P_sup, 1.0), P) / V_b
+                  + P.A2 * P.alpha_out * p_r * psi(min(P.P_atm / p_r, 1.0), P) / V_r)
+        sign = -1.0
+        v = -v
+    s = 1.0 if g <= 0.0 else path_opening(v / g, P)
+    x[X_SPOOL] = sign * s
+    return spool_voltage(sign * s, P)
+
+
+@slots(("_fd_prev", "_has_fd", "dFd", "S", "x_spool", "S_int", "xs_model", "vs_model", "e_pred"))
 class SlidingModeForceController:
     def __init__(self, P: ModelParams, Ts: float, surface_gain: float, switching_gain: float,
                  boundary_layer: float, rate_filter: float, integral_gain: float = 0.0,
-                 leak_model: bool = False, spool_model: bool = False, reference_lead: bool = False):
+                 leak_model: bool = False, spool_model: bool = False, reference_lead: bool = False,
+                 x: np.ndarray | None = None, p: np.ndarray | None = None):
         self.P = P
         self.Ts = Ts
-        self.lam = surface_gain
-        self.K = switching_gain
-        self.Phi = boundary_layer
-        self.a_f = math.exp(-Ts / rate_filter) if rate_filter > 0 else 0.0
-        self.k_flow = P.R * P.T * P.inv_sqrt_T  # R T / sqrt(T): (3) times (4)
-        self.Fd_prev = None
-        self.dFd = 0.0
-        self.S = 0.0
-        self.x_spool = 0.0
-        self.ki = integral_gain
-        self.S_int = 0.0
-        self.S_int_max = 2.0 * boundary_layer / Ts  # bound: the integral alone never asks more than ~2 Phi per cycle
         self.leak_model = leak_model
         self.spool_model = spool_model
-        self._spool_step = spool_step_matrices(P.w_spool, P.z_spool, Ts)
-        self._lag = 2.0 * P.z_spool / P.w_spool  # the spool's equivalent delay, s
-        self._v_to_x = 1.0 / (2.0 * P.z_spool * P.w_spool)
-        self.xs_model = 0.0  # the spool model's position and rate (spool_model)
-        self.vs_model = 0.0
-        self.e_pred = 0.0  # tension an instantaneous spool would have delivered and the real one has not, N
-        # the tension follows the predictor's loop through the spool lag, ~ a delay of 2 zeta / w
-        # at low frequency, plus half a cycle of the zero-order hold: aim that far ahead
-        self.lead = (2.0 * P.z_spool / P.w_spool + 0.5 * Ts) if (reference_lead and spool_model) else 0.0
+        self.x = state_array(NX, x)
+        self.p = state_array(NP, p)
+        force_control_params(self.p, P, Ts, surface_gain, switching_gain, boundary_layer, rate_filter,
+                             integral_gain, leak_model, spool_model, reference_lead)
+        self.x[:] = 0.0
 
     @classmethod
-    def from_config(cls, P: ModelParams, Ts: float, fc) -> SlidingModeForceController:
+    def from_config(cls, P: ModelParams, Ts: float, fc, x: np.ndarray | None = None,
+                    p: np.ndarray | None = None) -> SlidingModeForceController:
         """From a ForceControlConfig (pneuctl.control.config)."""
         return cls(P, Ts, fc.surface_gain, fc.switching_gain, fc.boundary_layer, fc.rate_filter,
-                   fc.integral_gain, fc.leak_model, fc.spool_model, fc.reference_lead)
+                   fc.integral_gain, fc.leak_model, fc.spool_model, fc.reference_lead, x, p)
+
+    @property
+    def Fd_prev(self) -> float | None:
+        return float(self.x[FD_PREV]) if self.x[HAS_FD] else None
 
     def reset(self) -> None:
         """Every piece of state defined: no F_d history, filters and integral 0, spool centred."""
-        self.Fd_prev = None
-        self.dFd = 0.0
-        self.S = 0.0
-        self.x_spool = 0.0
-        self.S_int = 0.0
-        self.xs_model = 0.0
-        self.vs_model = 0.0
-        self.e_pred = 0.0
+        force_control_reset.py_func(self.x)
 
     def update(self, F_d: float, p_b: float, p_r: float, x_p: float, dx_p: float) -> float:
         """Valve voltage for this cylinder to make its tension follow F_d.
 
         A NaN or +-inf argument: state held, returns u_center, the closed valve (module docstring).
         """
-        P = self.P
-        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
-        if not isfinite(F_d + p_b + p_r + x_p + dx_p) and not all_finite(F_d, p_b, p_r, x_p, dx_p):
-            return P.u_center
-        if self.Fd_prev is None:
-            self.Fd_prev = F_d
-        self.dFd = self.a_f * self.dFd + (1.0 - self.a_f) * (F_d - self.Fd_prev) / self.Ts
-        self.Fd_prev = F_d
-        # a dead sensor reads 0 Pa; keep the arithmetic finite (the watchdog judges the sensor)
-        if p_b < 1.0e3:
-            p_b = 1.0e3
-        if p_r < 1.0e3:
-            p_r = 1.0e3
-        V_b = P.V0 + P.A1 * (0.5 * P.L + x_p)
-        V_r = P.V0 + P.A2 * (0.5 * P.L - x_p)
-        F = -p_b * P.A1 + p_r * P.A2 + P.P_atm * P.Ar
-        f = P.alpha * (P.A1 * p_b * P.A1 * dx_p / V_b + P.A2 * p_r * P.A2 * dx_p / V_r)
-        S = F - F_d
-        self.S = S
-        kf = self.k_flow
-        modelled = self.leak_model or self.spool_model
-        if modelled:
-            # both directions' gains: the closing paths' leak acts against the opening ones
-            g_plus, g_minus = self.gains(p_b, p_r, V_b, V_r)
-            if self.spool_model:
-                ahead = self.xs_model + self.vs_model * self._v_to_x
-                self.e_pred = self._lag * (_net_rate(ahead, g_plus, g_minus, P) - _net_rate(0.0, g_plus, g_minus, P))
-                S = S + self.e_pred - self.lead * self.dFd
-        sat = S / self.Phi
-        if sat > 1.0:
-            sat = 1.0
-        elif sat < -1.0:
-            sat = -1.0
-        # integrate only while the valve is not saturated in the direction the error drives it
-        # (the valve at full opening cannot do more: integrating then only winds up); on the
-        # measured error, never the predicted one, so no steady error can stay
-        Sm = self.S
-        if self.ki > 0.0 and not ((Sm < 0.0 and self.x_spool >= 1.0) or (Sm > 0.0 and self.x_spool <= -1.0)):
-            self.S_int += Sm * self.Ts
-            lim = self.S_int_max / self.ki if self.ki > 0 else 0.0
-            self.S_int = min(max(self.S_int, -lim), lim)
-        v = self.dFd - f - self.lam * S - self.K * sat - self.ki * self.S_int
-        if modelled:
-            if self.leak_model:
-                x = _spool_for_rate(v, g_plus, g_minus, P)
-            else:
-                x = self._opening_only(v, g_plus, g_minus)
-            self.x_spool = x
-            if self.spool_model:
-                (a0, a1, a3), (b0, b1, b3) = self._spool_step
-                xs, vs = self.xs_model, self.vs_model
-                self.xs_model = a0 * xs + a1 * vs + a3 * x
-                self.vs_model = b0 * xs + b1 * vs + b3 * x
-            return _voltage(x, P)
-        if v >= 0.0:  # sigma = +1: fill the rod side, vent the bore side
-            g = kf * (P.A2 * P.alpha_in * P.P_sup * _psi(min(p_r / P.P_sup, 1.0), P) / V_r
-                      + P.A1 * P.alpha_out * p_b * _psi(min(P.P_atm / p_b, 1.0), P) / V_b)
-            sign = 1.0
-        else:  # sigma = -1: fill the bore side, vent the rod side
-            g = kf * (P.A1 * P.alpha_in * P.P_sup * _psi(min(p_b / P.P_sup, 1.0), P) / V_b
-                      + P.A2 * P.alpha_out * p_r * _psi(min(P.P_atm / p_r, 1.0), P) / V_r)
-            sign = -1.0
-            v = -v
-        s = 1.0 if g <= 0.0 else _opening(v / g, P)
-        self.x_spool = sign * s
-        return _voltage(self.x_spool, P)
+        return float(force_control.py_func(self.x, self.p, self.P, F_d, p_b, p_r, x_p, dx_p))
 
     def gains(self, p_b: float, p_r: float, V_b: float, V_r: float) -> tuple[float, float]:
-        """(g_plus, g_minus): tension rate per unit effective area, N/(s m^2), of the paths a
-        positive spool opens (supply -> rod side, bore side -> exhaust) and of those a
-        negative one opens, from (3)-(4) at these pressures and volumes (both > 0)."""
-        P = self.P
-        kf = self.k_flow
-        return (kf * (P.A2 * P.alpha_in * P.P_sup * _psi(min(p_r / P.P_sup, 1.0), P) / V_r
-                      + P.A1 * P.alpha_out * p_b * _psi(min(P.P_atm / p_b, 1.0), P) / V_b),
-                kf * (P.A1 * P.alpha_in * P.P_sup * _psi(min(p_b / P.P_sup, 1.0), P) / V_b
-                      + P.A2 * P.alpha_out * p_r * _psi(min(P.P_atm / p_r, 1.0), P) / V_r))
-
-    def _opening_only(self, v: float, g_plus: float, g_minus: float) -> float:
-        """The plain law's inverse (opening paths only), for spool_model without leak_model."""
-        if v >= 0.0:
-            return 1.0 if g_plus <= 0.0 else _opening(v / g_plus, self.P)
-        return -1.0 if g_minus <= 0.0 else -_opening(-v / g_minus, self.P)
+        """(g_plus, g_minus) of `gains` at these pressures and volumes."""
+        gp, gm = gains.py_func(self.P, float(self.p[K_FLOW]), p_b, p_r, V_b, V_r)
+        return float(gp), float(gm)

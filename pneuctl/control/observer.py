@@ -21,6 +21,8 @@ sensor hiccuped, and 0 would read to the supervisor as the contact vanishing (it
 restart its contact timer, or see a torque step) and to the PID as an error step. Holding
 makes a refused cycle exactly a skipped one. reset() with a non-finite q_dot has no momentum
 to start from, so the next accepted update starts the observer (as at power-up).
+
+State and parameters are arrays (pneuctl/control/jit.py); the class calls the same functions.
 """
 
 from __future__ import annotations
@@ -28,45 +30,71 @@ from __future__ import annotations
 import math
 from math import isfinite
 
+import numpy as np
+
 from pneuctl.control.finite import all_finite
+from pneuctl.control.jit import block, slots, state_array
+
+XI, TAU_EXT, STARTED = range(3)
+NX = 3
+J_C, A, C = range(3)
+NP = 3
 
 
+@block
+def observer_reset(x, p, dq):
+    """Start with tau_ext_hat = 0 at the current momentum (q_dot not finite: at the next update's)."""
+    x[TAU_EXT] = 0.0
+    if isfinite(dq):
+        x[XI] = p[C] * p[J_C] * dq
+        x[STARTED] = 1.0
+    else:
+        x[XI] = 0.0
+        x[STARTED] = 0.0
+
+
+@block
+def observe(x, p, dq, tau_m, g):
+    """One cycle: returns tau_ext_hat (N m, the torque acting on the joint).
+
+    A NaN or +-inf argument: state held, returns the last estimate (module docstring).
+    """
+    Kp = p[C] * p[J_C] * dq
+    u = tau_m - g + Kp
+    # exact: u is linear in all three inputs with nonzero coefficients, so it is finite only
+    # if they are (NaN and inf never come back through + and *); all_finite settles an
+    # overflow of finite inputs (finite.py)
+    if not isfinite(u) and not all_finite(dq, tau_m, g):
+        return x[TAU_EXT]
+    if x[STARTED] == 0.0:
+        observer_reset(x, p, dq)
+    a = p[A]
+    tau_ext = Kp - x[XI]
+    x[TAU_EXT] = tau_ext
+    x[XI] = a * x[XI] + (1.0 - a) * u
+    return tau_ext
+
+
+def observer_params(p: np.ndarray, J_c: float, gain: float, Ts: float) -> None:
+    p[J_C] = J_c
+    p[A] = math.exp(-gain * Ts)
+    # momentum gain (1 - a) / Ts (= K_O to first order): exact for inputs held over a
+    # cycle, where K_O itself would over-read momentum changes by K_O Ts / (1 - a) - 1
+    p[C] = (1.0 - p[A]) / Ts
+
+
+@slots(("xi", "tau_ext", "_started"), flags=("_started",))
 class MomentumObserver:
-    def __init__(self, J_c: float, gain: float, Ts: float):
+    def __init__(self, J_c: float, gain: float, Ts: float,
+                 x: np.ndarray | None = None, p: np.ndarray | None = None):
         self.J_c = J_c
         self.K = gain
-        self.a = math.exp(-gain * Ts)
-        # momentum gain (1 - a) / Ts (= K_O to first order): exact for inputs held over a
-        # cycle, where K_O itself would over-read momentum changes by K_O Ts / (1 - a) - 1
-        self.c = (1.0 - self.a) / Ts
-        self.xi = 0.0
-        self.tau_ext = 0.0
-        self._started = False
+        self.x = state_array(NX, x)
+        self.p = state_array(NP, p)
+        observer_params(self.p, J_c, gain, Ts)
 
     def reset(self, dq: float) -> None:
-        """Start with tau_ext_hat = 0 at the current momentum (q_dot not finite: at the next update's)."""
-        self.tau_ext = 0.0
-        if isfinite(dq):
-            self.xi = self.c * self.J_c * dq
-            self._started = True
-        else:
-            self.xi = 0.0
-            self._started = False
+        observer_reset.py_func(self.x, self.p, dq)
 
     def update(self, dq: float, tau_m: float, g: float) -> float:
-        """One cycle: returns tau_ext_hat (N m, the torque acting on the joint).
-
-        A NaN or +-inf argument: state held, returns the last estimate (module docstring).
-        """
-        Kp = self.c * self.J_c * dq
-        u = tau_m - g + Kp
-        # exact: u is linear in all three inputs with nonzero coefficients, so it is finite only
-        # if they are (NaN and inf never come back through + and *); all_finite settles an
-        # overflow of finite inputs (finite.py)
-        if not isfinite(u) and not all_finite(dq, tau_m, g):
-            return self.tau_ext
-        if not self._started:
-            self.reset(dq)
-        self.tau_ext = Kp - self.xi
-        self.xi = self.a * self.xi + (1.0 - self.a) * u
-        return self.tau_ext
+        return float(observe.py_func(self.x, self.p, dq, tau_m, g))

@@ -27,10 +27,12 @@ from __future__ import annotations
 import math
 
 from pneuctl.control.finite import all_finite
+from pneuctl.control.jit import block
 
 _NEG_INF = float("-inf")
 
 
+@block
 def shaping(q: float, q_d: float, push: float, band: float, width: float) -> float:
     x = push * (q - q_d) - band
     if x <= 0.0:

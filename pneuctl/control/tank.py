@@ -25,21 +25,95 @@ Leaving a fault, `recover()` clamps a finite T into [T_l, T_u] (where step() alw
 it, so in operation this changes nothing) and turns a non-finite T into T_l, never into a
 full tank: refilling on a reset would hand the controller energy that no dissipation paid
 for, and passivity is exactly the promise that this never happens.
+
+The state (T) is an array (pneuctl/control/jit.py). T, power_in, power_out and limited are
+plain attributes on the class (the telemetry reads them every cycle), copied after every call;
+T is written back before one, so setting `tank.T` works as it did.
 """
 
 from __future__ import annotations
 
 from math import isfinite
 
+import numpy as np
+
 from pneuctl.control.finite import all_finite
+from pneuctl.control.jit import block, state_array
+
+T = 0
+NX = 1
+T_L, T_U, TS = range(3)
+NP = 3
+
+
+@block
+def tank_step(x, p, dq, gamma_wanted, d_imp):
+    """Apply one cycle; returns (Gamma the tank lets the controller apply, power in, power
+    out, limited: less torque let through than asked).
+
+    A NaN or +-inf argument: T held, powers 0, returns 0 (module docstring).
+    """
+    pw = dq * gamma_wanted  # power the torque controller would put into the link
+    # exact: pw is NaN or +-inf when dq or gamma_wanted is (0 * inf is NaN), so pw + d_imp is
+    # finite only if all three are; all_finite settles an overflow of finite inputs (finite.py)
+    if not isfinite(pw + d_imp) and not all_finite(dq, gamma_wanted, d_imp):
+        return 0.0, 0.0, 0.0, False
+    Ts = p[TS]
+    E = x[T]
+    beta = 1.0 if E < p[T_U] else 0.0
+    applied = gamma_wanted
+    if pw < 0.0:  # gamma = 1: the controller brakes the link, the tank stores it
+        p_in = beta * (d_imp * dq * dq - pw)
+        p_out = 0.0
+    else:  # gamma = 0: the controller injects energy, the tank pays
+        p_in = beta * d_imp * dq * dq
+        available = (E - p[T_L]) / Ts + p_in
+        if pw > available:
+            if available <= 0.0:
+                applied = 0.0
+                pw = 0.0
+            else:
+                applied = gamma_wanted * available / pw
+                pw = available
+        p_out = pw
+    room = (p[T_U] - E) / Ts + p_out  # storing stops at T_u (beta), not past it
+    if p_in > room:
+        p_in = room if room > 0.0 else 0.0
+    E += (p_in - p_out) * Ts
+    if E < p[T_L]:  # rounding only: p_out was limited to keep T >= T_l
+        E = p[T_L]
+    x[T] = E
+    return applied, p_in, p_out, applied != gamma_wanted
+
+
+@block
+def tank_recover(x, p):
+    """Defined state after a fault: a finite T clamped into [T_l, T_u].
+
+    A non-finite T (which tank_step no longer lets in) becomes T_l: an empty tank, the one
+    value that lends the controller nothing (module docstring: never refill).
+    """
+    E = x[T]
+    if not isfinite(E):
+        E = p[T_L]
+    elif E < p[T_L]:
+        E = p[T_L]
+    elif E > p[T_U]:
+        E = p[T_U]
+    x[T] = E
 
 
 class EnergyTank:
-    def __init__(self, initial: float, lower: float, upper: float, Ts: float):
-        self.T = initial
+    def __init__(self, initial: float, lower: float, upper: float, Ts: float,
+                 x: np.ndarray | None = None, p: np.ndarray | None = None):
         self.T_l = lower
         self.T_u = upper
         self.Ts = Ts
+        self.x = state_array(NX, x)
+        self.p = state_array(NP, p)
+        self.p[:] = (lower, upper, Ts)
+        self.x[T] = initial
+        self.T = initial
         self.power_in = 0.0  # W, this cycle
         self.power_out = 0.0
         self.limited = False  # this cycle the tank let through less torque than the controller asked
@@ -49,54 +123,16 @@ class EnergyTank:
 
         A NaN or +-inf argument: T held, powers 0, returns 0 (module docstring).
         """
-        p = dq * gamma_wanted  # power the torque controller would put into the link
-        # exact: p is NaN or +-inf when dq or gamma_wanted is (0 * inf is NaN), so p + d_imp is
-        # finite only if all three are; all_finite settles an overflow of finite inputs (finite.py)
-        if not isfinite(p + d_imp) and not all_finite(dq, gamma_wanted, d_imp):
-            self.power_in = self.power_out = 0.0
-            self.limited = False
-            return 0.0
-        Ts = self.Ts
-        beta = 1.0 if self.T < self.T_u else 0.0
-        applied = gamma_wanted
-        if p < 0.0:  # gamma = 1: the controller brakes the link, the tank stores it
-            p_in = beta * (d_imp * dq * dq - p)
-            p_out = 0.0
-        else:  # gamma = 0: the controller injects energy, the tank pays
-            p_in = beta * d_imp * dq * dq
-            available = (self.T - self.T_l) / Ts + p_in
-            if p > available:
-                if available <= 0.0:
-                    applied = 0.0
-                    p = 0.0
-                else:
-                    applied = gamma_wanted * available / p
-                    p = available
-            p_out = p
-        room = (self.T_u - self.T) / Ts + p_out  # storing stops at T_u (beta), not past it
-        if p_in > room:
-            p_in = room if room > 0.0 else 0.0
-        self.T += (p_in - p_out) * Ts
-        if self.T < self.T_l:  # rounding only: p_out was limited to keep T >= T_l
-            self.T = self.T_l
-        self.power_in = p_in
-        self.power_out = p_out
-        self.limited = applied != gamma_wanted
-        return applied
+        self.x[T] = self.T
+        applied, self.power_in, self.power_out, self.limited = tank_step.py_func(
+            self.x, self.p, dq, gamma_wanted, d_imp)
+        self.T = float(self.x[T])
+        return float(applied)
 
     def recover(self) -> None:
-        """Defined state after a fault: a finite T clamped into [T_l, T_u], powers 0.
-
-        A non-finite T (which step() no longer lets in) becomes T_l: an empty tank, the one
-        value that lends the controller nothing (module docstring: never refill).
-        """
-        T = self.T
-        if not isfinite(T):
-            T = self.T_l
-        elif T < self.T_l:
-            T = self.T_l
-        elif T > self.T_u:
-            T = self.T_u
-        self.T = T
+        """Defined state after a fault: a finite T clamped into [T_l, T_u], powers 0."""
+        self.x[T] = self.T
+        tank_recover.py_func(self.x, self.p)
+        self.T = float(self.x[T])
         self.power_in = self.power_out = 0.0
         self.limited = False

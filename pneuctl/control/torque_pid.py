@@ -39,88 +39,133 @@ from __future__ import annotations
 import math
 from math import isfinite
 
+import numpy as np
+
 from pneuctl.control.finite import all_finite
+from pneuctl.control.jit import block, slots, state_array
+
+ENABLED, REF, REF_NEXT, INTEGRAL, DE, E_PREV, E, OUTPUT = range(8)
+NX = 8
+KP, KD, KI, TS, A_REF, FILTER_REF, FF, LIMIT, A_D = range(9)
+NP = 9
 
 
+@block
+def pid_reset(x):
+    """Disabled, with reference filter, integral, derivative filter, errors and output at 0.
+
+    The defined state for leaving a fault (and the initial one). Zero is a safe start for
+    each: while disabled the output is 0 whatever the filters hold, and pid_enable sets the
+    integral, derivative, reference and previous error afresh before they act.
+    """
+    x[ENABLED] = 0.0
+    x[REF] = 0.0  # the reference the error is taken against (filtered tau_d_f)
+    x[REF_NEXT] = 0.0
+    x[INTEGRAL] = 0.0  # integral of e, N m s
+    x[DE] = 0.0
+    x[E_PREV] = 0.0
+    x[E] = 0.0
+    x[OUTPUT] = 0.0
+
+
+@block
+def pid_enable(x, p, tau_ext_hat, tau_d_f):
+    """Switch on (alpha = 1) and reset the integral: t_1 = now.
+
+    The filtered reference starts at the current estimate, so it moves from there to
+    tau_d_f with the observer's time constant instead of stepping.
+    """
+    x[ENABLED] = 1.0
+    x[INTEGRAL] = 0.0
+    x[DE] = 0.0
+    ref = tau_ext_hat if p[FILTER_REF] != 0.0 else tau_d_f
+    e_prev = ref - tau_ext_hat
+    if not isfinite(e_prev):  # a NaN here would never leave e_prev (module docstring)
+        ref = ref if isfinite(ref) else 0.0
+        e_prev = 0.0
+    x[REF] = ref
+    x[REF_NEXT] = ref
+    x[E_PREV] = e_prev
+
+
+@block
+def pid_disable(x):
+    x[ENABLED] = 0.0
+    x[OUTPUT] = 0.0
+
+
+@block
+def pid_update(x, p, tau_d_f, tau_ext_hat, saturated):
+    """One cycle. `saturated`: +1/-1 if last cycle's joint command hit +/-tau_max, else 0.
+
+    A NaN or +-inf argument: all state held, returns 0 (module docstring).
+    """
+    # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
+    if not isfinite(tau_d_f + tau_ext_hat + saturated) and not all_finite(tau_d_f, tau_ext_hat, saturated):
+        x[OUTPUT] = 0.0
+        return 0.0
+    if p[FILTER_REF] != 0.0:
+        x[REF] = x[REF_NEXT]  # like the observer: this cycle sees last cycle's input
+        x[REF_NEXT] = p[A_REF] * x[REF_NEXT] + (1.0 - p[A_REF]) * tau_d_f
+    else:
+        x[REF] = tau_d_f
+    e = x[REF] - tau_ext_hat
+    x[E] = e
+    if x[ENABLED] == 0.0:
+        x[E_PREV] = e
+        x[OUTPUT] = 0.0
+        return 0.0
+    Ts = p[TS]
+    raw = (e - x[E_PREV]) / Ts
+    x[E_PREV] = e
+    x[DE] = p[A_D] * x[DE] + (1.0 - p[A_D]) * raw
+    # output = -(...): a positive e drives the output negative; don't integrate further
+    # into a saturation that already holds the command at its limit
+    if not ((saturated < 0 and e > 0.0) or (saturated > 0 and e < 0.0)):
+        integral = x[INTEGRAL] + e * Ts
+        ki = p[KI]
+        lim = p[LIMIT] / ki if ki > 0 else 0.0
+        if integral > lim:
+            integral = lim
+        elif integral < -lim:
+            integral = -lim
+        x[INTEGRAL] = integral
+    out = -(p[KP] * e + p[KD] * x[DE] + p[KI] * x[INTEGRAL] + p[FF] * tau_d_f)
+    x[OUTPUT] = out
+    return out
+
+
+@slots(("_enabled", "ref", "_ref_next", "integral", "de", "e_prev", "e", "output"))
 class TorquePID:
     def __init__(self, kp: float, kd: float, ki: float, Ts: float, derivative_filter: float, limit: float,
-                 reference_gain: float = 0.0, feedforward: float = 0.0):
+                 reference_gain: float = 0.0, feedforward: float = 0.0,
+                 x: np.ndarray | None = None, p: np.ndarray | None = None):
         self.kp, self.kd, self.ki, self.Ts = kp, kd, ki, Ts
-        self.a_ref = math.exp(-reference_gain * Ts) if reference_gain > 0 else 0.0
-        self.filter_ref = reference_gain > 0
-        self.ff = feedforward
         self.limit = limit
-        self.a_d = math.exp(-Ts / derivative_filter) if derivative_filter > 0 else 0.0
+        self.x = state_array(NX, x)
+        self.p = state_array(NP, p)
+        p = self.p
+        p[KP], p[KD], p[KI], p[TS], p[LIMIT], p[FF] = kp, kd, ki, Ts, limit, feedforward
+        p[A_REF] = math.exp(-reference_gain * Ts) if reference_gain > 0 else 0.0
+        p[FILTER_REF] = 1.0 if reference_gain > 0 else 0.0
+        p[A_D] = math.exp(-Ts / derivative_filter) if derivative_filter > 0 else 0.0
         self.reset()
 
     def reset(self) -> None:
-        """Disabled, with reference filter, integral, derivative filter, errors and output at 0.
-
-        The defined state for leaving a fault (and the initial one). Zero is a safe start for
-        each: while disabled the output is 0 whatever the filters hold, and enable() sets the
-        integral, derivative, reference and previous error afresh before they act.
-        """
+        pid_reset.py_func(self.x)
         self.enabled = False
-        self.ref = 0.0  # the reference the error is taken against (filtered tau_d_f)
-        self._ref_next = 0.0
-        self.integral = 0.0  # integral of e, N m s
-        self.de = 0.0
-        self.e_prev = 0.0
-        self.e = 0.0
-        self.output = 0.0
 
     def enable(self, tau_ext_hat: float, tau_d_f: float) -> None:
-        """Switch on (alpha = 1) and reset the integral: t_1 = now.
-
-        The filtered reference starts at the current estimate, so it moves from there to
-        tau_d_f with the observer's time constant instead of stepping.
-        """
+        pid_enable.py_func(self.x, self.p, tau_ext_hat, tau_d_f)
         self.enabled = True
-        self.integral = 0.0
-        self.de = 0.0
-        ref = tau_ext_hat if self.filter_ref else tau_d_f
-        e_prev = ref - tau_ext_hat
-        if not isfinite(e_prev):  # a NaN here would never leave e_prev (module docstring)
-            ref = ref if isfinite(ref) else 0.0
-            e_prev = 0.0
-        self.ref = self._ref_next = ref
-        self.e_prev = e_prev
 
     def disable(self) -> None:
+        pid_disable.py_func(self.x)
         self.enabled = False
-        self.output = 0.0
 
-    def update(self, tau_d_f: float, tau_ext_hat: float, saturated: int) -> float:
+    def update(self, tau_d_f: float, tau_ext_hat: float, saturated: float) -> float:
         """One cycle. `saturated`: +1/-1 if last cycle's joint command hit +/-tau_max, else 0.
 
         A NaN or +-inf argument: all state held, returns 0 (module docstring).
         """
-        # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
-        if not isfinite(tau_d_f + tau_ext_hat + saturated) and not all_finite(tau_d_f, tau_ext_hat, saturated):
-            self.output = 0.0
-            return 0.0
-        if self.filter_ref:
-            self.ref = self._ref_next  # like the observer: this cycle sees last cycle's input
-            self._ref_next = self.a_ref * self._ref_next + (1.0 - self.a_ref) * tau_d_f
-        else:
-            self.ref = tau_d_f
-        e = self.ref - tau_ext_hat
-        self.e = e
-        if not self.enabled:
-            self.e_prev = e
-            self.output = 0.0
-            return 0.0
-        raw = (e - self.e_prev) / self.Ts
-        self.e_prev = e
-        self.de = self.a_d * self.de + (1.0 - self.a_d) * raw
-        # output = -(...): a positive e drives the output negative; don't integrate further
-        # into a saturation that already holds the command at its limit
-        if not ((saturated < 0 and e > 0.0) or (saturated > 0 and e < 0.0)):
-            self.integral += e * self.Ts
-            lim = self.limit / self.ki if self.ki > 0 else 0.0
-            if self.integral > lim:
-                self.integral = lim
-            elif self.integral < -lim:
-                self.integral = -lim
-        self.output = -(self.kp * e + self.kd * self.de + self.ki * self.integral + self.ff * tau_d_f)
-        return self.output
+        return float(pid_update.py_func(self.x, self.p, tau_d_f, tau_ext_hat, saturated))

@@ -1,0 +1,104 @@
+"""How the control blocks are compiled and composed into one cycle (docs/design.md, "The compiled cycle").
+
+Every block is written once, as plain Python on floats over an explicit state array (and
+a parameter array), in its own file. `block` compiles it with numba for inlining into the
+one compiled cycle step (pneuctl.control.cycle); `fn.py_func` is the same function as plain
+Python, which the block's class calls, so a block stays readable and testable alone.
+
+Why these options:
+- no fastmath: the cycle must compute what the Python form computes, bit for bit (the
+  parity test, tests/test_controller_parity.py); contraction or reassociation would change
+  rounding. The model equations the force controllers share with the plant (hal.model,
+  fastmath there) are inlined into the cycle at numba's IR level, so they are lowered with
+  the cycle's flags, not their own.
+- `inline="always"` for the blocks: one compiled function per cycle, so Python pays numba's
+  argument conversion once, and the blocks' state arrays are slices of one array.
+- `cached` for that step, in a directory named after a hash of every source it inlines:
+  numba checks only the step's own file, so an edited block would otherwise run from a
+  stale cache.
+- the model parameters go in as a numpy record (`model_record`), not as the ModelParams
+  tuple: converting that 44-field tuple costs ~4.5 us per call; a record array is one
+  pointer, and the shared model functions read its fields by the same names.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numba
+import numpy as np
+
+import hal.model.jit  # noqa: F401  (sets the model's cache directory first; ours is set per function)
+from hal.model.params import ModelParams
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+_SOURCES = [Path(__file__).resolve().parent, Path(hal.model.jit.__file__).resolve().parent]
+
+
+def _source_hash() -> str:
+    h = hashlib.sha256()
+    for d in _SOURCES:
+        for f in sorted(d.glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR") or str(
+    Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl" / f"control-{_source_hash()}")
+
+
+def block(fn: F) -> F:
+    """A control block: inlined into the compiled cycle; `fn.py_func` is the Python form."""
+    return numba.njit(inline="always")(fn)  # type: ignore[no-any-return]
+
+
+def cached(fn: F) -> F:
+    """The compiled cycle step, cached on disk under CACHE_DIR."""
+    # numba resolves the cache directory when the dispatcher is made: set ours just for this one
+    saved = numba.config.CACHE_DIR  # type: ignore[attr-defined]
+    numba.config.CACHE_DIR = CACHE_DIR  # type: ignore[attr-defined]
+    try:
+        return numba.njit(cache=True)(fn)  # type: ignore[no-any-return]
+    finally:
+        numba.config.CACHE_DIR = saved  # type: ignore[attr-defined]
+
+
+def model_record(P: ModelParams) -> np.ndarray:
+    """P as a one-element structured array (fields by ModelParams' names; psi_poly a subarray)."""
+    dt = np.dtype([(f, np.float64, (len(P.psi_poly),)) if f == "psi_poly" else (f, np.float64)
+                   for f in ModelParams._fields])
+    rec = np.zeros(1, dt)
+    for f in ModelParams._fields:
+        rec[0][f] = getattr(P, f)
+    return rec
+
+
+def slots(names: tuple[str, ...], flags: tuple[str, ...] = ()) -> Callable[[type], type]:
+    """Class decorator: `obj.<name>` reads and writes slot i of `obj.x` (the block's state
+    array), so a block's class reads like one with attributes while its state is the array
+    the compiled cycle works on. `flags` are stored as 0.0 / 1.0 and read as bool."""
+    def deco(cls: type) -> type:
+        for i, n in enumerate(names):
+            if n in flags:
+                prop = property(lambda self, i=i: bool(self.x[i]),
+                                lambda self, v, i=i: self.x.__setitem__(i, 1.0 if v else 0.0))
+            else:
+                prop = property(lambda self, i=i: float(self.x[i]),
+                                lambda self, v, i=i: self.x.__setitem__(i, v))
+            setattr(cls, n, prop)
+        return cls
+    return deco
+
+
+def state_array(n: int, x: np.ndarray | None) -> np.ndarray:
+    """A block's state: its own array, or (in a cycle) the cycle's slice given to it."""
+    if x is None:
+        return np.zeros(n)
+    assert x.shape == (n,), (x.shape, n)
+    return x
