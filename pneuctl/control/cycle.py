@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numpy as np
 
 from hal.contract import SensorSample, ValveCommand
 from hal.model.params import ModelParams
@@ -43,7 +42,7 @@ from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.control.estimation import StateEstimator
 from pneuctl.control.force_control import SlidingModeForceController
 from pneuctl.control.impedance import damping_from_ratio, impedance_torque
-from pneuctl.control.jit import cached, model_record
+from pneuctl.control.jit import cached, entry_point, model_record
 from pneuctl.control.observer import MomentumObserver
 from pneuctl.control.shaping import shaping
 from pneuctl.control.supervisor import State, Supervisor
@@ -78,10 +77,11 @@ HOLD = -1  # cycle_step's code for a refused sample (no block ran past the estim
 
 
 @cached
-def cycle_step(X, PP, rec, p11, p12, p21, p22, x1, x2, t, q_d2, tau_d_f, k_imp, d_imp, unified):
+def cycle_step(mem, p11, p12, p21, p22, x1, x2, t, q_d2, tau_d_f, k_imp, d_imp, unified):
     """One cycle of the whole chain (module docstring). Returns the transition code (HOLD for a
     refused sample) and the values the telemetry reads, in the order ControlCycle.step unpacks."""
-    P = rec[0]
+    P = mem[0]  # the model's parameters, and the state and parameter arrays X and PP
+    X, PP = P.X, P.PP
     xe, xo, xs, xp = X[_XE:_XO], X[_XO:_XS], X[_XS:_XP], X[_XP:_XT]
     xt, xa, xf1, xf2 = X[_XT:_XA], X[_XA:_XF1], X[_XF1:_XF2], X[_XF2:STARTED]
     pe, po, ps, pp = PP[_PE:_PO], PP[_PO:_PS], PP[_PS:_PP], PP[_PP:_PT]
@@ -137,9 +137,9 @@ class ControlCycle:
         self.P = P
         self.Ts = Ts
         self.cfg = ctrl
-        self.X = X = np.zeros(NX)
-        self.PP = PP = np.zeros(NP)
-        self.rec = model_record(P)
+        self.mem = model_record(P, X=NX, PP=NP)
+        self.X = X = self.mem["X"][0]
+        self.PP = PP = self.mem["PP"][0]
         self.est = StateEstimator(P, Ts, ctrl.estimator.velocity_cutoff, X[_XE:_XO], PP[_PE:_PO])
         self.obs = MomentumObserver(P.J_c, ctrl.observer.gain, Ts, X[_XO:_XS], PP[_PO:_PS])
         pretension = ctrl.allocation.pretension or 0.5 * (P.F_min + P.F_max)
@@ -174,6 +174,7 @@ class ControlCycle:
         self.Gamma = 0.0
         self.tau_d = 0.0
         self.F_d1 = self.F_d2 = 0.0
+        self._step = entry_point(cycle_step, self.mem, *(0.0,) * 11, True)
 
     @classmethod
     def from_config(cls, cfg) -> ControlCycle:
@@ -230,8 +231,8 @@ class ControlCycle:
             return self.fault_step(s, k)
         sp = self.setpoints
         (code, q, dq, tau_m, F_t1, F_t2, g_hat, tau_ext_hat, rho, q_d, tau_imp, tau_trq, Gamma, tau_d,
-         F_d1, F_d2, u1, u2, T, p_in, p_out, limited) = cycle_step(
-            self.X, self.PP, self.rec, s.p11, s.p12, s.p21, s.p22, s.x1, s.x2, t,
+         F_d1, F_d2, u1, u2, T, p_in, p_out, limited) = self._step(
+            self.mem, s.p11, s.p12, s.p21, s.p22, s.x1, s.x2, t,
             sp.q_d2, sp.tau_d_f, sp.stiffness, sp.damping, sup.unified)
         est = self.est
         if code == HOLD:

@@ -18,7 +18,13 @@ Why these options:
   stale cache.
 - the model parameters go in as a numpy record (`model_record`), not as the ModelParams
   tuple: converting that 44-field tuple costs ~4.5 us per call; a record array is one
-  pointer, and the shared model functions read its fields by the same names.
+  pointer, and the shared model functions read its fields by the same names. The cycle's
+  state and parameter arrays are fields of the same record: each array argument costs
+  numba ~60 ns to unbox.
+- `entry_point`: the compiled step's own wrapper, called without the dispatcher, which
+  otherwise types every argument on every call to choose an overload (~0.4 us of a 3 us
+  budget). The signature is fixed by the cycle (one record, floats, a bool), so it is
+  compiled (or loaded from the cache) once, explicitly.
 """
 
 from __future__ import annotations
@@ -69,14 +75,24 @@ def cached(fn: F) -> F:
         numba.config.CACHE_DIR = saved  # type: ignore[attr-defined]
 
 
-def model_record(P: ModelParams) -> np.ndarray:
-    """P as a one-element structured array (fields by ModelParams' names; psi_poly a subarray)."""
+def model_record(P: ModelParams, **arrays: int) -> np.ndarray:
+    """P as a one-element structured array (fields by ModelParams' names; psi_poly a subarray),
+    with a float64 subarray field of each given length after them (`model_record(P, X=40)`)."""
     dt = np.dtype([(f, np.float64, (len(P.psi_poly),)) if f == "psi_poly" else (f, np.float64)
-                   for f in ModelParams._fields])
+                   for f in ModelParams._fields] + [(name, np.float64, (n,)) for name, n in arrays.items()])
     rec = np.zeros(1, dt)
     for f in ModelParams._fields:
         rec[0][f] = getattr(P, f)
     return rec
+
+
+def entry_point(dispatcher: Any, *args: Any) -> Callable[..., Any]:
+    """The compiled function of `dispatcher` for the types of `args` (compiled now, or loaded
+    from its cache), callable without numba's per-call type dispatch. Only for arguments of
+    exactly these types: nothing checks them on the way in."""
+    sig = tuple(numba.typeof(a) for a in args)
+    dispatcher.compile(sig)
+    return dispatcher.overloads[sig].entry_point  # type: ignore[no-any-return]
 
 
 def slots(names: tuple[str, ...], flags: tuple[str, ...] = ()) -> Callable[[type], type]:
