@@ -105,8 +105,14 @@ def bits(x: Any) -> Any:
 
 
 def state_of(block: Any) -> dict[str, Any]:
-    """Every attribute of a control block, floats as exact bits."""
-    return bits(dict(vars(block)))
+    """Every attribute of a control block, floats as exact bits; a block whose state array has
+    named slots (pneuctl.control.jit.slots) by those names."""
+    d = dict(vars(block))
+    names = getattr(type(block), "SLOTS", None)
+    if names is not None:
+        del d["x"]
+        d.update({n: getattr(block, n) for n in names})
+    return bits(d)
 
 
 def refusal_is_a_skip(make: Callable[[], Any], step: Callable[[Any, tuple], Any], inputs: Sequence[tuple],

@@ -192,20 +192,3 @@ def test_reset_defines_the_model_state(params, nonfinite):
     fresh = controller(params)
     assert nonfinite.state_of(c) == nonfinite.state_of(fresh)
     assert [c.update(*x) for x in inputs[245:]] == [fresh.update(*x) for x in inputs[245:]]
-
-
-def test_the_python_net_rate_is_the_models():
-    """The force controller's Python net rate (which avoids calling compiled code from Python
-    every cycle) is hal.model.valve.net_rate, on a grid of spool positions and gains, to the
-    rounding of the compiled code's fast math (a few ulp)."""
-    import numpy as np
-
-    from hal.model.params import ModelParams, PlantConfig
-    from hal.model.valve import net_rate
-    from pneuctl.control.force_control import _net_rate
-
-    P = ModelParams.from_config(PlantConfig())
-    for x in np.linspace(-1.0, 1.0, 401):
-        for gp, gm in ((3e7, 1e7), (1e7, 4e7), (2e7, 2e7)):
-            a, b = _net_rate(float(x), gp, gm, P), net_rate(float(x), gp, gm, P)
-            assert abs(a - b) <= 4e-16 * max(abs(a), abs(b), 1.0)

@@ -127,16 +127,17 @@ def test_normal_end(cfg, tmp_path):
 def test_exception_inside_a_control_block(cfg, tmp_path, monkeypatch):
     p = tmp_path / FILE_NAME
     drv, cycle, writer, loop, events = make_loop(cfg, p)
-    orig = cycle.alloc.allocate
+    # the blocks run inside one compiled step, so the exception is injected around it
+    orig = cycle.step
     calls = [0]
 
-    def allocate(tau):
+    def step(s, k):
         calls[0] += 1
         if calls[0] == 38:  # in cycle 37
             raise ZeroDivisionError("injected in the allocation")
-        return orig(tau)
+        return orig(s, k)
 
-    monkeypatch.setattr(cycle.alloc, "allocate", allocate)
+    monkeypatch.setattr(cycle, "step", step)
     with pytest.raises(ZeroDivisionError, match="injected"):
         loop.run(1000)
     res = loop.result
@@ -149,16 +150,16 @@ def test_exception_inside_a_control_block(cfg, tmp_path, monkeypatch):
 def test_keyboard_interrupt(cfg, tmp_path, monkeypatch):
     p = tmp_path / FILE_NAME
     drv, cycle, writer, loop, events = make_loop(cfg, p)
-    orig = cycle.fc2.update
+    orig = cycle.step
     calls = [0]
 
-    def update(*a):
+    def step(s, k):
         calls[0] += 1
         if calls[0] == 21:
             raise KeyboardInterrupt
-        return orig(*a)
+        return orig(s, k)
 
-    monkeypatch.setattr(cycle.fc2, "update", update)
+    monkeypatch.setattr(cycle, "step", step)
     with pytest.raises(KeyboardInterrupt):
         loop.run(None)
     assert loop.result.cycles == 20 and isinstance(loop.result.error, KeyboardInterrupt)

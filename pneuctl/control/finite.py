@@ -25,8 +25,7 @@ Measured on CPython 3.11 (5 float arguments): `isfinite` of the sum costs ~30 ns
 sum tested with `s - s != 0.0` ~45 ns (a store and two loads more), `isfinite` per argument
 ~40 ns, `(a - a) + (b - b) + ...` ~63 ns. Finite but absurd values are not refused here:
 judging a sensor's range is the watchdog's job. In the compiled cycle (pneuctl/control/jit.py)
-the same test is inlined; its arguments must all be floats there (numba iterates a tuple of
-one type only), which is why flags such as the allocation's `saturated` are floats.
+the same test is compiled in.
 """
 
 from __future__ import annotations
@@ -34,13 +33,14 @@ from __future__ import annotations
 from math import isfinite
 
 import numba
+from numba import literal_unroll
 
 
 # compiled, not inlined: numba's inliner takes no *args, and this runs only on the rare path
 @numba.njit
 def all_finite(*values: float) -> bool:
     """True when no value is NaN or +-inf (the exact test behind the blocks' fast sum check)."""
-    for v in values:
+    for v in literal_unroll(values):  # mixed ints and floats, from Python callers
         if not isfinite(v):
             return False
     return True

@@ -108,6 +108,7 @@ def slots(names: tuple[str, ...], flags: tuple[str, ...] = ()) -> Callable[[type
                 prop = property(lambda self, i=i: float(self.x[i]),
                                 lambda self, v, i=i: self.x.__setitem__(i, v))
             setattr(cls, n, prop)
+        cls.SLOTS = names  # type: ignore[attr-defined]
         return cls
     return deco
 
