@@ -27,7 +27,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-
 from hal.contract import SensorSample, ValveCommand
 from hal.model.params import ModelParams
 from pneuctl.control import allocation as al

@@ -33,15 +33,13 @@ import hashlib
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import numba
 import numpy as np
 
 import hal.model.jit  # noqa: F401  (sets the model's cache directory first; ours is set per function)
 from hal.model.params import ModelParams
-
-F = TypeVar("F", bound=Callable[..., Any])
 
 _SOURCES = [Path(__file__).resolve().parent, Path(hal.model.jit.__file__).resolve().parent]
 
@@ -59,18 +57,18 @@ CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR") or str(
     Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl" / f"control-{_source_hash()}")
 
 
-def block(fn: F) -> F:
+def block(fn: Callable[..., Any]) -> Any:
     """A control block: inlined into the compiled cycle; `fn.py_func` is the Python form."""
-    return numba.njit(inline="always")(fn)  # type: ignore[no-any-return]
+    return numba.njit(inline="always")(fn)
 
 
-def cached(fn: F) -> F:
+def cached(fn: Callable[..., Any]) -> Any:
     """The compiled cycle step, cached on disk under CACHE_DIR."""
     # numba resolves the cache directory when the dispatcher is made: set ours just for this one
     saved = numba.config.CACHE_DIR  # type: ignore[attr-defined]
     numba.config.CACHE_DIR = CACHE_DIR  # type: ignore[attr-defined]
     try:
-        return numba.njit(cache=True)(fn)  # type: ignore[no-any-return]
+        return numba.njit(cache=True)(fn)
     finally:
         numba.config.CACHE_DIR = saved  # type: ignore[attr-defined]
 
@@ -95,19 +93,31 @@ def entry_point(dispatcher: Any, *args: Any) -> Callable[..., Any]:
     return dispatcher.overloads[sig].entry_point  # type: ignore[no-any-return]
 
 
+def _value(i: int) -> property:
+    def get(self: Any) -> float:
+        return float(self.x[i])
+
+    def put(self: Any, v: float) -> None:
+        self.x[i] = v
+    return property(get, put)
+
+
+def _flag(i: int) -> property:
+    def get(self: Any) -> bool:
+        return bool(self.x[i])
+
+    def put(self: Any, v: bool) -> None:
+        self.x[i] = 1.0 if v else 0.0
+    return property(get, put)
+
+
 def slots(names: tuple[str, ...], flags: tuple[str, ...] = ()) -> Callable[[type], type]:
     """Class decorator: `obj.<name>` reads and writes slot i of `obj.x` (the block's state
     array), so a block's class reads like one with attributes while its state is the array
     the compiled cycle works on. `flags` are stored as 0.0 / 1.0 and read as bool."""
     def deco(cls: type) -> type:
         for i, n in enumerate(names):
-            if n in flags:
-                prop = property(lambda self, i=i: bool(self.x[i]),
-                                lambda self, v, i=i: self.x.__setitem__(i, 1.0 if v else 0.0))
-            else:
-                prop = property(lambda self, i=i: float(self.x[i]),
-                                lambda self, v, i=i: self.x.__setitem__(i, v))
-            setattr(cls, n, prop)
+            setattr(cls, n, _flag(i) if n in flags else _value(i))
         cls.SLOTS = names  # type: ignore[attr-defined]
         return cls
     return deco
