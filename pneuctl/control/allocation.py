@@ -79,5 +79,5 @@ class ForceAllocation:
 
     def allocate(self, tau_d: float) -> tuple[float, float, float]:
         """Returns (tau actually allocated, F_d1, F_d2); (0, F_P, F_P) for a NaN or +-inf tau_d."""
-        tau, F1, F2 = allocate.py_func(self.x, self.p, tau_d)
+        tau, F1, F2 = allocate(self.x, self.p, tau_d)
         return float(tau), float(F1), float(F2)

@@ -118,11 +118,11 @@ class StateEstimator:
             float(x[Q]), float(x[DQ]), float(x[TAU_M]), float(x[F_T1]), float(x[F_T2]))
 
     def reset(self, q: float) -> None:
-        estimator_reset.py_func(self.x, q)
+        estimator_reset(self.x, q)
         self.pull()
 
     def update(self, p11: float, p12: float, p21: float, p22: float, x1: float, x2: float) -> None:
         """Take one sample; a sample with a NaN or +-inf is refused: state held, `valid` = False."""
-        self.valid = estimate.py_func(self.x, self.p, self.P, p11, p12, p21, p22, x1, x2)
+        self.valid = estimate(self.x, self.p, self.P, p11, p12, p21, p22, x1, x2)
         if self.valid:
             self.pull()

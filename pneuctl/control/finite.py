@@ -32,15 +32,19 @@ from __future__ import annotations
 
 from math import isfinite
 
-import numba
 from numba import literal_unroll
+from numba.extending import register_jitable
 
 
-# compiled, not inlined: numba's inliner takes no *args, and this runs only on the rare path
-@numba.njit
+# In compiled blocks this same function is compiled (a call, not inlined: numba's inliner
+# takes no *args, and this runs only on the rare path). From Python it stays Python: a
+# compiled dispatcher would compile per argument types on the first non-finite sample,
+# inside the loop.
+@register_jitable
 def all_finite(*values: float) -> bool:
     """True when no value is NaN or +-inf (the exact test behind the blocks' fast sum check)."""
-    for v in literal_unroll(values):  # mixed ints and floats, from Python callers
+    for v in literal_unroll(values):  # mixed ints and floats: numba iterates those only unrolled
         if not isfinite(v):
             return False
     return True
+

@@ -52,9 +52,10 @@ so a spool position remembered from before it would gate the first integration w
 State and parameters are arrays (pneuctl/control/jit.py): `force_control` is compiled into
 the cycle with the model equations it shares with the plant inlined (hal.model.gas,
 hal.model.valve: lowered there without the plant's fast math, so the cycle computes what
-their Python form computes); the class calls the same function in Python. From Python the
-shared equations run compiled, with numba's conversion of ModelParams per call: fine for a
-block tested alone, and no cycle pays it.
+their Python form computes); the class calls the same function in Python (`.py_func`,
+pneuctl/control/jit.py `model_block`). From Python the shared equations run compiled, with
+numba's conversion of ModelParams per call: fine for a block tested alone, and no cycle
+pays it (the cycle's Python paths call only `reset`).
 """
 
 from __future__ import annotations
@@ -68,7 +69,7 @@ from hal.model.gas import psi
 from hal.model.params import ModelParams
 from hal.model.valve import net_rate, path_opening, spool_for_rate, spool_voltage
 from pneuctl.control.finite import all_finite
-from pneuctl.control.jit import block, slots, state_array
+from pneuctl.control.jit import model_block, slots, state_array
 
 # state
 FD_PREV, HAS_FD, DFD, S, X_SPOOL, S_INT, XS, VS, E_PRED = range(9)
@@ -118,13 +119,13 @@ def force_control_params(p: np.ndarray, P: ModelParams, Ts: float, surface_gain:
     p[LEAD] = (2.0 * P.z_spool / P.w_spool + 0.5 * Ts) if (reference_lead and spool_model) else 0.0
 
 
-@block
+@model_block
 def force_control_reset(x):
     """Every piece of state defined: no F_d history, filters and integral 0, spool centred."""
     x[:] = 0.0
 
 
-@block
+@model_block
 def gains(P, kf, p_b, p_r, V_b, V_r):
     """(g_plus, g_minus): tension rate per unit effective area, N/(s m^2), of the paths a
     positive spool opens (supply -> rod side, bore side -> exhaust) and of those a
@@ -135,7 +136,7 @@ def gains(P, kf, p_b, p_r, V_b, V_r):
                   + P.A2 * P.alpha_out * p_r * psi(min(P.P_atm / p_r, 1.0), P) / V_r))
 
 
-@block
+@model_block
 def opening_only(v, g_plus, g_minus, P):
     """The plain law's inverse (opening paths only), for spool_model without leak_model."""
     if v >= 0.0:
@@ -143,7 +144,7 @@ def opening_only(v, g_plus, g_minus, P):
     return -1.0 if g_minus <= 0.0 else -path_opening(-v / g_minus, P)
 
 
-@block
+@model_block
 def force_control(x, p, P, F_d, p_b, p_r, x_p, dx_p):
     """Valve voltage for this cylinder to make its tension follow F_d.
 

@@ -1,9 +1,10 @@
 """How the control blocks are compiled and composed into one cycle (docs/design.md, "The compiled cycle").
 
 Every block is written once, as plain Python on floats over an explicit state array (and
-a parameter array), in its own file. `block` compiles it with numba for inlining into the
-one compiled cycle step (pneuctl.control.cycle); `fn.py_func` is the same function as plain
-Python, which the block's class calls, so a block stays readable and testable alone.
+a parameter array), in its own file. `block` registers it with numba for inlining into the
+one compiled cycle step (pneuctl.control.cycle) and leaves the function itself plain
+Python: the block's class calls it, so a block stays readable and testable alone, and a
+call from Python (the fault, reset and exit paths) never compiles or dispatches anything.
 
 Why these options:
 - no fastmath: the cycle must compute what the Python form computes, bit for bit (the
@@ -11,8 +12,9 @@ Why these options:
   rounding. The model equations the force controllers share with the plant (hal.model,
   fastmath there) are inlined into the cycle at numba's IR level, so they are lowered with
   the cycle's flags, not their own.
-- `inline="always"` for the blocks: one compiled function per cycle, so Python pays numba's
-  argument conversion once, and the blocks' state arrays are slices of one array.
+- every block inlined (`block`: numba.extending.register_jitable with inline="always";
+  `model_block`: njit with inline="always"): one compiled function per cycle, so Python pays
+  numba's argument conversion once, and the blocks' state arrays are slices of one array.
 - `cached` for that step, in a directory named after a hash of every source it inlines:
   numba checks only the step's own file, so an edited block would otherwise run from a
   stale cache.
@@ -22,9 +24,9 @@ Why these options:
   state and parameter arrays are fields of the same record: each array argument costs
   numba ~60 ns to unbox.
 - `entry_point`: the compiled step's own wrapper, called without the dispatcher, which
-  otherwise types every argument on every call to choose an overload (~0.4 us of a 3 us
-  budget). The signature is fixed by the cycle (one record, floats, a bool), so it is
-  compiled (or loaded from the cache) once, explicitly.
+  otherwise types every argument on every call to choose an overload (~0.33 us of a
+  0.74 us call, measured with the cycle's arguments). The signature is fixed by the cycle (one record, floats,
+  a bool), so it is compiled (or loaded from the cache) once, explicitly.
 """
 
 from __future__ import annotations
@@ -33,13 +35,16 @@ import hashlib
 import os
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import numba
 import numpy as np
+from numba.extending import register_jitable
 
 import hal.model.jit  # noqa: F401  (sets the model's cache directory first; ours is set per function)
 from hal.model.params import ModelParams
+
+F = TypeVar("F", bound=Callable[..., Any])
 
 _SOURCES = [Path(__file__).resolve().parent, Path(hal.model.jit.__file__).resolve().parent]
 
@@ -57,8 +62,17 @@ CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR") or str(
     Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl" / f"control-{_source_hash()}")
 
 
-def block(fn: Callable[..., Any]) -> Any:
-    """A control block: inlined into the compiled cycle; `fn.py_func` is the Python form."""
+def block(fn: F) -> F:
+    """A control block: `fn` itself, plain Python; numba compiles it inline where compiled
+    code calls it (the cycle step)."""
+    return register_jitable(inline="always")(fn)  # type: ignore[no-any-return]
+
+
+def model_block(fn: Callable[..., Any]) -> Any:
+    """A block that calls the model equations it shares with the plant (hal.model, compiled
+    functions themselves): compiled like them, inlined before typing; `fn.py_func` is the
+    Python form. Registered as `block`, numba's inliner of typed code left SSA warnings on
+    the shared equations' variables."""
     return numba.njit(inline="always")(fn)
 
 

@@ -94,7 +94,7 @@ class MomentumObserver:
         observer_params(self.p, J_c, gain, Ts)
 
     def reset(self, dq: float) -> None:
-        observer_reset.py_func(self.x, self.p, dq)
+        observer_reset(self.x, self.p, dq)
 
     def update(self, dq: float, tau_m: float, g: float) -> float:
-        return float(observe.py_func(self.x, self.p, dq, tau_m, g))
+        return float(observe(self.x, self.p, dq, tau_m, g))

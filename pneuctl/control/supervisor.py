@@ -77,12 +77,6 @@ def smooth_step(x):
 
 
 @block
-def _go(x, t, new):
-    x[STATE] = new
-    x[T_STATE] = t
-
-
-@block
 def supervise(x, p, t, q, tau_ext_hat, rho, q_d2, unified):
     """Advance one cycle (the impedance set point is then x[Q_D]); returns the transition
     taken, 0 for none.
@@ -109,7 +103,8 @@ def supervise(x, p, t, q, tau_ext_hat, rho, q_d2, unified):
                 x[PID_ON] = 1.0
                 x[PID_CHANGED] = 1.0
                 x[HAS_ABOVE] = 0.0
-                _go(x, t, _CONTACT)
+                x[STATE] = _CONTACT
+                x[T_STATE] = t
                 return TO_CONTACT
         else:
             x[HAS_ABOVE] = 0.0
@@ -121,12 +116,14 @@ def supervise(x, p, t, q, tau_ext_hat, rho, q_d2, unified):
         if rho <= 0.0 or not unified:
             x[PID_ON] = 0.0
             x[PID_CHANGED] = 1.0
-            _go(x, t, _HOLD)
+            x[STATE] = _HOLD
+            x[T_STATE] = t
             return CONTACT_LOST if unified else MODE_IMPEDANCE
     elif st == _HOLD:
         if t - x[T_STATE] >= p[HOLD_TIME] - 1e-12:
             x[Q_FROM] = x[Q_D]
-            _go(x, t, _REALIGN)
+            x[STATE] = _REALIGN
+            x[T_STATE] = t
             return HOLD_OVER
     elif st == _FAULT:
         pass  # q_d holds; the loop commands the safe state
@@ -135,7 +132,8 @@ def supervise(x, p, t, q, tau_ext_hat, rho, q_d2, unified):
         x[Q_D] = x[Q_FROM] + (q_d2 - x[Q_FROM]) * s
         if s >= 1.0:
             x[HAS_ABOVE] = 0.0
-            _go(x, t, _TRACKING)
+            x[STATE] = _TRACKING
+            x[T_STATE] = t
             return REALIGNED
     return 0
 
@@ -145,7 +143,8 @@ def supervisor_fault(x, t):
     """Enter FAULT (the loop commands the safe state); the PID goes off."""
     if x[STATE] != _FAULT:
         x[PID_ON] = 0.0
-        _go(x, t, _FAULT)
+        x[STATE] = _FAULT
+        x[T_STATE] = t
         return FAULTED
     return 0
 
@@ -158,7 +157,8 @@ def supervisor_resume(x, t, q):
         x[Q_D] = q
     x[Q_FROM] = x[Q_D]
     x[HAS_ABOVE] = 0.0
-    _go(x, t, _REALIGN)
+    x[STATE] = _REALIGN
+    x[T_STATE] = t
     return FAULT_RESET
 
 
@@ -208,7 +208,7 @@ class Supervisor:
 
     def _call(self, fn, *args) -> int:
         self.x[STATE] = float(self.state)  # `state` may have been set by hand (final_step, tests)
-        return int(fn.py_func(self.x, *args))
+        return int(fn(self.x, *args))
 
     def start(self, q_d2: float) -> None:
         self.x[Q_D] = q_d2

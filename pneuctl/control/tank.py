@@ -124,7 +124,7 @@ class EnergyTank:
         A NaN or +-inf argument: T held, powers 0, returns 0 (module docstring).
         """
         self.x[T] = self.T
-        applied, self.power_in, self.power_out, self.limited = tank_step.py_func(
+        applied, self.power_in, self.power_out, self.limited = tank_step(
             self.x, self.p, dq, gamma_wanted, d_imp)
         self.T = float(self.x[T])
         return float(applied)
@@ -132,7 +132,7 @@ class EnergyTank:
     def recover(self) -> None:
         """Defined state after a fault: a finite T clamped into [T_l, T_u], powers 0."""
         self.x[T] = self.T
-        tank_recover.py_func(self.x, self.p)
+        tank_recover(self.x, self.p)
         self.T = float(self.x[T])
         self.power_in = self.power_out = 0.0
         self.limited = False

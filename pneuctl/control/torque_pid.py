@@ -152,15 +152,15 @@ class TorquePID:
         self.reset()
 
     def reset(self) -> None:
-        pid_reset.py_func(self.x)
+        pid_reset(self.x)
         self.enabled = False
 
     def enable(self, tau_ext_hat: float, tau_d_f: float) -> None:
-        pid_enable.py_func(self.x, self.p, tau_ext_hat, tau_d_f)
+        pid_enable(self.x, self.p, tau_ext_hat, tau_d_f)
         self.enabled = True
 
     def disable(self) -> None:
-        pid_disable.py_func(self.x)
+        pid_disable(self.x)
         self.enabled = False
 
     def update(self, tau_d_f: float, tau_ext_hat: float, saturated: float) -> float:
@@ -168,4 +168,4 @@ class TorquePID:
 
         A NaN or +-inf argument: all state held, returns 0 (module docstring).
         """
-        return float(pid_update.py_func(self.x, self.p, tau_d_f, tau_ext_hat, saturated))
+        return float(pid_update(self.x, self.p, tau_d_f, tau_ext_hat, saturated))

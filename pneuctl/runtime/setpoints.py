@@ -23,9 +23,7 @@ from pydantic import Field, model_validator
 
 from hal.model.params import Strict
 from pneuctl.control.cycle import Setpoints
-from pneuctl.control.supervisor import smooth_step as _smooth_step
-
-smooth_step = _smooth_step.py_func  # the Python form: a compiled call from Python costs more than the arithmetic
+from pneuctl.control.supervisor import smooth_step
 
 
 class Segment(Strict):
