@@ -52,7 +52,6 @@ class State(enum.IntEnum):
 
 
 STATE_NAMES = {s.value: s.name for s in State}
-STATE_OF: tuple[State, ...] = tuple(State(v) if v in STATE_NAMES else State.FAULT for v in range(11))
 
 # state and parameter slots
 STATE, Q_D, PUSH, Q_C, T0, Q_D_T0, ABOVE_SINCE, HAS_ABOVE, T_STATE, Q_FROM, PID_ON, PID_CHANGED = range(12)
@@ -203,7 +202,7 @@ class Supervisor:
 
     def record(self, t: float, old: State, code: int, tau_ext_hat: float, q: float, fault: str = "") -> None:
         """Note a transition taken by the compiled machine (code != 0); `state` follows it."""
-        self.state = new = STATE_OF[int(self.x[STATE])]
+        self.state = new = State(int(self.x[STATE]))
         self.transitions.append((t, old.name, new.name, cause(code, self.cfg, tau_ext_hat, q, fault)))
 
     def _call(self, fn, *args) -> int:
