@@ -243,7 +243,7 @@ class ControlCycle:
         tank.T, tank.power_in, tank.power_out, tank.limited = T, p_in, p_out, limited
         if code:  # the PID is switched only with a transition
             sup.record(t, old, code, tau_ext_hat, q)
-            self.pid.enabled = self.X[_XP + pd.ENABLED] != 0.0
+            self.pid.enabled = bool(self.X[_XP + pd.ENABLED])
         cmd = self.cmd
         cmd.u1, cmd.u2 = u1, u2
         self.g_hat, self.tau_ext_hat, self.rho, self.q_d = g_hat, tau_ext_hat, rho, q_d
