@@ -24,17 +24,27 @@ let their comparisons sort NaN and inf into branches they already have (allocati
 Measured on CPython 3.11 (5 float arguments): `isfinite` of the sum costs ~30 ns, the same
 sum tested with `s - s != 0.0` ~45 ns (a store and two loads more), `isfinite` per argument
 ~40 ns, `(a - a) + (b - b) + ...` ~63 ns. Finite but absurd values are not refused here:
-judging a sensor's range is the watchdog's job.
+judging a sensor's range is the watchdog's job. In the compiled cycle (pneuctl/control/jit.py)
+the same test is compiled in.
 """
 
 from __future__ import annotations
 
 from math import isfinite
 
+from numba import literal_unroll
+from numba.extending import register_jitable
 
+
+# In compiled blocks this same function is compiled (a call, not inlined: numba's inliner
+# takes no *args, and this runs only on the rare path). From Python it stays Python: a
+# compiled dispatcher would compile per argument types on the first non-finite sample,
+# inside the loop.
+@register_jitable
 def all_finite(*values: float) -> bool:
     """True when no value is NaN or +-inf (the exact test behind the blocks' fast sum check)."""
-    for v in values:
+    for v in literal_unroll(values):  # mixed ints and floats: numba iterates those only unrolled
         if not isfinite(v):
             return False
     return True
+

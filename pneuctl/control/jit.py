@@ -1,0 +1,145 @@
+"""How the control blocks are compiled and composed into one cycle (docs/design.md, "The compiled cycle").
+
+Every block is written once, as plain Python on floats over an explicit state array (and
+a parameter array), in its own file. `block` registers it with numba for inlining into the
+one compiled cycle step (pneuctl.control.cycle) and leaves the function itself plain
+Python: the block's class calls it, so a block stays readable and testable alone, and a
+call from Python (the fault, reset and exit paths) never compiles or dispatches anything.
+
+Why these options:
+- no fastmath: the cycle must compute what the Python form computes, bit for bit (the
+  parity test, tests/test_controller_parity.py); contraction or reassociation would change
+  rounding. The model equations the force controllers share with the plant (hal.model,
+  fastmath there) are inlined into the cycle at numba's IR level, so they are lowered with
+  the cycle's flags, not their own.
+- every block inlined (`block`: numba.extending.register_jitable with inline="always";
+  `model_block`: njit with inline="always"): one compiled function per cycle, so Python pays
+  numba's argument conversion once, and the blocks' state arrays are slices of one array.
+- `cached` for that step, in a directory named after a hash of every source it inlines:
+  numba checks only the step's own file, so an edited block would otherwise run from a
+  stale cache.
+- the model parameters go in as a numpy record (`model_record`), not as the ModelParams
+  tuple: converting that 44-field tuple costs ~4.5 us per call; a record array is one
+  pointer, and the shared model functions read its fields by the same names. The cycle's
+  state and parameter arrays are fields of the same record: each array argument costs
+  numba ~60 ns to unbox.
+- `entry_point`: the compiled step's own wrapper, called without the dispatcher, which
+  otherwise types every argument on every call to choose an overload (~0.33 us of a
+  0.74 us call, measured with the cycle's arguments). The signature is fixed by the cycle (one record, floats,
+  a bool), so it is compiled (or loaded from the cache) once, explicitly.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any, TypeVar
+
+import numba
+import numpy as np
+from numba.extending import register_jitable
+
+import hal.model.jit  # noqa: F401  (sets the model's cache directory first; ours is set per function)
+from hal.model.params import ModelParams
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+_SOURCES = [Path(__file__).resolve().parent, Path(hal.model.jit.__file__).resolve().parent]
+
+
+def _source_hash() -> str:
+    h = hashlib.sha256()
+    for d in _SOURCES:
+        for f in sorted(d.glob("*.py")):
+            h.update(f.name.encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()[:16]
+
+
+CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR") or str(
+    Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl" / f"control-{_source_hash()}")
+
+
+def block(fn: F) -> F:
+    """A control block: `fn` itself, plain Python; numba compiles it inline where compiled
+    code calls it (the cycle step)."""
+    return register_jitable(inline="always")(fn)  # type: ignore[no-any-return]
+
+
+def model_block(fn: Callable[..., Any]) -> Any:
+    """A block that calls the model equations it shares with the plant (hal.model, compiled
+    functions themselves): compiled like them, inlined before typing; `fn.py_func` is the
+    Python form. Registered as `block`, numba's inliner of typed code left SSA warnings on
+    the shared equations' variables."""
+    return numba.njit(inline="always")(fn)
+
+
+def cached(fn: Callable[..., Any]) -> Any:
+    """The compiled cycle step, cached on disk under CACHE_DIR."""
+    # numba resolves the cache directory when the dispatcher is made: set ours just for this one
+    saved = numba.config.CACHE_DIR  # type: ignore[attr-defined]
+    numba.config.CACHE_DIR = CACHE_DIR  # type: ignore[attr-defined]
+    try:
+        return numba.njit(cache=True)(fn)
+    finally:
+        numba.config.CACHE_DIR = saved  # type: ignore[attr-defined]
+
+
+def model_record(P: ModelParams, **arrays: int) -> np.ndarray:
+    """P as a one-element structured array (fields by ModelParams' names; psi_poly a subarray),
+    with a float64 subarray field of each given length after them (`model_record(P, X=40)`)."""
+    dt = np.dtype([(f, np.float64, (len(P.psi_poly),)) if f == "psi_poly" else (f, np.float64)
+                   for f in ModelParams._fields] + [(name, np.float64, (n,)) for name, n in arrays.items()])
+    rec = np.zeros(1, dt)
+    for f in ModelParams._fields:
+        rec[0][f] = getattr(P, f)
+    return rec
+
+
+def entry_point(dispatcher: Any, *args: Any) -> Callable[..., Any]:
+    """The compiled function of `dispatcher` for the types of `args` (compiled now, or loaded
+    from its cache), callable without numba's per-call type dispatch. Only for arguments of
+    exactly these types: nothing checks them on the way in."""
+    sig = tuple(numba.typeof(a) for a in args)
+    dispatcher.compile(sig)
+    return dispatcher.overloads[sig].entry_point  # type: ignore[no-any-return]
+
+
+def _value(i: int) -> property:
+    def get(self: Any) -> float:
+        return float(self.x[i])
+
+    def put(self: Any, v: float) -> None:
+        self.x[i] = v
+    return property(get, put)
+
+
+def _flag(i: int) -> property:
+    def get(self: Any) -> bool:
+        return bool(self.x[i])
+
+    def put(self: Any, v: bool) -> None:
+        self.x[i] = 1.0 if v else 0.0
+    return property(get, put)
+
+
+def slots(names: tuple[str, ...], flags: tuple[str, ...] = ()) -> Callable[[type], type]:
+    """Class decorator: `obj.<name>` reads and writes slot i of `obj.x` (the block's state
+    array), so a block's class reads like one with attributes while its state is the array
+    the compiled cycle works on. `flags` are stored as 0.0 / 1.0 and read as bool."""
+    def deco(cls: type) -> type:
+        for i, n in enumerate(names):
+            setattr(cls, n, _flag(i) if n in flags else _value(i))
+        cls.SLOTS = names  # type: ignore[attr-defined]
+        return cls
+    return deco
+
+
+def state_array(n: int, x: np.ndarray | None) -> np.ndarray:
+    """A block's state: its own array, or (in a cycle) the cycle's slice given to it."""
+    if x is None:
+        return np.zeros(n)
+    assert x.shape == (n,), (x.shape, n)
+    return x
