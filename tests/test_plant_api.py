@@ -12,13 +12,15 @@ import numpy as np
 import pytest
 
 import hal
-import hal.sil.plant
+import hal.contract
+import hal.sil.sensors
 from hal.contract import ALL_VALID, CycleInfo, LifecycleError, LifecycleState, SensorStatus, ValveCommand
 from hal.model.dynamics import new_scratch, rk4
 from hal.model.flat import flatten, unflatten
 from hal.sil import Plant, PlantDivergedError
 from hal.sil.driver import SilDriver
 from pneuctl.config import load_config
+from tests.conftest import bits
 
 
 def pressures(plant):
@@ -112,14 +114,20 @@ def test_flat_params_rebuild_the_same_model_params_in_compiled_code(make_params)
         flatten(P._replace(psi_poly=(1.0, 2.0)))
 
 
-def _counting_rk4(monkeypatch):
+def _counting_rk4(monkeypatch, *plants):
+    """The compiled calls of these plants (their entry points: rk4's, and the driver's read,
+    which takes rk4's arguments first)."""
     calls = []
 
-    def counted(*a):
-        calls.append(a[5:8])  # (h, n, h_rest)
-        return rk4(*a)
+    def counted(fn):
+        def call(*a):
+            calls.append(a[5:8])  # (h, n, h_rest)
+            return fn(*a)
+        return call
 
-    monkeypatch.setattr(hal.sil.plant, "rk4", counted)
+    for p in plants:
+        monkeypatch.setattr(p, "_rk4", counted(p._rk4))
+        monkeypatch.setattr(p, "_read", counted(p._read))
     return calls
 
 
@@ -128,7 +136,7 @@ def test_a_shorter_last_step_is_folded_into_the_one_call_and_integrates_as_its_o
     compiled call, bit-identical to integrating the two parts separately."""
     a, b = make_plant(contact={"enabled": True, "angle": -0.01}), make_plant(contact={"enabled": True, "angle": -0.01})
     h = a.h
-    calls = _counting_rk4(monkeypatch)
+    calls = _counting_rk4(monkeypatch, a, b)
     for k in range(30):
         a.advance(4.0 + 0.1 * k, 6.5 - 0.05 * k, 4.3e-4 / 3.0)  # 14 steps and a third of a step
     assert len(calls) == 30
@@ -154,7 +162,7 @@ def test_the_real_time_driver_across_missed_cycles_equals_lockstep_to_the_bit(ma
     for d in (rt, ls):
         d.configure()
         d.activate()
-    calls = _counting_rk4(monkeypatch)
+    calls = _counting_rk4(monkeypatch, rt.plant)
     rt_index = (0, 1, 4, 5, 9, 10)  # cycles 2-3 and 6-8 missed
     for i in rt_index:
         rt.read(CycleInfo(index=i))
@@ -203,6 +211,91 @@ def test_sensor_range_clips(make_plant):
     s = plant.sensors()
     assert plant.state.p12 > 6.9e5
     assert s.p12 == pytest.approx(5.0e5, abs=1e-6)
+
+
+def test_the_drivers_one_call_read_equals_advance_then_measure(make_plant):
+    """Plant.advance_and_measure (the sil driver's read: rk4 and the sensor model in one
+    compiled call) gives the samples, state and time of advance + measure, to the bit: with
+    clipping, encoder noise and past the end of a noise block."""
+    cfg = {"sensors": {"pressure_max": 6.0e5, "encoder_noise": 2.0e-6, "pressure_noise": 3000.0}}
+    a, b = make_plant(**cfg), make_plant(**cfg)
+    sa, sb = hal.contract.SensorSample(), hal.contract.SensorSample()
+    clipped = 0
+    for k in range(hal.sil.sensors.BLOCK + 100):
+        t = k * 4e-4
+        u1, u2 = 5.0 + 3.0 * math.sin(2 * math.pi * 7 * t), 5.0 - 2.0 * math.sin(2 * math.pi * 11 * t)
+        a.advance(u1, u2, 4e-4)
+        a.measure(sa)
+        b.advance_and_measure(u1, u2, 4e-4, sb)
+        assert sa.as_tuple() == sb.as_tuple(), k
+        clipped += sa.p12 == 6.0e5 or sa.p22 == 6.0e5
+    assert a.x.tobytes() == b.x.tobytes() and a.t == b.t
+    assert clipped > 0
+    with pytest.raises(PlantDivergedError, match="valve voltage u2 is nan"):
+        b.advance_and_measure(5.0, math.nan, 4e-4, sb)
+
+
+def test_sensor_quantisation_compiled_rounds_as_python():
+    """sensors.transduce inlined in compiled code (no fastmath) equals its Python form, exact
+    ties (round half to even), clipping and negative positions included."""
+    import numba
+
+    from hal.sil.sensors import transduce
+
+    f = numba.njit(error_model="numpy")(lambda p, x, n, c: transduce(p[0], p[1], p[2], p[3], x[0], x[1], n, c))
+    rng = np.random.default_rng(5)
+    consts = [(0.0, 1.0e6, 1.0e6 / (2 ** 16 - 1), 1.0e-6), (1.0e4, 4.0e5, 2.0, 0.25)]
+    for c in consts:
+        ca = np.array(c)
+        for _ in range(3000):
+            p = rng.uniform(-1e5, 1.2e6, 4)
+            x = rng.uniform(-0.03, 0.03, 2)
+            if c[2] == 2.0:  # exact halves of a step: 1e4 + 2 k + 1, and positions (2 k + 1) / 8
+                p = 1.0e4 + 2.0 * rng.integers(-10, 2e5, 4) + 1.0
+                x = (2.0 * rng.integers(-1000, 1000, 2) + 1.0) / 8.0
+            n = rng.normal(0.0, 1.0, 6) * (c[2] != 2.0)
+            want = transduce(*p.tolist(), *x.tolist(), n.tolist(), list(c))
+            assert f(p, x, n, ca) == want
+
+
+def test_fault_injection_skips_no_active_event(make_plant):
+    """The injector's quiet path (no event can act) changes nothing: the same samples, errors
+    and stalls as checking every event at every sample."""
+    from hal.sil.faults import FaultEvent, FaultInjector
+
+    rng = np.random.default_rng(11)
+    kinds = ["drop", "freeze", "spike", "nan", "stale", "timeout", "transient_error", "stall"]
+    for trial in range(20):
+        events = []
+        for _ in range(int(rng.integers(1, 5))):
+            kind = str(rng.choice(kinds))
+            d = {"at": float(rng.integers(0, 50)) * 4e-4, "kind": kind}
+            if kind in ("drop", "freeze", "spike", "nan"):
+                d["channel"] = str(rng.choice(["p11", "p22", "x1"]))
+                d["value"] = 100.0
+            d["duration"] = float(rng.choice([0.0, 4e-4, 4e-3])) if kind != "stall" else 4e-4
+            if kind != "stall" and rng.random() < 0.2:
+                d.pop("duration")
+            events.append(FaultEvent.model_validate(d))
+        fast, slow = FaultInjector(events), FaultInjector(events)
+        slow._start, slow._end, slow._keep_prev = -math.inf, math.inf, True
+        for f in (fast, slow):
+            f.simulate_stalls = True
+        plant = make_plant()
+        for k in range(80):
+            s = plant.sensors()
+            a, b = s.copy(), s.copy()
+            ea = eb = None
+            try:
+                fast.apply(a, k * 4e-4)
+            except Exception as e:  # noqa: BLE001
+                ea = repr(e)
+            try:
+                slow.apply(b, k * 4e-4)
+            except Exception as e:  # noqa: BLE001
+                eb = repr(e)
+            assert (ea, bits(a.as_tuple()), fast.pending_stall) == (eb, bits(b.as_tuple()), slow.pending_stall), \
+                (trial, k)
 
 
 # --- determinism -----------------------------------------------------------------------------

@@ -19,6 +19,7 @@ import hashlib
 import os
 import sys
 from pathlib import Path
+from typing import Any, Callable
 
 
 def _import_numba_without_scipy() -> None:
@@ -54,17 +55,17 @@ import numba  # noqa: E402
 _MODEL_DIR = Path(__file__).resolve().parent
 
 
-def _model_hash() -> str:
+def _model_hash(*files: Path) -> str:
     h = hashlib.sha256()
-    for f in sorted(_MODEL_DIR.glob("*.py")):
+    for f in sorted(_MODEL_DIR.glob("*.py")) + sorted(files):
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
 
+_BASE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl"
 if not os.environ.get("NUMBA_CACHE_DIR"):
-    _base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl"
-    numba.config.CACHE_DIR = str(_base / f"numba-{_model_hash()}")  # type: ignore[attr-defined]
+    numba.config.CACHE_DIR = str(_BASE / f"numba-{_model_hash()}")  # type: ignore[attr-defined]
 
 _FASTMATH = {"contract", "arcp", "reassoc", "nsz"}
 
@@ -75,3 +76,37 @@ def jit(fn):
 
 def jit_outer(fn):
     return numba.njit(cache=True, fastmath=_FASTMATH, error_model="numpy")(fn)
+
+
+def jitable(fn: Any) -> Any:
+    """`fn` itself, plain Python, that numba compiles inline where compiled code calls it
+    (numba.extending.register_jitable): one implementation for a Python and a compiled path."""
+    from numba.extending import register_jitable
+    return register_jitable(inline="always")(fn)
+
+
+def jit_exact(*sources: str) -> Callable[[Any], Any]:
+    """Decorator for a compiled entry point outside hal/model that calls the model (e.g. the
+    sil driver's read): no fastmath, so its own arithmetic rounds exactly as its Python form
+    would (a contraction into fma changes last bits); the model functions it calls keep
+    theirs. Cached in a directory named after hal/model/*.py and `sources` (the files whose
+    functions it inlines): numba checks only the function's own file."""
+    def deco(fn: Any) -> Any:
+        saved = numba.config.CACHE_DIR  # type: ignore[attr-defined]
+        if not os.environ.get("NUMBA_CACHE_DIR"):
+            numba.config.CACHE_DIR = str(  # type: ignore[attr-defined]
+                _BASE / f"numba-{_model_hash(*(Path(f).resolve() for f in sources))}")
+        try:
+            return numba.njit(cache=True, error_model="numpy")(fn)
+        finally:
+            numba.config.CACHE_DIR = saved  # type: ignore[attr-defined]
+    return deco
+
+
+def entry_point(dispatcher: Any, *args: Any) -> Callable[..., Any]:
+    """The compiled function of `dispatcher` for the types of `args` (compiled now, or loaded
+    from its cache), callable without numba's per-call type dispatch. Only for arguments of
+    exactly these types: nothing checks them on the way in."""
+    sig = tuple(numba.typeof(a) for a in args)
+    dispatcher.compile(sig)
+    return dispatcher.overloads[sig].entry_point  # type: ignore[no-any-return]

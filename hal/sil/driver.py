@@ -76,16 +76,20 @@ class SilDriver(Driver):
         """Advance the plant to cycle.index x period (the first read samples the initial
         state), then sample the sensors."""
         last = self._last_index
-        self._last_index = cycle.index
+        k = cycle.index
+        self._last_index = k
         if last is None:
             self._index = 1
-        else:
-            n = cycle.index - last
-            if n > 0:
-                self.plant.advance(self._u1, self._u2, n * self.loop_period)
+            s = self.plant.measure(self._sample)
+        elif k > last:
+            n = k - last
+            # advance and sample in one compiled call; u1, u2 are floats (write)
+            s = self.plant.advance_and_measure(self._u1, self._u2, n * self.loop_period, self._sample)
+            if n > 1:
                 self._lost += n - 1
-                self._index += n  # like a sample clock: the samples nobody read still count
-        s = self.plant.measure(self._sample)
+            self._index += n  # like a sample clock: the samples nobody read still count
+        else:
+            s = self.plant.measure(self._sample)
         s.index = self._index
         s.host_ns = cycle.start_ns  # the sample exists as soon as the cycle starts
         s.lost = self._lost
@@ -115,8 +119,9 @@ class SilDriver(Driver):
         return s
 
     def write(self, cmd: ValveCommand, cycle: CycleInfo) -> None:
-        self._u1 = cmd.u1
-        self._u2 = cmd.u2
+        # floats for the plant's compiled read, which takes nothing else
+        self._u1 = float(cmd.u1)
+        self._u2 = float(cmd.u2)
 
     def truth(self) -> GroundTruth:
         return self.plant.truth(self._truth)

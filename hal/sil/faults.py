@@ -64,6 +64,14 @@ class FaultInjector:
         self.pending_stall = 0.0  # s of a stall the driver must simulate (consumed by the driver)
         self._fired_once: set[int] = set()
         self.prev = SensorSample()
+        # When no event can act (before the first starts; after every timed one ended and
+        # every one-shot fired) a sample passes untouched without the per-event checks:
+        # most of a run's samples. The bounds are the same expressions _active compares with.
+        self._start = self.events[0].at - 1e-12 if self.events else math.inf
+        self._n_once = sum(1 for e in self.events if e.kind == "stall" or e.duration == 0)
+        self._end = max((math.inf if e.duration is None else e.at + e.duration - 1e-12
+                         for e in self.events if not (e.kind == "stall" or e.duration == 0)), default=-math.inf)
+        self._keep_prev = any(e.kind == "stale" for e in self.events)  # prev is only for `stale`
 
     def _active(self, i: int, e: FaultEvent, t: float) -> bool:
         if t < e.at - 1e-12:
@@ -79,6 +87,10 @@ class FaultInjector:
 
     def apply(self, s: SensorSample, t: float) -> SensorSample:
         """Change sample `s` (in place) by the faults active at simulated time t."""
+        if t < self._start or (t >= self._end and len(self._fired_once) + len(self._stalled) == self._n_once):
+            if self._keep_prev:
+                s.copy_into(self.prev)
+            return s
         for i, e in enumerate(self.events):
             if not self._active(i, e, t):
                 continue
@@ -111,5 +123,6 @@ class FaultInjector:
                 setattr(s, ch, getattr(s, ch) + e.value)
             elif k == "nan":
                 setattr(s, ch, math.nan)  # status untouched: the value is the only evidence
-        s.copy_into(self.prev)  # kept for `stale`; no allocation per cycle
+        if self._keep_prev:
+            s.copy_into(self.prev)  # no allocation per cycle
         return s

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hal.configfile import ConfigError, load_tree, problem_lines, validate
-from hal.contract import DriverError, GroundTruth, SensorSample
+from hal.contract import ALL_VALID, DriverError, GroundTruth, SensorSample, SensorStatus
 from hal.model import cylinder, joint
 from hal.model.dynamics import (
     DQ,
@@ -47,9 +47,29 @@ from hal.model.dynamics import (
     rk4,
 )
 from hal.model.flat import flatten
+from hal.model.jit import entry_point, jit_exact
 from hal.model.params import ModelParams, PlantConfig
+from hal.sil import sensors
 from hal.sil.config import SilConfig, plant_problems
-from hal.sil.sensors import SensorModel
+from hal.sil.sensors import SensorModel, transduce
+
+
+@jit_exact(sensors.__file__)
+def _advance_and_sense(x, u1, u2, env, pv, h, n, h_rest, scratch, noise, row, consts, r):  # type: ignore[no-untyped-def]
+    """rk4 (as Plant.advance calls it), then the sensors' sample of the new state
+    (sensors.transduce with noise[row]): the sil driver's read in one compiled call.
+    Returns (steps done, diverged variable or -1 (-2, -3: u1, u2 not finite), the six
+    channels)."""
+    if not math.isfinite(u1):
+        return 0, -2, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    if not math.isfinite(u2):
+        return 0, -3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    done, bad = rk4(x, u1, u2, env, pv, h, n, h_rest, scratch)
+    if bad >= 0:
+        return done, bad, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    rq = r * x[Q]  # q r = -x_p1 = x_p2, as Plant.measure
+    p11, p12, p21, p22, x1, x2 = transduce(x[P11], x[P12], x[P21], x[P22], -rq, rq, noise[row], consts)
+    return done, -1, p11, p12, p21, p22, x1, x2
 
 
 class PlantDivergedError(DriverError):
@@ -144,9 +164,16 @@ class Plant:
         return cls(ModelParams.from_config(plant_cfg), sil_cfg)
 
     def _warm_up(self) -> None:
-        # compile (or load from numba's cache) now, never inside a timed loop
+        # compile (or load from numba's cache) now, never inside a timed loop; called through
+        # their entry points, without the dispatcher's typing of every argument per call
+        # (~0.3 us), so each argument must always have the type it has here
         x = self.x.copy()
-        rk4(x, 5.0, 5.0, self.env, self._pv, self.h, 1, 0.5 * self.h, self._scratch)
+        self._rk4 = entry_point(rk4, x, 5.0, 5.0, self.env, self._pv, self.h, 1, 0.5 * self.h, self._scratch)
+        self._rk4(x, 5.0, 5.0, self.env, self._pv, self.h, 1, 0.5 * self.h, self._scratch)
+        sm = self.sensor_model
+        self._read = entry_point(_advance_and_sense, x, 5.0, 5.0, self.env, self._pv, self.h, 1, 0.0,
+                                 self._scratch, sm.noise, 0, sm.consts, 0.5)
+        self._steps_of: dict[float, tuple[int, float]] = {}
 
     # --- state ------------------------------------------------------------------------------
     def set_state(self, *, q: float | None = None, dq: float | None = None, p11: float | None = None,
@@ -232,20 +259,27 @@ class Plant:
                 raise PlantDivergedError(f"SIL plant: valve voltage {name} is {u} at t = {self.t:.6f} s")
         if duration < 0:
             raise ValueError(f"duration must be >= 0 (got {duration})")
-        # numba compiles rk4 once per argument type: an int voltage would otherwise trigger a
-        # new ~10 s compile here, inside the loop, despite the warm-up
+        # the entry point takes exactly float64 (see _warm_up)
         u1 = float(u1)
         u2 = float(u2)
+        n, rest = self._steps(duration)
+        if n <= 0 and rest == 0.0:
+            return
+        # one compiled call per advance, the shorter last step included (rk4)
+        done, bad = self._rk4(self.x, u1, u2, self.env, self._pv, self.h, n, rest, self._scratch)
+        self._advanced(n, rest, done, bad)
+
+    def _steps(self, duration: float) -> tuple[int, float]:
+        """Whole RK4 steps in `duration`, and the shorter last step (0.0 if none)."""
         h = self.h
         n = int(duration / h + 1e-9)
         rest = duration - n * h
         if rest <= 1e-9 * h:
             rest = 0.0
-        if n <= 0 and rest == 0.0:
-            return
-        # one compiled call per advance, the shorter last step included (rk4)
-        done, bad = rk4(self.x, u1, u2, self.env, self._pv, h, n, rest, self._scratch)
-        self.t += min(done, n) * h
+        return n, rest
+
+    def _advanced(self, n: int, rest: float, done: int, bad: int) -> None:
+        self.t += min(done, n) * self.h
         if done > n:
             self.t += rest
         if bad >= 0:
@@ -253,6 +287,43 @@ class Plant:
             self._diverged = (f"SIL plant diverged at t = {self.t:.6f} s: {name} = {self.x[bad]:.6g} "
                               f"({_bound_text(name, self.params)})")
             raise PlantDivergedError(self._diverged)
+
+    def advance_and_measure(self, u1: float, u2: float, duration: float, out: SensorSample) -> SensorSample:
+        """`advance(u1, u2, duration)` then `measure(out)`, the same results in one compiled
+        call: the sil driver's read. duration > 0; u1, u2 floats (the entry point takes
+        nothing else)."""
+        if self._diverged:
+            raise PlantDivergedError(self._diverged)
+        st = self._steps_of.get(duration)
+        if st is None:  # the driver asks for a few durations only (whole periods)
+            st = self._steps(duration)
+            if duration < 0 or st == (0, 0.0):
+                raise ValueError(f"duration must be > 0 (got {duration})")
+            self._steps_of[duration] = st
+        n, rest = st
+        sm = self.sensor_model
+        if sm.row >= sensors.BLOCK:
+            sm.refill()
+        done, bad, p11, p12, p21, p22, x1, x2 = self._read(
+            self.x, u1, u2, self.env, self._pv, self.h, n, rest, self._scratch, sm.noise, sm.row, sm.consts,
+            self.params.r)
+        if bad < -1:
+            u, v = ("u1", u1) if bad == -2 else ("u2", u2)
+            raise PlantDivergedError(f"SIL plant: valve voltage {u} is {v} at t = {self.t:.6f} s")
+        self._advanced(n, rest, done, bad)
+        sm.row += 1
+        out.p11 = p11
+        out.p12 = p12
+        out.p21 = p21
+        out.p22 = p22
+        out.x1 = x1
+        out.x2 = x2
+        self._seq += 1
+        out.index = self._seq
+        out.t_ns = round(self.t * 1e9)
+        out.valid = ALL_VALID
+        out.status = SensorStatus.OK
+        return out
 
     # --- outputs ----------------------------------------------------------------------------
     def measure(self, out: SensorSample) -> SensorSample:

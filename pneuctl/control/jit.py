@@ -41,7 +41,8 @@ import numba
 import numpy as np
 from numba.extending import register_jitable
 
-import hal.model.jit  # noqa: F401  (sets the model's cache directory first; ours is set per function)
+import hal.model.jit  # (sets the model's cache directory first; ours is set per function)
+from hal.model.jit import entry_point  # noqa: F401  (one helper for hal's and the cycle's entry points)
 from hal.model.params import ModelParams
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -96,15 +97,6 @@ def model_record(P: ModelParams, **arrays: int) -> np.ndarray:
     for f in ModelParams._fields:
         rec[0][f] = getattr(P, f)
     return rec
-
-
-def entry_point(dispatcher: Any, *args: Any) -> Callable[..., Any]:
-    """The compiled function of `dispatcher` for the types of `args` (compiled now, or loaded
-    from its cache), callable without numba's per-call type dispatch. Only for arguments of
-    exactly these types: nothing checks them on the way in."""
-    sig = tuple(numba.typeof(a) for a in args)
-    dispatcher.compile(sig)
-    return dispatcher.overloads[sig].entry_point  # type: ignore[no-any-return]
 
 
 def _value(i: int) -> property:
