@@ -298,6 +298,40 @@ def test_fault_injection_skips_no_active_event(make_plant):
                 (trial, k)
 
 
+def test_truth_compiled_equals_the_equations_in_python(make_plant):
+    """Plant.truth (one compiled call, no fastmath) gives what the model's equations give in
+    Python, to the bit: free, in contact (penetrating and leaving), against an end stop, with
+    an applied torque."""
+    from hal.model import cylinder, joint
+
+    plant = make_plant(contact={"enabled": True, "angle": -0.01})
+    P = plant.params
+    rng = np.random.default_rng(3)
+    for k in range(2000):
+        q = float(rng.uniform(-1.1 * P.q_stop, 1.1 * P.q_stop)) if k % 2 else float(rng.uniform(-0.02, 0.0))
+        plant.set_state(q=q, dq=float(rng.normal(0.0, 2.0)), p11=float(rng.uniform(1e5, 7e5)),
+                        p12=float(rng.uniform(1e5, 7e5)), p21=float(rng.uniform(1e5, 7e5)))
+        plant.set_external_torque(float(rng.normal(0.0, 0.1)) if k % 3 else 0.0)
+        if k % 5 == 0:
+            plant.remove_contact()
+        elif k % 5 == 1:
+            plant.set_contact(-0.01)
+        x, env = plant.x.tolist(), plant.env.tolist()
+        F1 = cylinder.tension.py_func(x[2], x[3], P)
+        F2 = cylinder.tension.py_func(x[4], x[5], P)
+        tau_env = env[4] + joint.end_stop_torque.py_func(x[0], x[1], P)
+        tau_c, touching = 0.0, False
+        if env[0] != 0.0:
+            c = joint.contact_torque.py_func(x[0], x[1], env[1], env[2], env[3])
+            tau_env += c
+            if x[0] < env[1]:
+                tau_c, touching = c, True
+        g = plant.truth()
+        assert bits(dataclasses.astuple(g)) == bits((plant.t, x[0], x[1], F1, F2, P.r * (F1 - F2), tau_c, tau_env,
+                                                      touching, F1 < 0.0 or F2 < 0.0)), k
+        assert type(g.contact) is bool and type(g.slack) is bool
+
+
 # --- determinism -----------------------------------------------------------------------------
 
 

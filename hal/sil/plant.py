@@ -20,6 +20,7 @@ import numpy as np
 from hal.configfile import ConfigError, load_tree, problem_lines, validate
 from hal.contract import ALL_VALID, DriverError, GroundTruth, SensorSample, SensorStatus
 from hal.model import cylinder, joint
+from hal.model.cylinder import tension
 from hal.model.dynamics import (
     DQ,
     ENV_CONTACT,
@@ -46,8 +47,9 @@ from hal.model.dynamics import (
     new_scratch,
     rk4,
 )
-from hal.model.flat import flatten
+from hal.model.flat import flatten, unflatten
 from hal.model.jit import entry_point, jit_exact
+from hal.model.joint import contact_torque, end_stop_torque
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil import sensors
 from hal.sil.config import SilConfig, plant_problems
@@ -70,6 +72,27 @@ def _advance_and_sense(x, u1, u2, env, pv, h, n, h_rest, scratch, noise, row, co
     rq = r * x[Q]  # q r = -x_p1 = x_p2, as Plant.measure
     p11, p12, p21, p22, x1, x2 = transduce(x[P11], x[P12], x[P21], x[P22], -rq, rq, noise[row], consts)
     return done, -1, p11, p12, p21, p22, x1, x2
+
+
+@jit_exact()
+def _truth(x, env, pv):  # type: ignore[no-untyped-def]
+    """Plant.truth's values but t: (q, dq, F_t1, F_t2, tau_m, tau_contact, tau_env, contact, slack).
+    The model's equations inlined without fastmath compute what their Python forms compute."""
+    P = unflatten(pv)
+    q = x[Q]
+    dq = x[DQ]
+    F1 = tension(x[P11], x[P12], P)
+    F2 = tension(x[P21], x[P22], P)
+    tau_env = env[ENV_TAU] + end_stop_torque(q, dq, P)  # env_torque, keeping the contact's share
+    tau_c = 0.0
+    touching = False
+    if env[ENV_CONTACT] != 0.0:
+        c = contact_torque(q, dq, env[ENV_QC], env[ENV_KC], env[ENV_DC])
+        tau_env += c
+        if q < env[ENV_QC]:
+            tau_c = c
+            touching = True
+    return q, dq, F1, F2, P.r * (F1 - F2), tau_c, tau_env, touching, F1 < 0.0 or F2 < 0.0
 
 
 class PlantDivergedError(DriverError):
@@ -173,7 +196,8 @@ class Plant:
         sm = self.sensor_model
         self._read = entry_point(_advance_and_sense, x, 5.0, 5.0, self.env, self._pv, self.h, 1, 0.0,
                                  self._scratch, sm.noise, 0, sm.consts, 0.5)
-        self._steps_of: dict[float, tuple[int, float]] = {}
+        self._steps_of: dict[float, tuple[int, float, float]] = {}
+        self._truth = entry_point(_truth, self.x, self.env, self._pv)
 
     # --- state ------------------------------------------------------------------------------
     def set_state(self, *, q: float | None = None, dq: float | None = None, p11: float | None = None,
@@ -296,21 +320,26 @@ class Plant:
             raise PlantDivergedError(self._diverged)
         st = self._steps_of.get(duration)
         if st is None:  # the driver asks for a few durations only (whole periods)
-            st = self._steps(duration)
-            if duration < 0 or st == (0, 0.0):
+            n, rest = self._steps(duration)
+            if duration < 0 or (n, rest) == (0, 0.0):
                 raise ValueError(f"duration must be > 0 (got {duration})")
-            self._steps_of[duration] = st
-        n, rest = st
+            st = self._steps_of[duration] = (n, rest, n * self.h)
+        n, rest, nh = st
         sm = self.sensor_model
         if sm.row >= sensors.BLOCK:
             sm.refill()
         done, bad, p11, p12, p21, p22, x1, x2 = self._read(
             self.x, u1, u2, self.env, self._pv, self.h, n, rest, self._scratch, sm.noise, sm.row, sm.consts,
             self.params.r)
-        if bad < -1:
+        if bad != -1:
+            if bad >= 0:
+                self._advanced(n, rest, done, bad)  # raises
             u, v = ("u1", u1) if bad == -2 else ("u2", u2)
             raise PlantDivergedError(f"SIL plant: valve voltage {u} is {v} at t = {self.t:.6f} s")
-        self._advanced(n, rest, done, bad)
+        # all steps done: what _advanced adds, written out (this runs every cycle)
+        self.t += nh
+        if rest > 0.0:
+            self.t += rest
         sm.row += 1
         out.p11 = p11
         out.p12 = p12
@@ -340,36 +369,13 @@ class Plant:
 
     def truth(self, out: GroundTruth | None = None) -> GroundTruth:
         """Ground truth now: tensions, motor torque, environment torques, contact flag."""
-        # Plain Python (the equations' py_func) on Python floats: this runs every cycle, and a
-        # compiled model function called from Python converts ModelParams on each call (~3 us)
+        # one compiled call through its entry point: this runs every cycle (the equations'
+        # py_func on Python floats cost ~0.9 us, a dispatched compiled call more)
         out = out or GroundTruth()
-        P = self.params
-        q, dq, p11, p12, p21, p22 = self.x[:P22 + 1].tolist()
-        contact, q_c, k_c, d_c, tau, _ = self.env.tolist()
-        F1 = _tension(p11, p12, P)
-        F2 = _tension(p21, p22, P)
-        tau_env = tau + _end_stop_torque(q, dq, P)  # env_torque, written out for Python floats
-        tau_c = 0.0
-        touching = False
-        if contact != 0.0:
-            c = _contact_torque(q, dq, q_c, k_c, d_c)
-            tau_env += c
-            if q < q_c:
-                tau_c = c
-                touching = True
-        out.t, out.q, out.dq = self.t, q, dq
-        out.F_t1, out.F_t2 = F1, F2
-        out.tau_m = P.r * (F1 - F2)
-        out.tau_contact = tau_c
-        out.tau_env = tau_env
-        out.contact = touching
-        out.slack = F1 < 0.0 or F2 < 0.0
+        (out.q, out.dq, out.F_t1, out.F_t2, out.tau_m, out.tau_contact, out.tau_env, out.contact,
+         out.slack) = self._truth(self.x, self.env, self._pv)
+        out.t = self.t
         return out
-
-
-_tension = cylinder.tension.py_func
-_contact_torque = joint.contact_torque.py_func
-_end_stop_torque = joint.end_stop_torque.py_func
 
 
 def _bound_text(name: str, P: ModelParams) -> str:
