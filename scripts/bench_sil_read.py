@@ -108,22 +108,28 @@ def main() -> None:
         return
     repos = {"this": ROOT} | ({"base": Path(a.base).resolve()} if a.base else {})
     got: dict[str, dict[str, list[float]]] = {n: {"read": [], "truth": []} for n in repos}
+    paired: dict[str, list[float]] = {"read": [], "truth": []}  # this/base of each run's medians
     refs = []
     for run in range(a.runs):
-        for name, repo in repos.items():
+        meds = {}
+        for name, repo in (repos.items() if run % 2 == 0 else reversed(repos.items())):
             r = one_run(repo, a.cycles, a.faults)
             for k in r:
                 got[name][k] += r[k]
+            meds[name] = {k: statistics.median(v) for k, v in r.items()}
+        if a.base:
+            for k in paired:
+                paired[k].append(meds["this"][k] / meds["base"][k])
         refs.append(reference())
         print(f"run {run + 1}/{a.runs} done", file=sys.stderr)
     print(f"per call, microseconds ({a.runs} runs x {a.cycles} cycles{', faults configured' if a.faults else ''}):")
     for name in repos:
         for k, v in got[name].items():
             print(f"  {name:<5} {k:<6} median {statistics.median(v):6.2f}  p99 {pct(v, 99):6.2f}  max {max(v):8.1f}")
-    if a.base:
-        for k in ("read", "truth"):
-            print(f"  ratio this/base {k} (median): "
-                  f"{statistics.median(got['this'][k]) / statistics.median(got['base'][k]):.2f}")
+    if a.base:  # the machine's load changes between runs: the paired ratio is the figure to compare
+        for k, v in paired.items():
+            print(f"  ratio this/base {k}, median of the runs' paired ratios: {statistics.median(v):.2f} "
+                  f"(min {min(v):.2f}, max {max(v):.2f})")
     print(f"reference workload: median {statistics.median(refs) * 1e3:.1f} ms")
 
 
