@@ -66,7 +66,7 @@ class SilDriver(Driver):
         return _CAPABILITIES
 
     def _on_configure(self) -> None:
-        self.plant.truth(self._truth)  # the first call of anything pays for more: not in cycle 0
+        self.plant.truth(self._truth)  # a first call costs more than the others: not in cycle 0
 
     def _on_activate(self) -> None:
         self._last_index = None
