@@ -1,0 +1,346 @@
+"""Watchdog: latched faults, judged once per cycle from what the loop saw (LinuxCNC style).
+
+The loop judges each sample *before* the control step (`check_sample`), so a bad sample
+goes straight to the fault step and never reaches a filter or the energy tank; the command
+the step produced is judged after it (`check_command`).
+
+Causes: sensor timeout or a repeated (stale) sample index, a pressure outside
+[pressure_min, p_supply + pressure_margin], a piston outside its stroke, the measured angle
+outside the joint's soft limits (`soft limit`: they lie inside the end stops, so under
+control no end stop is ever reached; pneuctl/control/limits.py), NaN or infinity in
+the sample or the command, a driver fault, transient driver errors beyond the policy
+(`transient_cycles` in a row, or `transient_max` within `transient_window`), lateness
+(N consecutive late cycles, or one cycle later than `late_max`), the sensors' analytic
+redundancy (pneuctl/runtime/plausibility.py: `encoder_consistency`, `encoder_rate`,
+`pressure_stuck`, `pressure_direction`, each a cause text starting with its name), judged
+on a sample that passed the checks before them, and an operator's emergency stop
+(`estop()`: the cause "estop", latched by the next check_sample, so the safe voltages go out
+in the cycle that takes the command). The first cause latches the fault; the loop then
+commands the safe voltages in that same cycle and keeps reading and recording.
+`request_reset()` clears the latch only when no cause has been present for `clear_cycles`
+consecutive cycles; an estop is cleared by the same rule (its cause is gone once it has
+latched: a reset clears it after `clear_cycles` clean cycles).
+
+The pressure-direction check needs to know what the valves are doing: the loop reports
+every command it wrote with `commanded(cmd)`, right after the write (the previous cycle's
+command is what the valves held while the next sample was taken).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from typing import TYPE_CHECKING, Literal
+
+from pydantic import Field
+
+from hal.contract import ALL_VALID, CHANNEL_BIT, SensorSample, SensorStatus, ValveCommand
+from hal.model.params import ModelParams, Strict
+from pneuctl.control.limits import JointLimits
+from tests.reference.watchdog_pre.plausibility import (
+    DEFAULT_PERIOD,
+    EncoderConsistencyConfig,
+    EncoderRateConfig,
+    Limits,
+    PressureDirectionConfig,
+    PressureStuckConfig,
+    SensorAssumptions,
+    SensorChecks,
+    SensorModel,
+)
+
+if TYPE_CHECKING:
+    from pneuctl.config import Config
+
+ESTOP = "estop"  # the cause text of an operator's emergency stop (a prefix: the requester may follow)
+
+
+class WatchdogConfig(Strict):
+    stale_cycles: int = Field(3, ge=1, description="consecutive samples with a repeated sequence number")
+    pressure_min: float = Field(0.5e5, ge=0, description="lowest plausible chamber pressure, Pa abs")
+    pressure_margin: float = Field(0.5e5, ge=0, description="highest plausible pressure above supply, Pa")
+    stroke_margin: float = Field(0.0, ge=0, description="allowed piston travel beyond +-L/2, m")
+    late_after: float = Field(2.0e-4, gt=0, description="a cycle starting this much after its deadline is late, s")
+    late_cycles: int = Field(25, ge=1, description="fault after this many consecutive late cycles")
+    late_max: float = Field(5.0e-3, gt=0, description="fault on one cycle later than this, s")
+    clear_cycles: int = Field(25, ge=1, description="a reset clears only after this many clean cycles")
+    transient_cycles: int = Field(3, ge=1, description="fault after this many consecutive cycles with a "
+                                  "transient driver error (a lost or late frame)")
+    transient_max: int = Field(25, ge=1, description="fault after this many transient driver errors within "
+                               "transient_window")
+    transient_window: float = Field(1.0, gt=0, description="window of transient_max, s")
+    on_fault: Literal["stop", "hold"] = Field("stop", description="stop the run after a fault (once stop_delay "
+                                              "of it is recorded), or hold in FAULT until a reset")
+    stop_delay: float = Field(0.5, ge=0, description="s of FAULT recorded before a run stops on a fault")
+    soft_limit: bool = Field(True, description="a fault when the measured angle leaves the joint's soft angle "
+                             "limits (pneuctl/control/limits.py), so no end stop is reached under control")
+    # analytic redundancy of the sensors (pneuctl/runtime/plausibility.py; docs/design.md)
+    sensors: SensorAssumptions = Field(SensorAssumptions(), description="the sensors the plausibility checks "
+                                       "assume; left out: the driver's sensor model (sil.sensors) or the "
+                                       "shipped sensors")
+    encoder_consistency: EncoderConsistencyConfig = EncoderConsistencyConfig()
+    encoder_rate: EncoderRateConfig = EncoderRateConfig()
+    pressure_stuck: PressureStuckConfig = PressureStuckConfig()
+    pressure_direction: PressureDirectionConfig = PressureDirectionConfig()
+
+
+# plain ints: `IntFlag & IntFlag` costs ~0.5 us each in the hot path
+_STALE = int(SensorStatus.STALE)
+_TIMEOUT = int(SensorStatus.TIMEOUT)
+_DRIVER_ERROR = int(SensorStatus.DRIVER_ERROR)
+_PRESSURE_INVALID = int(SensorStatus.PRESSURE_INVALID)
+_ENCODER_INVALID = int(SensorStatus.ENCODER_INVALID)
+
+
+def plausibility_limits(cfg: WatchdogConfig, P: ModelParams, period: float,
+                        sensors: SensorModel | None = None) -> Limits:
+    """The derived limits of the sensor plausibility checks of this watchdog config."""
+    sm = sensors or SensorModel.resolve(cfg.sensors)
+    return Limits.derive(cfg.encoder_consistency, cfg.encoder_rate, cfg.pressure_stuck, cfg.pressure_direction,
+                         P, period, sm)
+
+
+def sensor_model_of(cfg: Config) -> SensorModel:
+    """`watchdog.sensors` over the driver's own sensor model (`sil.sensors`) over the shipped one."""
+    return SensorModel.resolve(cfg.watchdog.sensors, getattr(cfg.driver_section, "sensors", None))
+
+
+class Watchdog:
+    def __init__(self, cfg: WatchdogConfig, P: ModelParams, period: float = DEFAULT_PERIOD,
+                 sensors: SensorModel | None = None, soft_limits: tuple[float, float] | None = None):
+        """`P`: the controller's model copy; `period`: the loop's cycle time; `sensors`: the
+        sensor model the plausibility checks assume (default: `cfg.sensors` over the shipped
+        sensors); `soft_limits`: the joint's soft angle limits (q_min, q_max), rad, which the
+        measured angle must not leave (None: no soft-limit cause). `from_config` takes them
+        all from a root config."""
+        self.cfg = cfg
+        self.q_soft = soft_limits if cfg.soft_limit else None
+        self.inv_2r = 1.0 / (2.0 * P.r)
+        self.checks = SensorChecks(plausibility_limits(cfg, P, period, sensors), P, period)
+        self.p_lo = cfg.pressure_min
+        self.p_hi = P.P_sup + cfg.pressure_margin
+        self.x_max = 0.5 * P.L + cfg.stroke_margin
+        self.late_ns = int(cfg.late_after * 1e9)
+        self.late_max_ns = int(cfg.late_max * 1e9)
+        self.window_ns = int(cfg.transient_window * 1e9)
+        self.fault: str | None = None  # the latched cause, as a one-line text
+        self.fault_count = 0
+        self.new_fault = False  # True in the cycle a fault latched
+        self._last_index: int | None = None
+        self._stale = 0
+        self._late = 0
+        self._clean = 0
+        self._transient_run = 0
+        self._transient_times: deque[int] = deque()  # cycle start times (ns) of recent transient errors
+        self.transient_total = 0
+        self.reset_pending = False
+        self.current: str | None = None  # the cause seen in the last checked cycle
+        self._estop: str | None = None  # an operator's estop, judged by the next check_sample
+
+    @classmethod
+    def from_config(cls, cfg: Config) -> Watchdog:
+        """The watchdog of a run: the controller's model copy, the loop period, and the sensor
+        model of `watchdog.sensors` over the driver's own (`sil.sensors`) over the shipped one."""
+        lim = JointLimits.from_config(cfg)
+        return cls(cfg.watchdog, cfg.controller_model, cfg.loop.period, sensor_model_of(cfg), (lim.q_min, lim.q_max))
+
+    def check(self, s: SensorSample | None, cmd: ValveCommand | None, lateness_ns: int,
+              driver_error: str | None) -> str | None:
+        """One whole cycle as the loop runs it: `check_sample`, then `check_command`, then (for
+        a clean command) `commanded`. The cause found this cycle (None when clean)."""
+        cause = self.check_sample(s, lateness_ns, driver_error)
+        if cause is None and cmd is not None:
+            cause = self.check_command(cmd)
+            if cause is None:
+                self.commanded(cmd)
+        return cause
+
+    def commanded(self, cmd: ValveCommand) -> None:
+        """The command just written: the valves hold it until the next write. The loop calls
+        this after every successful write (the pressure-direction check models the spool from
+        these commands and stays off until the first one arrives)."""
+        self.checks.commanded(cmd.u1, cmd.u2)
+
+    def check_sample(self, s: SensorSample | None, lateness_ns: int, driver_error: str | None = None,
+                     transient: str | None = None, now_ns: int = 0) -> str | None:
+        """Judge this cycle's sample, before the control step; returns the cause found now (None
+        when clean) and latches the first. `driver_error`: a driver fault this cycle (latches);
+        `transient`: a transient driver error this cycle (latches by the policy; the sample is
+        then the previous one and is not judged again); `now_ns`: the cycle's time, for the
+        transient window and the spool model. A pending estop is this cycle's cause, before
+        anything else."""
+        self.checks.tick(now_ns)
+        if self._estop is not None:
+            cause, self._estop = self._estop, None
+            self.checks.forget()  # a sample that was not judged is no reference either
+            self._late_update(lateness_ns)
+            return self._judge(cause)
+        cause = driver_error and f"driver error: {driver_error}"
+        if cause is None and transient is not None:
+            cause = self._transient(transient, now_ns)
+            if cause is None:
+                self._late_update(lateness_ns)
+                self.new_fault = False
+                self.current = None
+                self._clean = 0  # not a clean cycle: no new sample was judged
+                return None
+        else:
+            self._transient_run = 0
+        if cause is None and s is not None:
+            cause = self._sample(s)
+        elif cause is not None:
+            self.checks.forget()  # a sample that was not judged is no reference either
+        late = self._late_update(lateness_ns)
+        if cause is None:
+            cause = late
+        return self._judge(cause)
+
+    def check_command(self, cmd: ValveCommand) -> str | None:
+        """Judge the command the control step produced (after check_sample in the same cycle)."""
+        if cmd.u1 - cmd.u1 == 0.0 and cmd.u2 - cmd.u2 == 0.0:  # False for NaN and +-inf
+            return None
+        cause = f"non-finite valve command u1={cmd.u1} u2={cmd.u2}"
+        self.trip(cause)
+        return cause
+
+    def _late_update(self, lateness_ns: int) -> str | None:
+        if lateness_ns > self.late_ns:
+            self._late += 1
+        else:
+            self._late = 0
+        if lateness_ns > self.late_max_ns:
+            return f"cycle {lateness_ns / 1e6:.2f} ms late (limit {self.cfg.late_max * 1e3:g} ms)"
+        if self._late >= self.cfg.late_cycles:
+            return f"{self._late} consecutive late cycles (limit {self.cfg.late_cycles})"
+        return None
+
+    def _transient(self, what: str, now_ns: int) -> str | None:
+        self.transient_total += 1
+        self._transient_run += 1
+        times = self._transient_times
+        times.append(now_ns)
+        while times and now_ns - times[0] >= self.window_ns:
+            times.popleft()
+        c = self.cfg
+        if self._transient_run >= c.transient_cycles:
+            return f"{self._transient_run} consecutive transient driver errors (limit {c.transient_cycles}; " \
+                   f"last: {what})"
+        if len(times) >= c.transient_max:
+            return f"{len(times)} transient driver errors within {c.transient_window:g} s (limit " \
+                   f"{c.transient_max}; last: {what})"
+        return None
+
+    def _judge(self, cause: str | None) -> str | None:
+        self.new_fault = False
+        self.current = cause
+        if cause is not None:
+            self._clean = 0
+            self.reset_pending = False  # a reset is for a cause that is gone: it came back
+            if self.fault is None:
+                self.fault = cause
+                self.fault_count += 1
+                self.new_fault = True
+        else:
+            self._clean += 1
+            if self.reset_pending and self.fault is not None and self._clean >= self.cfg.clear_cycles:
+                self.fault = None
+                self.reset_pending = False
+        return cause
+
+    def _sample(self, s: SensorSample) -> str | None:
+        cause = self._plain(s)
+        if cause is not None or int(s.status) & _STALE:
+            self.checks.forget()  # a refused or repeated reading is never the reference of a later comparison
+            return cause
+        return self.checks.judge(s)
+
+    def _plain(self, s: SensorSample) -> str | None:
+        """Status, staleness, range and finiteness of the sample."""
+        st = int(s.status)
+        if st & _TIMEOUT:
+            return "sensor timeout"
+        if st & _DRIVER_ERROR:
+            return "driver reported an error in the sample"
+        if (self._last_index is not None and s.index == self._last_index) or st & _STALE:
+            self._stale += 1
+            if self._stale >= self.cfg.stale_cycles:
+                return f"stale sensor data: sample index {s.index} repeated {self._stale} times"
+        else:
+            self._stale = 0
+        self._last_index = s.index
+        lo, hi = self.p_lo, self.p_hi
+        # one chained comparison per value in the common case (NaN fails it too); the loop
+        # below finds which value failed and why, in the order the causes have always had
+        if not (lo <= s.p11 <= hi and lo <= s.p12 <= hi and lo <= s.p21 <= hi and lo <= s.p22 <= hi):
+            for name in ("p11", "p12", "p21", "p22"):
+                p = getattr(s, name)
+                if not math.isfinite(p):
+                    return f"{name} is {p}"
+                if p < lo or p > hi:
+                    return (f"{name} = {p / 1e5:.3f} bar abs outside [{lo / 1e5:g}, {hi / 1e5:.3f}] bar")
+        if st & _PRESSURE_INVALID:
+            return "pressure channel reported invalid"
+        x1, x2, xm = s.x1, s.x2, self.x_max
+        if not (-xm <= x1 <= xm and -xm <= x2 <= xm):
+            for name in ("x1", "x2"):
+                x = getattr(s, name)
+                if not math.isfinite(x):
+                    return f"{name} is {x}"
+                if abs(x) > xm:
+                    return f"piston {name} = {x * 1e3:.2f} mm outside the stroke +-{xm * 1e3:.1f} mm"
+        if st & _ENCODER_INVALID:
+            return "encoder channel reported invalid"
+        if self.q_soft is not None:
+            q = (x2 - x1) * self.inv_2r  # (8)
+            lo, hi = self.q_soft
+            if q < lo or q > hi:
+                return (f"soft limit: q = {q:.4f} rad outside [{lo:g}, {hi:g}] rad (limits.angle_margin inside "
+                        f"the end stops)")
+        if s.valid != ALL_VALID:
+            bad = [n for n, bit in CHANNEL_BIT.items() if not s.valid & bit]
+            return f"driver marked {', '.join(bad)} invalid"
+        return None
+
+    def trip(self, cause: str) -> bool:
+        """Latch a fault found outside check_sample() (a failed write, a non-finite command);
+        True if it is a new one."""
+        self.current = cause
+        self._clean = 0
+        self.reset_pending = False
+        if self.fault is None:
+            self.fault = cause
+            self.fault_count += 1
+            self.new_fault = True
+            return True
+        return False
+
+    def transient_error(self, what: str, now_ns: int) -> bool:
+        """A transient error outside the read (a failed write): counted by the same policy;
+        True if it latched a new fault."""
+        cause = self._transient(what, now_ns)
+        return cause is not None and self.trip(cause)
+
+    def estop(self, who: str = "") -> None:
+        """An operator's emergency stop: the next check_sample latches the cause "estop" (the
+        loop calls this at the cycle boundary, before it judges that cycle's sample)."""
+        self._estop = ESTOP + (f" ({who})" if who else "")
+
+    @property
+    def estopped(self) -> bool:
+        """The latched fault is an operator's estop (the loop holds it until a reset or a stop,
+        whatever `on_fault` says: the operator who pressed it is there to decide)."""
+        return self.fault is not None and self.fault.startswith(ESTOP)
+
+    def request_reset(self) -> tuple[bool, str]:
+        """Ask to clear the latch: refused while a cause is present; otherwise it clears once
+        no cause has been seen for clear_cycles consecutive cycles."""
+        if self.fault is None:
+            return False, "reset: no fault latched"
+        if self.current is not None:
+            return False, f"reset refused: the cause is still present ({self.current})"
+        self.reset_pending = True
+        if self._clean >= self.cfg.clear_cycles:
+            self.fault = None
+            self.reset_pending = False
+            return True, "reset: fault cleared"
+        return True, f"reset: clears after {self.cfg.clear_cycles - self._clean} more clean cycles"
