@@ -27,10 +27,11 @@ if ! installed; then
     .venv/bin/python -m pip install --quiet --disable-pip-version-check -e "$spec" 2>&1 \
         | grep -v "is ignored: it is neither a file nor a directory" || true
     .venv/bin/python -c "import pneuctl, hal" || { echo "install failed" >&2; exit 1; }
-    # compile the plant's and the control cycle's numba code now (cached on disk), not inside
-    # the first run
-    echo "compiling the simulated plant and the control cycle (first time only, ~30 s) ..."
+    # compile the plant's, the control cycle's and the watchdog's numba code now (cached on
+    # disk), not inside the first run
+    echo "compiling the simulated plant, the control cycle and the watchdog (first time only, ~45 s) ..."
     .venv/bin/python -c "from hal.sil import Plant; from hal.model.params import ModelParams, PlantConfig; Plant(ModelParams.from_config(PlantConfig()))"
     .venv/bin/python -c "from pneuctl.config import load_config; from pneuctl.control.cycle import ControlCycle; ControlCycle.from_config(load_config('config/sil.yaml'))"
+    .venv/bin/python -c "from pneuctl.config import load_config; from pneuctl.runtime.watchdog import Watchdog; Watchdog.from_config(load_config('config/sil.yaml'))"
     echo "$want" > "$stamp"
 fi

@@ -49,17 +49,26 @@ F = TypeVar("F", bound=Callable[..., Any])
 _SOURCES = [Path(__file__).resolve().parent, Path(hal.model.jit.__file__).resolve().parent]
 
 
-def _source_hash() -> str:
+def _source_hash(*extra: Path) -> str:
     h = hashlib.sha256()
     for d in _SOURCES:
         for f in sorted(d.glob("*.py")):
             h.update(f.name.encode())
             h.update(f.read_bytes())
+    for f in extra:
+        h.update(f.name.encode())
+        h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
 
-CACHE_DIR = os.environ.get("NUMBA_CACHE_DIR") or str(
-    Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl" / f"control-{_source_hash()}")
+def cache_dir(name: str, *extra: Path) -> str:
+    """The cache directory of a compiled step that inlines the control blocks, the model and
+    the files `extra`: named after a hash of them all (NUMBA_CACHE_DIR still wins)."""
+    return os.environ.get("NUMBA_CACHE_DIR") or str(
+        Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl" / f"{name}-{_source_hash(*extra)}")
+
+
+CACHE_DIR = cache_dir("control")
 
 
 def block(fn: F) -> F:
@@ -76,22 +85,24 @@ def model_block(fn: Callable[..., Any]) -> Any:
     return numba.njit(inline="always")(fn)
 
 
-def cached(fn: Callable[..., Any]) -> Any:
-    """The compiled cycle step, cached on disk under CACHE_DIR."""
+def cached(fn: Callable[..., Any], directory: str = CACHE_DIR) -> Any:
+    """The compiled cycle step, cached on disk under `directory` (CACHE_DIR: the control cycle's)."""
     # numba resolves the cache directory when the dispatcher is made: set ours just for this one
     saved = numba.config.CACHE_DIR  # type: ignore[attr-defined]
-    numba.config.CACHE_DIR = CACHE_DIR  # type: ignore[attr-defined]
+    numba.config.CACHE_DIR = directory  # type: ignore[attr-defined]
     try:
         return numba.njit(cache=True)(fn)
     finally:
         numba.config.CACHE_DIR = saved  # type: ignore[attr-defined]
 
 
-def model_record(P: ModelParams, **arrays: int) -> np.ndarray:
+def model_record(P: ModelParams, ints: dict[str, int] | None = None, **arrays: int) -> np.ndarray:
     """P as a one-element structured array (fields by ModelParams' names; psi_poly a subarray),
-    with a float64 subarray field of each given length after them (`model_record(P, X=40)`)."""
+    with a float64 subarray field of each given length after them (`model_record(P, X=40)`),
+    then an int64 subarray field of each length in `ints`."""
     dt = np.dtype([(f, np.float64, (len(P.psi_poly),)) if f == "psi_poly" else (f, np.float64)
-                   for f in ModelParams._fields] + [(name, np.float64, (n,)) for name, n in arrays.items()])
+                   for f in ModelParams._fields] + [(name, np.float64, (n,)) for name, n in arrays.items()]
+                  + [(name, np.int64, (n,)) for name, n in (ints or {}).items()])
     rec = np.zeros(1, dt)
     for f in ModelParams._fields:
         rec[0][f] = getattr(P, f)

@@ -24,19 +24,27 @@ latched: a reset clears it after `clear_cycles` clean cycles).
 The pressure-direction check needs to know what the valves are doing: the loop reports
 every command it wrote with `commanded(cmd)`, right after the write (the previous cycle's
 command is what the valves held while the next sample was taken).
+
+A clean cycle's check_sample is one compiled call (`sample_step`: the blocks below and the
+detectors' of plausibility.py, inlined, over one numpy record; docs/design.md, "The compiled
+watchdog"): a per-cycle cost of ~1 us instead of ~6 us in Python. Python formats a cause found
+(from the code and values the step returns, into the text it always had) and latches it.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
-from typing import TYPE_CHECKING, Literal
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import Field
 
 from hal.contract import ALL_VALID, CHANNEL_BIT, SensorSample, SensorStatus, ValveCommand
 from hal.model.params import ModelParams, Strict
+from pneuctl.control.jit import block, cache_dir, cached, entry_point
 from pneuctl.control.limits import JointLimits
+from pneuctl.runtime import plausibility as pl
 from pneuctl.runtime.plausibility import (
     DEFAULT_PERIOD,
     EncoderConsistencyConfig,
@@ -84,12 +92,114 @@ class WatchdogConfig(Strict):
     pressure_direction: PressureDirectionConfig = PressureDirectionConfig()
 
 
-# plain ints: `IntFlag & IntFlag` costs ~0.5 us each in the hot path
+# plain ints: `IntFlag & IntFlag` costs ~0.5 us each in Python
 _STALE = int(SensorStatus.STALE)
 _TIMEOUT = int(SensorStatus.TIMEOUT)
 _DRIVER_ERROR = int(SensorStatus.DRIVER_ERROR)
 _PRESSURE_INVALID = int(SensorStatus.PRESSURE_INVALID)
 _ENCODER_INVALID = int(SensorStatus.ENCODER_INVALID)
+
+# --- the plain checks and lateness, as blocks over the watchdog's state (the same pattern as
+# the detectors', pneuctl/runtime/plausibility.py) -----------------------------------------------
+# wn: integers and flags; wk: limits
+HAVE_LAST, LAST_INDEX, STALE, LATE, STALE_CYCLES, LATE_NS, LATE_MAX_NS, LATE_CYCLES = range(8)
+NWN = 8
+P_LO, P_HI, X_MAX, SOFT, Q_LO, Q_HI, INV_2R = range(7)
+NWK = 7
+
+# cause codes (the detectors' are pl.RATE_X1 ...); a pressure's and a piston's + channel
+TIMEOUT, DRIVER_ERROR, STALE_DATA, PRESSURE_INVALID, ENCODER_INVALID, SOFT_LIMIT, MARKED_INVALID = range(1, 8)
+P_NAN, P_RANGE, X_NAN, X_STROKE = 8, 12, 16, 18
+LATE_MAX, LATE_RUN = 31, 32
+_PRESSURES = ("p11", "p12", "p21", "p22")
+# what check_sample asks of the compiled step
+JUDGE, FORGET, SKIP = 0, 1, 2  # a sample; no sample judged, no reference kept; only the clock
+
+
+@block
+def plain(wn, wk, status, index, valid, p11, p12, p21, p22, x1, x2):
+    """Status, staleness, range and finiteness of the sample: the first cause code (0: none)."""
+    if status & _TIMEOUT:
+        return TIMEOUT
+    if status & _DRIVER_ERROR:
+        return DRIVER_ERROR
+    if (wn[HAVE_LAST] != 0 and index == wn[LAST_INDEX]) or status & _STALE:
+        wn[STALE] += 1
+        if wn[STALE] >= wn[STALE_CYCLES]:
+            return STALE_DATA
+    else:
+        wn[STALE] = 0
+    wn[LAST_INDEX] = index
+    wn[HAVE_LAST] = 1
+    lo, hi = wk[P_LO], wk[P_HI]
+    # one chained comparison per value in the common case (NaN fails it too); the loop
+    # below finds which value failed and why, in the order the causes have always had
+    if not (lo <= p11 <= hi and lo <= p12 <= hi and lo <= p21 <= hi and lo <= p22 <= hi):
+        p = (p11, p12, p21, p22)
+        for j in range(4):
+            if not math.isfinite(p[j]):
+                return P_NAN + j
+            if p[j] < lo or p[j] > hi:
+                return P_RANGE + j
+    if status & _PRESSURE_INVALID:
+        return PRESSURE_INVALID
+    xm = wk[X_MAX]
+    if not (-xm <= x1 <= xm and -xm <= x2 <= xm):
+        xx = (x1, x2)
+        for j in range(2):
+            if not math.isfinite(xx[j]):
+                return X_NAN + j
+            if abs(xx[j]) > xm:
+                return X_STROKE + j
+    if status & _ENCODER_INVALID:
+        return ENCODER_INVALID
+    if wk[SOFT] != 0.0:
+        q = (x2 - x1) * wk[INV_2R]  # (8)
+        if q < wk[Q_LO] or q > wk[Q_HI]:
+            return SOFT_LIMIT
+    if valid != ALL_VALID:
+        return MARKED_INVALID
+    return 0
+
+
+@block
+def late_update(wn, lateness_ns):
+    """Count late cycles: the lateness cause code (0: none)."""
+    if lateness_ns > wn[LATE_NS]:
+        wn[LATE] += 1
+    else:
+        wn[LATE] = 0
+    if lateness_ns > wn[LATE_MAX_NS]:
+        return LATE_MAX
+    if wn[LATE] >= wn[LATE_CYCLES]:
+        return LATE_RUN
+    return 0
+
+
+def sample(mem, mode, status, index, valid, p11, p12, p21, p22, x1, x2, lateness_ns, now_ns, u1, u2, armed):
+    """One check_sample over the record `mem` (SensorChecks.mem): the spool model, the plain
+    checks and the detectors (mode JUDGE) or only a restart of the histories (FORGET), the
+    lateness; the first cause code (0: a clean cycle)."""
+    m = mem[0]
+    x, n, k = m["CX"], m["CN"], m["CK"]
+    wn = m["WN"]
+    pl.tick(x, n, k, m, now_ns, u1, u2)
+    code = 0
+    if mode == JUDGE:
+        code = plain(wn, m["WK"], status, index, valid, p11, p12, p21, p22, x1, x2)
+        if code != 0 or status & _STALE:
+            pl.forget(x, n)  # a refused or repeated reading is never the reference of a later comparison
+        else:
+            code = pl.judge(x, n, k, m["RP"], m["RM"], m["OUT"], m["PV"], index, p11, p12, p21, p22, x1, x2, armed)
+    elif mode == FORGET:
+        pl.forget(x, n)  # a sample that was not judged is no reference either
+    late = late_update(wn, lateness_ns)
+    return code if code != 0 else late
+
+
+# the compiled check: cached under a hash of every source it inlines (these two files, the
+# control blocks' and the model's)
+sample_step = cached(sample, cache_dir("watchdog", Path(__file__).resolve(), Path(pl.__file__).resolve()))
 
 
 def plausibility_limits(cfg: WatchdogConfig, P: ModelParams, period: float,
@@ -116,19 +226,25 @@ class Watchdog:
         self.cfg = cfg
         self.q_soft = soft_limits if cfg.soft_limit else None
         self.inv_2r = 1.0 / (2.0 * P.r)
-        self.checks = SensorChecks(plausibility_limits(cfg, P, period, sensors), P, period)
+        self.checks = SensorChecks(plausibility_limits(cfg, P, period, sensors), P, period,
+                                   floats={"WK": NWK}, ints={"WN": NWN})
         self.p_lo = cfg.pressure_min
         self.p_hi = P.P_sup + cfg.pressure_margin
         self.x_max = 0.5 * P.L + cfg.stroke_margin
         self.late_ns = int(cfg.late_after * 1e9)
         self.late_max_ns = int(cfg.late_max * 1e9)
         self.window_ns = int(cfg.transient_window * 1e9)
+        m = self.checks.mem[0]
+        self._wn, wk = m["WN"], m["WK"]
+        self._wn[STALE_CYCLES], self._wn[LATE_NS] = cfg.stale_cycles, self.late_ns
+        self._wn[LATE_MAX_NS], self._wn[LATE_CYCLES] = self.late_max_ns, cfg.late_cycles
+        wk[P_LO], wk[P_HI], wk[X_MAX], wk[INV_2R] = self.p_lo, self.p_hi, self.x_max, self.inv_2r
+        if self.q_soft is not None:
+            wk[SOFT], (wk[Q_LO], wk[Q_HI]) = 1.0, self.q_soft
+        self._clear_cycles = cfg.clear_cycles
         self.fault: str | None = None  # the latched cause, as a one-line text
         self.fault_count = 0
         self.new_fault = False  # True in the cycle a fault latched
-        self._last_index: int | None = None
-        self._stale = 0
-        self._late = 0
         self._clean = 0
         self._transient_run = 0
         self._transient_times: deque[int] = deque()  # cycle start times (ns) of recent transient errors
@@ -136,6 +252,19 @@ class Watchdog:
         self.reset_pending = False
         self.current: str | None = None  # the cause seen in the last checked cycle
         self._estop: str | None = None  # an operator's estop, judged by the next check_sample
+        # compiled (or loaded from the cache) now, never inside the first cycle; called
+        # without numba's dispatcher (pneuctl/control/jit.py, entry_point)
+        self._step: Any = entry_point(sample_step, self.checks.mem, JUDGE, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                      0, 0, 0.0, 0.0, False)
+
+    # the plain checks' and the lateness' counters, in the compiled step's state
+    @property
+    def _stale(self) -> int:
+        return int(self._wn[STALE])
+
+    @property
+    def _late(self) -> int:
+        return int(self._wn[LATE])
 
     @classmethod
     def from_config(cls, cfg: Config) -> Watchdog:
@@ -169,17 +298,35 @@ class Watchdog:
         then the previous one and is not judged again); `now_ns`: the cycle's time, for the
         transient window and the spool model. A pending estop is this cycle's cause, before
         anything else."""
-        self.checks.tick(now_ns)
+        if s is None or driver_error is not None or transient is not None or self._estop is not None:
+            return self._check_rare(s, lateness_ns, driver_error, transient, now_ns)
+        # the common cycle: one compiled call, and Python only to format and latch a cause
+        self._transient_run = 0
+        c = self.checks
+        code = self._step(c.mem, JUDGE, s.status, s.index, s.valid, s.p11, s.p12, s.p21, s.p22, s.x1, s.x2,
+                          lateness_ns, now_ns, c.u1, c.u2, c.armed)
+        if code:
+            return self._judge(self._text(code, s, lateness_ns))
+        self.new_fault = False
+        self.current = None
+        self._clean += 1
+        if self.reset_pending and self.fault is not None and self._clean >= self._clear_cycles:
+            self.fault = None
+            self.reset_pending = False
+        return None
+
+    def _check_rare(self, s: SensorSample | None, lateness_ns: int, driver_error: str | None,
+                    transient: str | None, now_ns: int) -> str | None:
+        """check_sample with an estop, a driver error, a transient error or no sample."""
         if self._estop is not None:
             cause, self._estop = self._estop, None
-            self.checks.forget()  # a sample that was not judged is no reference either
-            self._late_update(lateness_ns)
+            self._call(FORGET, None, lateness_ns, now_ns)
             return self._judge(cause)
         cause = driver_error and f"driver error: {driver_error}"
         if cause is None and transient is not None:
             cause = self._transient(transient, now_ns)
             if cause is None:
-                self._late_update(lateness_ns)
+                self._call(SKIP, None, lateness_ns, now_ns)
                 self.new_fault = False
                 self.current = None
                 self._clean = 0  # not a clean cycle: no new sample was judged
@@ -187,13 +334,67 @@ class Watchdog:
         else:
             self._transient_run = 0
         if cause is None and s is not None:
-            cause = self._sample(s)
+            mode = JUDGE
         elif cause is not None:
-            self.checks.forget()  # a sample that was not judged is no reference either
-        late = self._late_update(lateness_ns)
+            mode = FORGET
+        else:
+            mode = SKIP
+        code = self._call(mode, s, lateness_ns, now_ns)
         if cause is None:
-            cause = late
+            cause = self._text(code, s, lateness_ns)
         return self._judge(cause)
+
+    def _call(self, mode: int, s: SensorSample | None, lateness_ns: int, now_ns: int) -> int:
+        c = self.checks
+        if s is None:
+            return int(self._step(c.mem, mode, 0, 0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, lateness_ns, now_ns,
+                                  c.u1, c.u2, c.armed))
+        return int(self._step(c.mem, mode, s.status, s.index, s.valid, s.p11, s.p12, s.p21, s.p22, s.x1, s.x2,
+                              lateness_ns, now_ns, c.u1, c.u2, c.armed))
+
+    def _text(self, code: int, s: SensorSample | None, lateness_ns: int) -> str | None:
+        """The cause text of a code of the compiled step, from the sample and the state it left."""
+        if code == 0:
+            return None
+        if code == LATE_MAX:
+            return f"cycle {lateness_ns / 1e6:.2f} ms late (limit {self.cfg.late_max * 1e3:g} ms)"
+        if code == LATE_RUN:
+            return f"{self._late} consecutive late cycles (limit {self.cfg.late_cycles})"
+        if code >= pl.RATE_X1:
+            return self.checks.cause_text(code)
+        assert s is not None
+        if code == TIMEOUT:
+            return "sensor timeout"
+        if code == DRIVER_ERROR:
+            return "driver reported an error in the sample"
+        if code == STALE_DATA:
+            return f"stale sensor data: sample index {s.index} repeated {self._stale} times"
+        if P_NAN <= code < P_RANGE:
+            name = _PRESSURES[code - P_NAN]
+            return f"{name} is {getattr(s, name)}"
+        if P_RANGE <= code < X_NAN:
+            name = _PRESSURES[code - P_RANGE]
+            p, lo, hi = getattr(s, name), self.p_lo, self.p_hi
+            return f"{name} = {p / 1e5:.3f} bar abs outside [{lo / 1e5:g}, {hi / 1e5:.3f}] bar"
+        if code == PRESSURE_INVALID:
+            return "pressure channel reported invalid"
+        if X_NAN <= code < X_STROKE:
+            name = ("x1", "x2")[code - X_NAN]
+            return f"{name} is {getattr(s, name)}"
+        if X_STROKE <= code < X_STROKE + 2:
+            name = ("x1", "x2")[code - X_STROKE]
+            return f"piston {name} = {getattr(s, name) * 1e3:.2f} mm outside the stroke +-{self.x_max * 1e3:.1f} mm"
+        if code == ENCODER_INVALID:
+            return "encoder channel reported invalid"
+        if code == SOFT_LIMIT:
+            assert self.q_soft is not None
+            q = (s.x2 - s.x1) * self.inv_2r  # (8)
+            lo, hi = self.q_soft
+            return (f"soft limit: q = {q:.4f} rad outside [{lo:g}, {hi:g}] rad (limits.angle_margin inside "
+                    f"the end stops)")
+        assert code == MARKED_INVALID, code
+        bad = [n for n, bit in CHANNEL_BIT.items() if not s.valid & bit]
+        return f"driver marked {', '.join(bad)} invalid"
 
     def check_command(self, cmd: ValveCommand) -> str | None:
         """Judge the command the control step produced (after check_sample in the same cycle)."""
@@ -202,17 +403,6 @@ class Watchdog:
         cause = f"non-finite valve command u1={cmd.u1} u2={cmd.u2}"
         self.trip(cause)
         return cause
-
-    def _late_update(self, lateness_ns: int) -> str | None:
-        if lateness_ns > self.late_ns:
-            self._late += 1
-        else:
-            self._late = 0
-        if lateness_ns > self.late_max_ns:
-            return f"cycle {lateness_ns / 1e6:.2f} ms late (limit {self.cfg.late_max * 1e3:g} ms)"
-        if self._late >= self.cfg.late_cycles:
-            return f"{self._late} consecutive late cycles (limit {self.cfg.late_cycles})"
-        return None
 
     def _transient(self, what: str, now_ns: int) -> str | None:
         self.transient_total += 1
@@ -242,64 +432,10 @@ class Watchdog:
                 self.new_fault = True
         else:
             self._clean += 1
-            if self.reset_pending and self.fault is not None and self._clean >= self.cfg.clear_cycles:
+            if self.reset_pending and self.fault is not None and self._clean >= self._clear_cycles:
                 self.fault = None
                 self.reset_pending = False
         return cause
-
-    def _sample(self, s: SensorSample) -> str | None:
-        cause = self._plain(s)
-        if cause is not None or int(s.status) & _STALE:
-            self.checks.forget()  # a refused or repeated reading is never the reference of a later comparison
-            return cause
-        return self.checks.judge(s)
-
-    def _plain(self, s: SensorSample) -> str | None:
-        """Status, staleness, range and finiteness of the sample."""
-        st = int(s.status)
-        if st & _TIMEOUT:
-            return "sensor timeout"
-        if st & _DRIVER_ERROR:
-            return "driver reported an error in the sample"
-        if (self._last_index is not None and s.index == self._last_index) or st & _STALE:
-            self._stale += 1
-            if self._stale >= self.cfg.stale_cycles:
-                return f"stale sensor data: sample index {s.index} repeated {self._stale} times"
-        else:
-            self._stale = 0
-        self._last_index = s.index
-        lo, hi = self.p_lo, self.p_hi
-        # one chained comparison per value in the common case (NaN fails it too); the loop
-        # below finds which value failed and why, in the order the causes have always had
-        if not (lo <= s.p11 <= hi and lo <= s.p12 <= hi and lo <= s.p21 <= hi and lo <= s.p22 <= hi):
-            for name in ("p11", "p12", "p21", "p22"):
-                p = getattr(s, name)
-                if not math.isfinite(p):
-                    return f"{name} is {p}"
-                if p < lo or p > hi:
-                    return (f"{name} = {p / 1e5:.3f} bar abs outside [{lo / 1e5:g}, {hi / 1e5:.3f}] bar")
-        if st & _PRESSURE_INVALID:
-            return "pressure channel reported invalid"
-        x1, x2, xm = s.x1, s.x2, self.x_max
-        if not (-xm <= x1 <= xm and -xm <= x2 <= xm):
-            for name in ("x1", "x2"):
-                x = getattr(s, name)
-                if not math.isfinite(x):
-                    return f"{name} is {x}"
-                if abs(x) > xm:
-                    return f"piston {name} = {x * 1e3:.2f} mm outside the stroke +-{xm * 1e3:.1f} mm"
-        if st & _ENCODER_INVALID:
-            return "encoder channel reported invalid"
-        if self.q_soft is not None:
-            q = (x2 - x1) * self.inv_2r  # (8)
-            lo, hi = self.q_soft
-            if q < lo or q > hi:
-                return (f"soft limit: q = {q:.4f} rad outside [{lo:g}, {hi:g}] rad (limits.angle_margin inside "
-                        f"the end stops)")
-        if s.valid != ALL_VALID:
-            bad = [n for n, bit in CHANNEL_BIT.items() if not s.valid & bit]
-            return f"driver marked {', '.join(bad)} invalid"
-        return None
 
     def trip(self, cause: str) -> bool:
         """Latch a fault found outside check_sample() (a failed write, a non-finite command);
