@@ -1,0 +1,99 @@
+#!/usr/bin/env python3
+"""Cost of the watchdog's per-cycle calls (check_sample + check_command + commanded), in microseconds.
+
+Inputs are recorded: every call the loop made on its watchdog in a lockstep SIL run of
+config/scenarios/contact-loss.yaml (tracking, contact, torque control, contact loss, hold,
+realign; every check on, no fault), replayed cycle by cycle: the sample with its lateness and
+start time, then the command the cycle wrote.
+
+Reference, measured in the same run: the watchdog as it was before issue 13 compiled its
+check, kept frozen as the parity reference (tests/reference/watchdog_pre). The two alternate
+in windows of WINDOW cycles, each replaying the same stretch of the recording from its own
+state, so host noise lands on both alike. The garbage collector is frozen and off, as in the
+real-time loop.
+
+    .venv/bin/python scripts/bench_watchdog.py [--cycles 100000]
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from hal.contract import SensorSample, ValveCommand  # noqa: E402
+from pneuctl.runtime.watchdog import Watchdog  # noqa: E402
+from tests.reference import watchdog_calls as wc  # noqa: E402
+from tests.reference.watchdog_pre.watchdog import Watchdog as ReferenceWatchdog  # noqa: E402
+
+WINDOW = 1000
+
+
+def pct(sorted_v: list[int], p: float) -> float:
+    return sorted_v[min(len(sorted_v) - 1, int(p / 100.0 * len(sorted_v)))] / 1e3
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--cycles", type=int, default=100_000, help="cycles measured for each of the two")
+    args = ap.parse_args()
+
+    cfg, calls = wc.record(wc.scenario_file("contact-loss"))
+    cycles: list[tuple[SensorSample, int, int, ValveCommand]] = []
+    for i, c in enumerate(calls):
+        if c[0] != "sample":
+            continue
+        assert c[1] is not None and c[3] is None and c[4] is None, "a clean run: a sample every cycle"
+        assert calls[i + 1][0] == "command" and calls[i + 2][0] == "commanded", calls[i:i + 3]
+        s = SensorSample()
+        for f, v in zip(wc.FIELDS, c[1]):
+            setattr(s, f, v)
+        cycles.append((s, c[2], c[5], ValveCommand(calls[i + 1][1], calls[i + 1][2])))
+    n_rec = len(cycles)
+    print(f"inputs: {n_rec} recorded cycles of contact-loss, {args.cycles} measured per watchdog, "
+          f"alternating in windows of {WINDOW}")
+
+    kinds = {"new": Watchdog, "reference": ReferenceWatchdog}
+    wds = {name: cls.from_config(cfg) for name, cls in kinds.items()}
+    times: dict[str, list[int]] = {name: [] for name in kinds}
+    perf = time.perf_counter_ns
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        for w0 in range(0, args.cycles, WINDOW):
+            for name, cls in kinds.items():
+                wd = wds[name]
+                tl = times[name]
+                for k in range(w0, min(w0 + WINDOW, args.cycles)):
+                    i = k % n_rec
+                    if i == 0 and k:
+                        wd = wds[name] = cls.from_config(cfg)  # the recording over again from its first state
+                    s, late, now, cmd = cycles[i]
+                    t0 = perf()
+                    if wd.check_sample(s, late, None, None, now) is None and wd.check_command(cmd) is None:
+                        wd.commanded(cmd)
+                    tl.append(perf() - t0)
+                    if wd.fault is not None:
+                        raise SystemExit(f"{name}: a fault on the clean recording at cycle {i}: {wd.fault}")
+    finally:
+        gc.enable()
+        gc.unfreeze()
+    res = {}
+    for name in kinds:
+        t = sorted(times[name])
+        res[name] = (pct(t, 50), pct(t, 99), pct(t, 99.9), t[-1] / 1e3)
+        print(f"{name:10s} median {res[name][0]:6.2f}  p99 {res[name][1]:6.2f}  p99.9 {res[name][2]:6.2f}  "
+              f"max {res[name][3]:8.2f}  us")
+    new, ref = res["new"], res["reference"]
+    print(f"ratio new / reference: median {new[0] / ref[0]:.3f}  p99 {new[1] / ref[1]:.3f}  "
+          f"p99.9 {new[2] / ref[2]:.3f}  max {new[3] / ref[3]:.3f}   (target: median <= 1.5 us)")
+
+
+if __name__ == "__main__":
+    main()
