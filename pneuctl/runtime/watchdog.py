@@ -92,7 +92,7 @@ class WatchdogConfig(Strict):
     pressure_direction: PressureDirectionConfig = PressureDirectionConfig()
 
 
-# plain ints: `IntFlag & IntFlag` costs ~0.5 us each in Python
+# plain ints: constants of the compiled step (and `IntFlag & IntFlag` costs ~0.5 us in Python)
 _STALE = int(SensorStatus.STALE)
 _TIMEOUT = int(SensorStatus.TIMEOUT)
 _DRIVER_ERROR = int(SensorStatus.DRIVER_ERROR)
