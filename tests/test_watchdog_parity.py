@@ -12,6 +12,7 @@ channel, encoder offsets, late cycles, estops and resets at chosen cycles.
 
 from __future__ import annotations
 
+import math
 import random
 import subprocess
 import sys
@@ -38,13 +39,33 @@ def _same(a, b) -> bool:
     return bool(a == b)
 
 
+# in wc.state: the detectors' peaks and the direction windows' model sums, the two values the
+# frozen code computes through its compiled model call (certain_rates, fastmath)
+_MODEL_SUMS = (10, 12)
+
+
+def _ulps(a: tuple, b: tuple, n: int = 2) -> bool:
+    """Equal within n units in the last place: the frozen certain_rates gives results an ulp
+    apart depending on whether this process compiled it or loaded it from numba's cache (seen
+    when the model's sources, and so its cache directory, had just changed), an effect of
+    numba on the reference, not of either watchdog's logic. Everything else compares exactly."""
+    return len(a) == len(b) and all(x == y or abs(x - y) <= n * math.ulp(max(abs(x), abs(y))) for x, y in zip(a, b))
+
+
+def _same_call(a: tuple, b: tuple) -> bool:
+    (ra, sa), (rb, sb) = a, b
+    if not _same(ra, rb) or len(sa) != len(sb):
+        return False
+    return all(_ulps(x, y) if i in _MODEL_SUMS else _same(x, y) for i, (x, y) in enumerate(zip(sa, sb)))
+
+
 def check_parity(cfg, calls: list) -> list[str]:
     """Replay `calls` on both watchdogs; the causes the stream latched (so a test can say what it covered)."""
     new = wc.replay(calls, Watchdog.from_config(cfg))
     ref = wc.replay(calls, FrozenWatchdog.from_config(cfg))
     assert len(new) == len(ref)
     for i, (a, b) in enumerate(zip(new, ref)):
-        assert _same(a, b), f"call {i} {calls[i][:1]}: new {a} != frozen {b}"
+        assert _same_call(a, b), f"call {i} {calls[i][:1]}: new {a} != frozen {b}"
     return [r for r, _st in ref if isinstance(r, str)]
 
 
