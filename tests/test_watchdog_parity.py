@@ -12,7 +12,6 @@ channel, encoder offsets, late cycles, estops and resets at chosen cycles.
 
 from __future__ import annotations
 
-import math
 import random
 import subprocess
 import sys
@@ -40,23 +39,27 @@ def _same(a, b) -> bool:
 
 
 # in wc.state: the detectors' peaks and the direction windows' model sums, the two values the
-# frozen code computes through its compiled model call (certain_rates, fastmath)
+# watchdogs compute through the compiled model call (certain_rates)
 _MODEL_SUMS = (10, 12)
 
 
-def _ulps(a: tuple, b: tuple, n: int = 2) -> bool:
-    """Equal within n units in the last place: the frozen certain_rates gives results an ulp
-    apart depending on whether this process compiled it or loaded it from numba's cache (seen
-    when the model's sources, and so its cache directory, had just changed), an effect of
-    numba on the reference, not of either watchdog's logic. Everything else compares exactly."""
-    return len(a) == len(b) and all(x == y or abs(x - y) <= n * math.ulp(max(abs(x), abs(y))) for x, y in zip(a, b))
+def _close(a: tuple, b: tuple, rel: float = 1e-12) -> bool:
+    """Equal to 1e-12 relative. The direction windows' model sums (and the peaks made of
+    them) come out a few ulp apart between a process that compiled the watchdog's numba code
+    and one that loaded it from the cache, in the frozen reference and in the compiled
+    watchdog alike (measured on fault-reset: every result and every other state identical,
+    the sums not; telemetry identical, scripts/scenario_digests.py); on a fresh machine the
+    two watchdogs of this test need not be in the same one of those states. Not a difference
+    of either watchdog's logic: a decision would differ by far more. Everything else compares
+    exactly."""
+    return len(a) == len(b) and all(x == y or abs(x - y) <= rel * max(abs(x), abs(y)) for x, y in zip(a, b))
 
 
 def _same_call(a: tuple, b: tuple) -> bool:
     (ra, sa), (rb, sb) = a, b
     if not _same(ra, rb) or len(sa) != len(sb):
         return False
-    return all(_ulps(x, y) if i in _MODEL_SUMS else _same(x, y) for i, (x, y) in enumerate(zip(sa, sb)))
+    return all(_close(x, y) if i in _MODEL_SUMS else _same(x, y) for i, (x, y) in enumerate(zip(sa, sb)))
 
 
 def check_parity(cfg, calls: list) -> list[str]:
