@@ -43,8 +43,10 @@ def _same(a, b) -> bool:
 _MODEL_SUMS = (10, 12)
 
 
-def _close(a: tuple, b: tuple, rel: float = 1e-12) -> bool:
-    """Equal to 1e-12 relative. The direction windows' model sums (and the peaks made of
+def _close(a: tuple, b: tuple, rel: float = 1e-12, abs_pa: float = 1e-9) -> bool:
+    """Equal to 1e-12 relative or 1e-9 Pa (the sums are pressure changes in Pa, compared with
+    a threshold of kPa; a window's sum can cancel to near 0 while its terms carry the ulps of
+    values ~1e3 Pa). The direction windows' model sums (and the peaks made of
     them) come out a few ulp apart between a process that compiled the watchdog's numba code
     and one that loaded it from the cache, in the frozen reference and in the compiled
     watchdog alike (measured on fault-reset: every result and every other state identical,
@@ -52,7 +54,8 @@ def _close(a: tuple, b: tuple, rel: float = 1e-12) -> bool:
     two watchdogs of this test need not be in the same one of those states. Not a difference
     of either watchdog's logic: a decision would differ by far more. Everything else compares
     exactly."""
-    return len(a) == len(b) and all(x == y or abs(x - y) <= rel * max(abs(x), abs(y)) for x, y in zip(a, b))
+    return len(a) == len(b) and all(x == y or abs(x - y) <= abs_pa + rel * max(abs(x), abs(y))
+                                    for x, y in zip(a, b))
 
 
 def _same_call(a: tuple, b: tuple) -> bool:
