@@ -121,8 +121,13 @@ def test_two_processes_run_in_real_time_without_a_fault(tmp_path, emulator):
     diag = [e for e in events if e["event"] == "diagnostics"][-1]
     # one command per cycle, and four safe ones: the reset at activation, activate's first write,
     # the loop's exit path and the driver's close: every command the loop sent reached the node
-    # (a send refused by a full socket buffer is a counted transient error, not a command)
-    assert n == cycles + 4 - diag.get("tx_errors", 0), diag
+    # (a send refused by a full socket buffer is a counted transient error, not a command). The
+    # last diagnostics come before the close, so a close-time safe command refused by a buffer
+    # the stalled node had not drained is in no count: after a host stall, one or two fewer
+    tx = diag.get("tx_errors", 0)
+    assert cycles + 2 - tx <= n <= cycles + 4 - tx, (n, cycles, diag)
+    if diag.get("lost_samples", 0) == 0:
+        assert n == cycles + 4 - tx, (n, cycles, diag)
     assert diag["node_state"] == "OPERATIONAL" and diag["bus_state"] == "error-active"
 
 
