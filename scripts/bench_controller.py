@@ -28,14 +28,11 @@ sys.path.insert(0, str(ROOT))
 from hal.contract import SensorSample  # noqa: E402
 from pneuctl.config import Config  # noqa: E402
 from pneuctl.control.cycle import ControlCycle, safe_command_of  # noqa: E402
+from scripts._benchstats import report  # noqa: E402
 from tests.reference import parity  # noqa: E402
 from tests.reference.control_pre13.cycle import ControlCycle as ReferenceCycle  # noqa: E402
 
 WINDOW = 1000
-
-
-def pct(sorted_v: list[int], p: float) -> float:
-    return sorted_v[min(len(sorted_v) - 1, int(p / 100.0 * len(sorted_v)))] / 1e3
 
 
 def main() -> None:
@@ -85,15 +82,8 @@ def main() -> None:
     finally:
         gc.enable()
         gc.unfreeze()
-    res = {}
-    for name in kinds:
-        t = sorted(times[name])
-        res[name] = (pct(t, 50), pct(t, 99), pct(t, 99.9), t[-1] / 1e3)
-        print(f"{name:10s} median {res[name][0]:6.2f}  p99 {res[name][1]:6.2f}  p99.9 {res[name][2]:6.2f}  "
-              f"max {res[name][3]:8.2f}  us")
-    new, ref = res["new"], res["reference"]
-    print(f"ratio new / reference: median {new[0] / ref[0]:.3f}  p99 {new[1] / ref[1]:.3f}  "
-          f"p99.9 {new[2] / ref[2]:.3f}   (targets: median <= 3 us, p99.9 <= 30 us)")
+    res = report(times, kinds, "targets: median <= 3 us, p99.9 <= 30 us")
+    new = res["new"]
     print(f"controller median: {new[0]:.2f} us, p99.9: {new[2]:.2f} us")
 
 

@@ -28,14 +28,11 @@ sys.path.insert(0, str(ROOT))
 
 from hal.contract import SensorSample, ValveCommand  # noqa: E402
 from pneuctl.runtime.watchdog import Watchdog  # noqa: E402
+from scripts._benchstats import report  # noqa: E402
 from tests.reference import watchdog_calls as wc  # noqa: E402
 from tests.reference.watchdog_pre.watchdog import Watchdog as ReferenceWatchdog  # noqa: E402
 
 WINDOW = 1000
-
-
-def pct(sorted_v: list[int], p: float) -> float:
-    return sorted_v[min(len(sorted_v) - 1, int(p / 100.0 * len(sorted_v)))] / 1e3
 
 
 def main() -> None:
@@ -84,15 +81,7 @@ def main() -> None:
     finally:
         gc.enable()
         gc.unfreeze()
-    res = {}
-    for name in kinds:
-        t = sorted(times[name])
-        res[name] = (pct(t, 50), pct(t, 99), pct(t, 99.9), t[-1] / 1e3)
-        print(f"{name:10s} median {res[name][0]:6.2f}  p99 {res[name][1]:6.2f}  p99.9 {res[name][2]:6.2f}  "
-              f"max {res[name][3]:8.2f}  us")
-    new, ref = res["new"], res["reference"]
-    print(f"ratio new / reference: median {new[0] / ref[0]:.3f}  p99 {new[1] / ref[1]:.3f}  "
-          f"p99.9 {new[2] / ref[2]:.3f}  max {new[3] / ref[3]:.3f}   (target: median <= 1.5 us)")
+    report(times, kinds, "target: median <= 1.5 us", max_ratio=True)
 
 
 if __name__ == "__main__":
