@@ -1,7 +1,20 @@
-"""Shared by the benchmarks that time a new implementation against its frozen reference in
-alternating windows (bench_controller.py, bench_watchdog.py): percentiles and the report."""
+"""Shared by the benchmarks: percentiles and the report of a new implementation timed against
+its frozen reference in alternating windows (bench_controller.py, bench_watchdog.py), and the
+fixed plain-Python workload the whole-command benchmarks read their times against
+(bench_sim.py, bench_sil_read.py)."""
 
 from __future__ import annotations
+
+import time
+
+
+def reference() -> float:
+    """Seconds for a fixed plain-Python workload (~0.1 s on the 2-vCPU VMs)."""
+    t = time.perf_counter()
+    acc = 0
+    for i in range(1_500_000):
+        acc += i * i % 7
+    return time.perf_counter() - t
 
 
 def pct(sorted_v: list[int], p: float) -> float:

@@ -26,16 +26,9 @@ import sys
 import time
 from pathlib import Path
 
+from _benchstats import reference  # scripts/ is sys.path[0] when a script runs
+
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def reference() -> float:
-    """Seconds for a fixed plain-Python workload (~0.1 s on the 2-vCPU VMs)."""
-    t = time.perf_counter()
-    acc = 0
-    for i in range(1_500_000):
-        acc += i * i % 7
-    return time.perf_counter() - t
 
 
 def child(cycles: int, faults: bool) -> None:
