@@ -37,6 +37,12 @@ def _check_channel(name: str, v: str) -> str | None:
     return None
 
 
+
+def _min_below_max(r: tuple[float, float]) -> None:
+    """A channel's range (inputs and outputs alike): min < max."""
+    if not r[0] < r[1]:
+        raise ValueError(f"range: need min < max (got {r[0]:g}, {r[1]:g})")
+
 class PressureChannels(Strict):
     p11: Channel
     p12: Channel
@@ -74,9 +80,7 @@ class PressureInputs(Strict):
 
     @model_validator(mode="after")
     def _range(self) -> Self:
-        lo, hi = self.range
-        if not lo < hi:
-            raise ValueError(f"range: need min < max (got {lo:g}, {hi:g})")
+        _min_below_max(self.range)
         return self
 
 
@@ -109,9 +113,7 @@ class Valves(Strict):
 
     @model_validator(mode="after")
     def _range(self) -> Self:
-        lo, hi = self.range
-        if not lo < hi:
-            raise ValueError(f"range: need min < max (got {lo:g}, {hi:g})")
+        _min_below_max(self.range)
         return self
 
 
