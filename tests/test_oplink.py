@@ -105,8 +105,9 @@ def test_a_loop_that_does_not_read_makes_submit_refuse_instead_of_block():
 
 
 def test_status_events_keep_transitions_and_commands_in_view_of_overrun_summaries(tmp_path):
-    """On a busy host an overrun summary comes every second; status (and watch) show the last
-    events without them (their counts are status fields), so a transition stays in view."""
+    """On a busy host an overrun summary and the driver's changed counters come every second;
+    status (and watch) show the last events without the overruns (their counts are status
+    fields) and with only the latest diagnostics, so a transition stays in view."""
     import socket
 
     from pneuctl.config import OperatorConfig
@@ -122,8 +123,9 @@ def test_status_events_keep_transitions_and_commands_in_view_of_overrun_summarie
         server._remember({"t": 1.0, "event": "transition", "from": "TRACKING", "to": "CONTACT"})
         for i in range(20):
             server._remember({"t": 2.0 + i, "event": "overruns", "missed_cycles": 3})
-        server._remember({"t": 30.0, "event": "diagnostics", "lost_samples": 60})
+            server._remember({"t": 2.0 + i, "event": "diagnostics", "lost_samples": 3 * i})
         events = server.snapshot()["events"]
         assert [e["event"] for e in events] == ["transition", "diagnostics"]
+        assert events[1]["lost_samples"] == 57  # the latest
     finally:
         listen.close()

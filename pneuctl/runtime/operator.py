@@ -399,6 +399,14 @@ class OperatorServer:
             self.console.put(e)  # never waits: a full queue drops the line
 
     def _remember(self, e: dict) -> None:
+        # overrun summaries and the driver's changed counters come every second on a busy host
+        # and would push the transitions, faults and commands out of view: overruns are
+        # counted in the status, and of the diagnostics only the latest is kept
+        kind = e.get("event")
+        if kind == "overruns":
+            return
+        if kind == "diagnostics":
+            self.recent = [r for r in self.recent if r.get("event") != "diagnostics"]
         self.recent.append(e)
         if len(self.recent) > RECENT:
             del self.recent[:-RECENT]
@@ -421,10 +429,7 @@ class OperatorServer:
             "recording": self.record, "pid": self.loop_pid, "period_ms": Ts * 1e3, "clients": len(self.clients),
         }
         if events:
-            # overrun summaries come every second on a busy host and would push the
-            # transitions, faults and commands out of view; their counts are in the status
-            notable = [e for e in self.recent if e.get("event") != "overruns"]
-            out["events"] = [{k: v for k, v in e.items() if k != "level"} for e in notable[-10:]]
+            out["events"] = [{k: v for k, v in e.items() if k != "level"} for e in self.recent[-10:]]
         return out
 
     def _latency_p99(self, st: dict) -> float | None:
