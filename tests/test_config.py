@@ -342,3 +342,28 @@ def test_origins_point_at_the_file_and_line_that_gave_the_value(in_tmp):
     assert tree.origin(("no_such_section",)) is None
     assert ("extends",) not in tree.origins
     assert "extends" not in tree.data
+
+
+def test_optional_fields_given_as_null_mean_their_default(in_tmp):
+    """`key: null` on a field that may be left out (derived from the sensors) is the same as
+    leaving it out, not a crash of its plausibility check (it raised a TypeError)."""
+    write(in_tmp, "sil.yaml", SIL.read_text())
+    write(in_tmp, "joint.yaml", JOINT.read_text())
+    p = write(in_tmp, "null.yaml", """
+        extends: sil.yaml
+        watchdog:
+          sensors: {pressure_resolution: null, pressure_noise: null, encoder_resolution: null, encoder_noise: null}
+          encoder_consistency: {tolerance: null}
+    """)
+    cfg = load_config(p)
+    assert cfg.watchdog.sensors.pressure_noise is None
+    assert cfg.watchdog.encoder_consistency.tolerance is None
+
+
+def test_a_dumped_config_validates_again():
+    """model_dump -> model_validate round trip (a config written to a recording and read back)."""
+    from pneuctl.config import config_model
+
+    cfg = load_config(SIL)
+    again = config_model().model_validate(cfg.model_dump())
+    assert again == cfg

@@ -30,7 +30,9 @@ class Plausible:
     def __init__(self, lo: float | None, hi: float | None, why: str):
         self.lo, self.hi, self.why = lo, hi, why
 
-    def __call__(self, v: float) -> float:
+    def __call__(self, v: float | None) -> float | None:
+        if v is None:  # an optional field left to its default (`key: null`, or a dumped config)
+            return v
         if self.lo is not None and v < self.lo:
             raise ValueError(f"must be >= {_num(self.lo)} (got {_num(v)}); {self.why}")
         if self.hi is not None and v > self.hi:
