@@ -102,6 +102,8 @@ class TrajectoryProfile:
                 self._q = target
 
     def __call__(self, t: float) -> float:
+        if t >= self._t:  # past the last piece (the common case once a trajectory has ended)
+            return self.end_q
         p = self.pieces
         if self._i >= len(p) or t < p[self._i][0]:
             self._i = 0
@@ -122,18 +124,24 @@ class TorqueFunction:
         self.w = 2.0 * math.pi * tp.frequency
         self.steps = sorted((s.at, s.value) for s in tp.steps)
         self._i = 0
+        self._next = self._next_step_time()
         self.t0 = 0.0  # the sine's phase origin (an operator's sine starts at its command)
 
+    def _next_step_time(self) -> float:
+        return self.steps[self._i][0] - 1e-12 if self._i < len(self.steps) else math.inf
+
     def __call__(self, t: float) -> float:
-        while self._i < len(self.steps) and t >= self.steps[self._i][0] - 1e-12:
-            self.offset = self.steps[self._i][1]
-            self._i += 1
+        if t >= self._next:
+            while self._i < len(self.steps) and t >= self.steps[self._i][0] - 1e-12:
+                self.offset = self.steps[self._i][1]
+                self._i += 1
+            self._next = self._next_step_time()
         return self.offset + self.amplitude * math.sin(self.w * (t - self.t0))
 
     def set(self, t: float, offset: float, amplitude: float = 0.0, frequency: float = 0.0) -> None:
         """From now on offset + amplitude sin(2 pi frequency (t' - t)); the steps still to come end."""
         self.offset, self.amplitude, self.w, self.t0 = offset, amplitude, 2.0 * math.pi * frequency, t
-        self.steps, self._i = [], 0
+        self.steps, self._i, self._next = [], 0, math.inf
 
 
 class SetpointGenerator:
