@@ -15,9 +15,30 @@ import sys
 from pathlib import Path
 from typing import IO, Any, BinaryIO, Callable
 
-import structlog
-
 from pneuctl.recording.telemetry import write_all
+
+
+def _import_structlog_without_rich() -> Any:
+    """structlog, without letting it import rich when nothing has imported rich yet.
+
+    structlog.dev and structlog.tracebacks import rich (installed for `pneuctl watch`) only
+    for rich's exception formatting, which these renderers never use (the console renderer
+    then formats tracebacks plainly; lines without an exception are the same): measured
+    ~35 ms of every command's start-up (`import structlog` 97-108 ms -> 61-71 ms, five runs
+    each). rich imports normally afterwards for those who need it."""
+    if "rich" in sys.modules or "structlog" in sys.modules:
+        import structlog
+        return structlog
+    sys.modules["rich"] = None  # type: ignore[assignment]  # makes `import rich...` raise ImportError
+    try:
+        import structlog
+    finally:
+        if sys.modules.get("rich", 0) is None:
+            del sys.modules["rich"]
+    return structlog
+
+
+structlog = _import_structlog_without_rich()
 
 WARNING_EVENTS = frozenset({"fault", "overruns"})
 
