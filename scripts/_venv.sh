@@ -29,9 +29,10 @@ if ! installed; then
     .venv/bin/python -c "import pneuctl, hal" || { echo "install failed" >&2; exit 1; }
     # compile the plant's, the control cycle's and the watchdog's numba code now (cached on
     # disk), not inside the first run
-    echo "compiling the simulated plant, the control cycle and the watchdog (first time only, ~45 s) ..."
+    echo "compiling the simulated plant, the control cycle and the watchdog (first time only, ~60 s) ..."
     .venv/bin/python -c "from hal.sil import Plant; from hal.model.params import ModelParams, PlantConfig; Plant(ModelParams.from_config(PlantConfig()))"
-    .venv/bin/python -c "from pneuctl.config import load_config; from pneuctl.control.cycle import ControlCycle; ControlCycle.from_config(load_config('config/sil.yaml'))"
-    .venv/bin/python -c "from pneuctl.config import load_config; from pneuctl.runtime.watchdog import Watchdog; Watchdog.from_config(load_config('config/sil.yaml'))"
+    # in one process: the loop's one compiled call links the two compiled in it (code loaded
+    # from the cache would be compiled again for it)
+    .venv/bin/python -c "from pneuctl.config import load_config; from pneuctl.control.cycle import ControlCycle; from pneuctl.runtime.watchdog import Watchdog; from pneuctl.runtime.judged_step import JudgedStep; c = load_config('config/sil.yaml'); JudgedStep(Watchdog.from_config(c), ControlCycle.from_config(c))"
     echo "$want" > "$stamp"
 fi

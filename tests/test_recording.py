@@ -127,17 +127,18 @@ def test_normal_end(cfg, tmp_path):
 def test_exception_inside_a_control_block(cfg, tmp_path, monkeypatch):
     p = tmp_path / FILE_NAME
     drv, cycle, writer, loop, events = make_loop(cfg, p)
-    # the blocks run inside one compiled step, so the exception is injected around it
-    orig = cycle.step
+    # the blocks run inside one compiled step, so the exception is injected around it: in
+    # `took`, where every path of the loop's compute ends (pneuctl.runtime.judged_step)
+    orig = cycle.took
     calls = [0]
 
-    def step(s, k):
+    def took(k, code, u1, u2):
         calls[0] += 1
         if calls[0] == 38:  # in cycle 37
             raise ZeroDivisionError("injected in the allocation")
-        return orig(s, k)
+        return orig(k, code, u1, u2)
 
-    monkeypatch.setattr(cycle, "step", step)
+    monkeypatch.setattr(cycle, "took", took)
     with pytest.raises(ZeroDivisionError, match="injected"):
         loop.run(1000)
     res = loop.result
@@ -150,16 +151,16 @@ def test_exception_inside_a_control_block(cfg, tmp_path, monkeypatch):
 def test_keyboard_interrupt(cfg, tmp_path, monkeypatch):
     p = tmp_path / FILE_NAME
     drv, cycle, writer, loop, events = make_loop(cfg, p)
-    orig = cycle.step
+    orig = cycle.took
     calls = [0]
 
-    def step(s, k):
+    def took(k, code, u1, u2):
         calls[0] += 1
         if calls[0] == 21:
             raise KeyboardInterrupt
-        return orig(s, k)
+        return orig(k, code, u1, u2)
 
-    monkeypatch.setattr(cycle, "step", step)
+    monkeypatch.setattr(cycle, "took", took)
     with pytest.raises(KeyboardInterrupt):
         loop.run(None)
     assert loop.result.cycles == 20 and isinstance(loop.result.error, KeyboardInterrupt)
@@ -185,15 +186,15 @@ def test_request_stop(cfg, tmp_path):
 def test_a_nan_command_never_reaches_the_valves(cfg, tmp_path, monkeypatch):
     p = tmp_path / FILE_NAME
     drv, cycle, writer, loop, events = make_loop(cfg, p)
-    orig = ControlCycle.step
+    orig = ControlCycle.took  # where every path of the loop's compute ends
 
-    def step(self, s, k):
-        cmd = orig(self, s, k)
+    def took(self, k, code, u1, u2):
+        cmd = orig(self, k, code, u1, u2)
         if k == 10:
             cmd.u1 = math.nan
         return cmd
 
-    monkeypatch.setattr(ControlCycle, "step", step)
+    monkeypatch.setattr(ControlCycle, "took", took)
     res = loop.run(30)
     assert drv.writes[1 + 10] == SAFE
     assert all(math.isfinite(u) for w in drv.writes for u in w)

@@ -333,15 +333,15 @@ def _run(kind: str, out: Path, commands: list, monkeypatch: pytest.MonkeyPatch):
 
         monkeypatch.setattr(SilDriver, "read", read)
     elif kind == "nan_command":
-        orig_step = ControlCycle.step
+        orig_took = ControlCycle.took  # where every path of the loop's compute ends
 
-        def step(self, s, k):
-            cmd = orig_step(self, s, k)
+        def took(self, k, code, u1, u2):
+            cmd = orig_took(self, k, code, u1, u2)
             if K_AT <= k < K_END:
                 cmd.u2 = math.nan
             return cmd
 
-        monkeypatch.setattr(ControlCycle, "step", step)
+        monkeypatch.setattr(ControlCycle, "took", took)
     f = _scenario(out.parent / f"{out.name}.yaml", kind, faults, commands)
     ls = load_scenario(f)
     run = run_scenario(ls, out)

@@ -73,12 +73,21 @@ WIDTH, U_MIN, U_MAX = BAND + 1, BAND + 2, BAND + 3
 NP = BAND + 4
 
 HOLD = -1  # cycle_step's code for a refused sample (no block ran past the estimator)
+FAULT = State.FAULT  # read every cycle: an enum member's lookup on its class costs ~70 ns
+
+# The output array: what a step leaves for the telemetry, in the order `publish` copies it
+# into the attributes the channels read (pneuctl.runtime.channels).
+(O_Q, O_DQ, O_TAU_M, O_F_T1, O_F_T2, O_G_HAT, O_TAU_EXT_HAT, O_RHO, O_Q_D, O_TAU_IMP, O_TAU_TRQ, O_GAMMA, O_TAU_D,
+ O_F_D1, O_F_D2, O_T, O_P_IN, O_P_OUT, O_LIMITED) = range(19)
+NOUT = 19
 
 
 @cached
 def cycle_step(mem, p11, p12, p21, p22, x1, x2, t, q_d2, tau_d_f, k_imp, d_imp, unified):
     """One cycle of the whole chain (module docstring). Returns the transition code (HOLD for a
-    refused sample) and the values the telemetry reads, in the order ControlCycle.step unpacks."""
+    refused sample) and the valve voltages; the values the telemetry reads go into the
+    output array O (only the voltages are needed before the write; `publish` copies the rest
+    after it)."""
     P = mem[0]  # the model's parameters, and the state and parameter arrays X and PP
     X, PP = P.X, P.PP
     xe, xo, xs, xp = X[_XE:_XO], X[_XO:_XS], X[_XS:_XP], X[_XP:_XT]
@@ -88,8 +97,7 @@ def cycle_step(mem, p11, p12, p21, p22, x1, x2, t, q_d2, tau_d_f, k_imp, d_imp, 
     if not es.estimate(xe, pe, P, p11, p12, p21, p22, x1, x2):
         # a non-finite sample (the loop's watchdog judges samples first, so this is the
         # defence behind it): no block runs on it, the valves hold the last command
-        z = 0.0
-        return HOLD, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, z, False
+        return HOLD, 0.0, 0.0
     q, dq = xe[es.Q], xe[es.DQ]
     if X[STARTED] == 0.0:
         X[STARTED] = 1.0
@@ -118,8 +126,13 @@ def cycle_step(mem, p11, p12, p21, p22, x1, x2, t, q_d2, tau_d_f, k_imp, d_imp, 
     lo, hi = PP[U_MIN], PP[U_MAX]
     u1 = lo if u1 < lo else hi if u1 > hi else u1
     u2 = lo if u2 < lo else hi if u2 > hi else u2
-    return (code, xe[es.Q], xe[es.DQ], xe[es.TAU_M], xe[es.F_T1], xe[es.F_T2], g_hat, tau_ext_hat, rho, q_d,
-            tau_imp, tau_trq, Gamma, tau_d, F_d1, F_d2, u1, u2, xt[tk.T], p_in, p_out, limited)
+    o = P.O
+    o[O_Q], o[O_DQ], o[O_TAU_M], o[O_F_T1], o[O_F_T2] = xe[es.Q], xe[es.DQ], xe[es.TAU_M], xe[es.F_T1], xe[es.F_T2]
+    o[O_G_HAT], o[O_TAU_EXT_HAT], o[O_RHO], o[O_Q_D] = g_hat, tau_ext_hat, rho, q_d
+    o[O_TAU_IMP], o[O_TAU_TRQ], o[O_GAMMA], o[O_TAU_D] = tau_imp, tau_trq, Gamma, tau_d
+    o[O_F_D1], o[O_F_D2] = F_d1, F_d2
+    o[O_T], o[O_P_IN], o[O_P_OUT], o[O_LIMITED] = xt[tk.T], p_in, p_out, 1.0 if limited else 0.0
+    return code, u1, u2
 
 
 @dataclass
@@ -136,9 +149,11 @@ class ControlCycle:
         self.P = P
         self.Ts = Ts
         self.cfg = ctrl
-        self.mem = model_record(P, X=NX, PP=NP)
+        self.mem = model_record(P, X=NX, PP=NP, O=NOUT)
         self.X = X = self.mem["X"][0]
         self.PP = PP = self.mem["PP"][0]
+        self.out = self.mem["O"][0]
+        self._fresh = False  # the output array holds a step that `publish` has not copied yet
         self.est = StateEstimator(P, Ts, ctrl.estimator.velocity_cutoff, X[_XE:_XO], PP[_PE:_PO])
         self.obs = MomentumObserver(P.J_c, ctrl.observer.gain, Ts, X[_XO:_XS], PP[_PO:_PS])
         pretension = ctrl.allocation.pretension or 0.5 * (P.F_min + P.F_max)
@@ -201,7 +216,7 @@ class ControlCycle:
 
     @property
     def faulted(self) -> bool:
-        return self.sup.state is State.FAULT
+        return self.sup.state is FAULT
 
     def enter_fault(self, k: int, cause: str) -> None:
         """FAULT: the PID goes off and step() returns the safe command until leave_fault()."""
@@ -222,38 +237,61 @@ class ControlCycle:
         self.sup.resume(k * self.Ts, q)
 
     def step(self, s: SensorSample, k: int) -> ValveCommand:
+        """One cycle: `compute`, then `publish` (every output on its attribute)."""
+        cmd = self.compute(s, k)
+        self.publish()
+        return cmd
+
+    def compute(self, s: SensorSample, k: int) -> ValveCommand:
+        """The cycle's valve command from sample s: every block steps. Only the command, the
+        state and a transition are Python objects after it; the values the telemetry reads
+        are in the output array until `publish`. The loop writes the command between the two,
+        so the valves get it without waiting for ~20 attribute copies."""
         t = k * self.Ts
         self.t = t
         sup = self.sup
-        old = sup.state
-        if old is State.FAULT:
+        if sup.state is FAULT:
             return self.fault_step(s, k)
         sp = self.setpoints
-        (code, q, dq, tau_m, F_t1, F_t2, g_hat, tau_ext_hat, rho, q_d, tau_imp, tau_trq, Gamma, tau_d,
-         F_d1, F_d2, u1, u2, T, p_in, p_out, limited) = self._step(
-            self.mem, s.p11, s.p12, s.p21, s.p22, s.x1, s.x2, t,
-            sp.q_d2, sp.tau_d_f, sp.stiffness, sp.damping, sup.unified)
+        code, u1, u2 = self._step(self.mem, s.p11, s.p12, s.p21, s.p22, s.x1, s.x2, t,
+                                  sp.q_d2, sp.tau_d_f, sp.stiffness, sp.damping, sup.unified)
+        return self.took(k, code, u1, u2)
+
+    def took(self, k: int, code: int, u1: float, u2: float) -> ValveCommand:
+        """After `cycle_step` ran for cycle k (here, or inside the loop's one compiled call,
+        pneuctl.runtime.judged_step): its code and voltages into the state and the command."""
+        if code:
+            if code == HOLD:
+                self.est.valid = False
+                return self.hold_step(k)
+            # the PID is switched only with a transition
+            out = self.out
+            self.sup.record(self.t, self.sup.state, code, float(out[O_TAU_EXT_HAT]), float(out[O_Q]))
+            self.pid.enabled = bool(self.X[_XP + pd.ENABLED])
+        self.est.valid = True
+        self._fresh = True
+        cmd = self.cmd
+        cmd.u1 = u1
+        cmd.u2 = u2
+        return cmd
+
+    def publish(self) -> None:
+        """The last compute's outputs onto the attributes the telemetry and the status read
+        (nothing when there is no new compute since the last publish)."""
+        if not self._fresh:
+            return
+        self._fresh = False
+        (q, dq, tau_m, F_t1, F_t2, self.g_hat, self.tau_ext_hat, self.rho, self.q_d, self.tau_imp, self.tau_trq,
+         self.Gamma, self.tau_d, self.F_d1, self.F_d2, T, p_in, p_out, limited) = self.out.tolist()
         est = self.est
-        if code == HOLD:
-            est.valid = False
-            return self.hold_step(k)
-        est.valid = True
         est.q, est.dq, est.tau_m, est.F_t1, est.F_t2 = q, dq, tau_m, F_t1, F_t2
         tank = self.tank
-        tank.T, tank.power_in, tank.power_out, tank.limited = T, p_in, p_out, limited
-        if code:  # the PID is switched only with a transition
-            sup.record(t, old, code, tau_ext_hat, q)
-            self.pid.enabled = bool(self.X[_XP + pd.ENABLED])
-        cmd = self.cmd
-        cmd.u1, cmd.u2 = u1, u2
-        self.g_hat, self.tau_ext_hat, self.rho, self.q_d = g_hat, tau_ext_hat, rho, q_d
-        self.tau_imp, self.tau_trq, self.Gamma, self.tau_d = tau_imp, tau_trq, Gamma, tau_d
-        self.F_d1, self.F_d2 = F_d1, F_d2
-        return cmd
+        tank.T, tank.power_in, tank.power_out, tank.limited = T, p_in, p_out, limited != 0.0
 
     def hold_step(self, k: int) -> ValveCommand:
         """A cycle without a usable sample (a transient driver error): no block runs, the
         valves hold the last command, and no tank power flows in this cycle."""
+        self.publish()
         self.t = k * self.Ts
         self.tank.power_in = self.tank.power_out = 0.0
         self.tank.limited = False
@@ -261,6 +299,7 @@ class ControlCycle:
 
     def fault_step(self, s: SensorSample, k: int) -> ValveCommand:
         """In FAULT only the measurement side runs (for the recording); the valves get the safe state."""
+        self.publish()  # a compute of this cycle whose command was refused: its values stay recorded
         self.t = k * self.Ts
         est = self.est
         try:
@@ -272,6 +311,7 @@ class ControlCycle:
 
     def final_step(self, k: int) -> ValveCommand:
         """The exit path wrote the safe command: record that as the state STOPPED."""
+        self.publish()
         self.t = k * self.Ts
         self.sup.state = State.STOPPED
         self.X[_XS + sv.STATE] = float(State.STOPPED)

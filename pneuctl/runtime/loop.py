@@ -35,7 +35,16 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from hal.contract import CycleInfo, Driver, DriverError, GroundTruth, SensorSample, SensorStatus, TransientDriverError
+from hal.contract import (
+    CycleInfo,
+    Driver,
+    DriverError,
+    GroundTruth,
+    SensorSample,
+    SensorStatus,
+    TransientDriverError,
+    ValveCommand,
+)
 from pneuctl import commands
 from pneuctl.control.cycle import ControlCycle
 from pneuctl.control.limits import JointLimits, LimitError
@@ -43,6 +52,7 @@ from pneuctl.runtime.apply import apply_command
 from pneuctl.runtime.channels import LoopStats, Row, channels, row_function
 from pneuctl.runtime.clock import LockstepClock
 from pneuctl.runtime.command_port import CommandPort, Reply, Request
+from pneuctl.runtime.judged_step import JudgedStep
 from pneuctl.runtime.setpoints import SetpointGenerator
 from pneuctl.runtime.watchdog import Watchdog
 
@@ -122,6 +132,7 @@ class ControlLoop:
         self.keep_events = keep_events
         self.events: list[dict] = []  # kept only with keep_events (lockstep runs, tests)
         self.caps = driver.capabilities
+        self.judged = JudgedStep(watchdog, cycle)
         self.channels = channels(self.caps.ground_truth)
         self.row: Row = row_function(self.channels)
         self.sample = SensorSample()  # the loop's own copy of this cycle's sample
@@ -181,6 +192,7 @@ class ControlLoop:
         tank = cycle.tank
         tank_limited = False
         row = self.row
+        judged = self.judged
         s = self.sample
         L = self.stats_row
         info = CycleInfo(period_ns=int(round(Ts * 1e9)), lockstep=not clock.realtime)
@@ -238,19 +250,14 @@ class ControlLoop:
                 if gen is not None:
                     gen.update(t, cycle.setpoints)
                 c0 = perf_ns()
-                wd.check_sample(s, clock.lateness_ns, fault_text, transient, info.start_ns)
-                if wd.fault is None:
-                    if cycle.faulted:
-                        cycle.leave_fault(k)
-                        self.event(t, "fault cleared")
-                    if transient is None:
-                        cmd = cycle.step(s, k)
-                        if wd.check_command(cmd) is not None:
-                            cmd = self._enter_fault(k, t)
-                    else:
-                        cmd = cycle.hold_step(k)  # no new sample to act on: hold the last command
+                if fault_text is None and transient is None and judged.ready:
+                    # the common cycle: the watchdog's check and the control step in one compiled
+                    # call (pneuctl.runtime.judged_step); the telemetry values: publish(), after the write
+                    cmd = judged.step(s, k, clock.lateness_ns, info.start_ns)
+                    if cmd is None or wd.check_command(cmd) is not None:
+                        cmd = self._enter_fault(k, t)
                 else:
-                    cmd = self._enter_fault(k, t) if not cycle.faulted else cycle.fault_step(s, k)
+                    cmd = self._compute_rare(s, k, t, fault_text, transient, info.start_ns)
                 c1 = perf_ns()
                 try:
                     driver.write(cmd, info)
@@ -263,6 +270,7 @@ class ControlLoop:
                     driver.on_error(e)
                     if wd.trip(f"driver error: write: {_text(e)}"):
                         self._latch(k, t)
+                cycle.publish()
                 # an operator's estop holds until a reset or a stop, whatever on_fault says
                 if wd.fault is not None and stop_on_fault and not wd.estopped:
                     if fault_at is None:
@@ -319,6 +327,26 @@ class ControlLoop:
                     rec.flush()  # readable now, even before the recorder is closed
                 res.wall_s = time.perf_counter() - t_wall
         return res
+
+    def _compute_rare(self, s: SensorSample, k: int, t: float, fault_text: str | None, transient: str | None,
+                      now_ns: int) -> ValveCommand:
+        """A cycle's compute through the watchdog's and the cycle's own paths: a driver error or
+        a transient one, an estop, a latched fault (reset pending or not), the cycle in FAULT."""
+        wd, cycle = self.watchdog, self.cycle
+        wd.check_sample(s, self.clock.lateness_ns, fault_text, transient, now_ns)
+        if wd.fault is None:
+            if cycle.faulted:
+                cycle.leave_fault(k)
+                self.event(t, "fault cleared")
+            if transient is None:
+                cmd = cycle.compute(s, k)
+                if wd.check_command(cmd) is not None:
+                    cmd = self._enter_fault(k, t)
+            else:
+                cmd = cycle.hold_step(k)  # no new sample to act on: hold the last command
+        else:
+            cmd = self._enter_fault(k, t) if not cycle.faulted else cycle.fault_step(s, k)
+        return cmd
 
     def _enter_fault(self, k: int, t: float):
         """Latch FAULT in the cycle and return the safe command for this cycle."""

@@ -301,10 +301,22 @@ class Watchdog:
         if s is None or driver_error is not None or transient is not None or self._estop is not None:
             return self._check_rare(s, lateness_ns, driver_error, transient, now_ns)
         # the common cycle: one compiled call, and Python only to format and latch a cause
-        self._transient_run = 0
         c = self.checks
         code = self._step(c.mem, JUDGE, s.status, s.index, s.valid, s.p11, s.p12, s.p21, s.p22, s.x1, s.x2,
                           lateness_ns, now_ns, c.u1, c.u2, c.armed)
+        return self.judged(code, s, lateness_ns)
+
+    @property
+    def ready(self) -> bool:
+        """No fault latched and no estop pending: a cycle whose read went well is judged by
+        the compiled step alone (check_sample's common path, or the loop's JudgedStep)."""
+        return self.fault is None and self._estop is None
+
+    def judged(self, code: int, s: SensorSample, lateness_ns: int) -> str | None:
+        """After the compiled step judged sample s in mode JUDGE (returning `code`): the cause
+        text latched when there is one, else the counters of a clean cycle. check_sample's
+        common path and the loop's JudgedStep end here."""
+        self._transient_run = 0
         if code:
             return self._judge(self._text(code, s, lateness_ns))
         self.new_fault = False

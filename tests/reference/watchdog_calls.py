@@ -34,6 +34,13 @@ def _sample(s: SensorSample | None) -> tuple | None:
 class _Recording(Watchdog):
     log: list[Call]
 
+    @property
+    def ready(self) -> bool:
+        # never the loop's one compiled call (pneuctl.runtime.judged_step), which judges
+        # without check_sample: every sample goes through check_sample, logged (the two paths
+        # give the same results: tests/test_judged_step.py)
+        return False
+
     def check_sample(self, s, lateness_ns, driver_error=None, transient=None, now_ns=0):  # type: ignore[no-untyped-def]
         self.log.append(("sample", _sample(s), lateness_ns, driver_error, transient, now_ns))
         return super().check_sample(s, lateness_ns, driver_error, transient, now_ns)
