@@ -10,6 +10,7 @@ from pathlib import Path
 import click
 
 from hal.configfile import ConfigError
+from pneuctl import startup
 
 EXIT_USAGE = 2
 
@@ -74,14 +75,17 @@ class _Cli(click.Group):
     """
 
     def main(self, args=None, *a, **kw):  # type: ignore[no-untyped-def, override]
-        if args is not None or a or kw or os.environ.get("PNEUCTL_NORMAL_EXIT"):
-            return super().main(args, *a, **kw)
         try:
-            super().main()
-        except SystemExit as e:
-            _exit_promptly(e)
-            raise
-        return None
+            if args is not None or a or kw or os.environ.get("PNEUCTL_NORMAL_EXIT"):
+                return super().main(args, *a, **kw)
+            try:
+                super().main()
+            except SystemExit as e:
+                _exit_promptly(e)
+                raise
+            return None
+        finally:
+            startup.release()  # a command that held the garbage collector and opened no session
 
 
 def _exit_promptly(e: SystemExit) -> None:
@@ -200,6 +204,7 @@ class _Progress:
 @click.option("--overwrite", is_flag=True, help="replace a recording already in --out (default: refuse)")
 def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: float | None, overwrite: bool) -> None:
     """Run SCENARIO in SIL (lockstep, faster than real time); write telemetry, metrics, figures."""
+    startup.hold()  # no garbage collection until the session is open (pneuctl/startup.py)
     import json
 
     from pneuctl.experiments.scenario import load_scenario
@@ -298,6 +303,7 @@ def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | Non
 @click.option("--overwrite", is_flag=True, help="replace a recording already in --record (default: refuse)")
 def run_cmd(config_file: str, duration: float | None, record_dir: str | None, overwrite: bool) -> None:
     """Run the control loop in real time until Ctrl-C, SIGTERM, the duration or a fault."""
+    startup.hold()  # no garbage collection until the session is open (pneuctl/startup.py)
     from pneuctl.config import load_config
     from pneuctl.recording.directory import refuse_if_recorded
     from pneuctl.runtime.realtime import RealtimeError

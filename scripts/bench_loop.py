@@ -14,7 +14,7 @@ Prints the distributions and, as its last line, `loop p99 / reference p99: X`.
 These machines are noisy VMs: figures vary run to run; nothing here is asserted.
 
     .venv/bin/python scripts/bench_loop.py [--seconds 10] [--windows 2] [--config config/sil.yaml]
-                                           [--code ../base13]
+                                           [--code ../base13] [--cpus 1]
 
 `--code DIR` runs another checkout's code (e.g. a `git worktree` of the commit before a change)
 under this script, for a before/after in the same machine state (run both in turn).
@@ -164,9 +164,18 @@ def main() -> None:
     ap.add_argument("--windows", type=int, default=2, help="windows per condition (recording off, on), alternating")
     ap.add_argument("--config", default=str(ROOT / "config" / "sil.yaml"))
     ap.add_argument("--code", default=None, help="checkout whose code runs (default: this one)")
+    ap.add_argument("--cpus", default=None, help="pin the loop and the reference to these CPUs (e.g. 1 or 2,3): "
+                    "loop.realtime.cpus over the config's")
     args = ap.parse_args()
     _capture_sessions()
-    cfg = load_config(args.config)
+    pinned = None
+    if args.cpus:
+        cpus = [int(c) for c in args.cpus.split(",")]
+        # a file that extends the config: works with any checkout's config loader (--code)
+        pinned = tempfile.NamedTemporaryFile("w", suffix=".yaml", prefix="bench_loop_", dir=Path(args.config).parent)
+        pinned.write(f"extends: {Path(args.config).name}\nloop:\n  realtime:\n    cpus: {cpus}\n")
+        pinned.flush()
+    cfg = load_config(pinned.name if pinned else args.config)
     Ts = cfg.loop.period
     busy_time = _BusyTime(int(args.seconds / Ts) + 1000)
     busy_time.install()
@@ -191,6 +200,8 @@ def main() -> None:
                 st = _sessions[-1].loop.stats()
                 comp[cond].append(st["compute_ns"])
                 lat[cond].append(st["latency_ns"])
+    if pinned:
+        pinned.close()
     print(f"   real-time settings: {applied}")
     print("2) reference ...", flush=True)
     ref = cyclictest_reference(Ts, args.seconds, cfg.loop.realtime.priority) or own_reference(Ts, args.seconds, cfg)

@@ -32,7 +32,7 @@ from typing import IO, Any
 import hal
 from hal.configfile import ConfigError
 from hal.contract import Driver
-from pneuctl import __version__
+from pneuctl import __version__, startup
 from pneuctl.config import Config
 from pneuctl.control.cycle import ControlCycle, safe_command_of
 from pneuctl.control.limits import JointLimits
@@ -84,6 +84,7 @@ class Session:
         except BaseException:
             self.__exit__()
             raise
+        startup.started()  # a command's start-up ends here: the garbage collector is back on for the run
         return self
 
     def _open(self, realtime, record, console, meta, trajectory, torque, before_cycle, progress, keep_stats,
