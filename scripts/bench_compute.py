@@ -10,7 +10,13 @@ as the loop does. The two alternate in windows of WINDOW cycles, so host noise l
 both alike; the garbage collector is frozen and off, as in the real-time loop. The timed
 span is the loop's `compute_ns`.
 
-    .venv/bin/python scripts/bench_compute.py [--cycles 100000]
+With `--realtime W`: then the real-time SIL loop (`pneuctl run` on config/sil.yaml, recording
+off, `--seconds` per window, `--cpus` pinned as bench_loop.py pins it) in 2W windows, the two
+kinds alternating; its compute per cycle (the loop's compute_ns) per kind over its windows.
+In real time every cycle starts with cold caches after the sleep, where the Python between
+the two calls costs several times what it costs warm.
+
+    .venv/bin/python scripts/bench_compute.py [--cycles 100000] [--realtime 3 [--seconds 5] [--cpus 1]]
 """
 
 from __future__ import annotations
@@ -20,6 +26,8 @@ import gc
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -39,6 +47,9 @@ PERIOD_NS = 400_000
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--cycles", type=int, default=100_000, help="cycles measured for each of the two")
+    ap.add_argument("--realtime", type=int, default=0, help="windows per kind of the real-time loop (0: none)")
+    ap.add_argument("--seconds", type=float, default=5.0, help="seconds per real-time window")
+    ap.add_argument("--cpus", default=None, help="pin the real-time loop to these CPUs (e.g. 1)")
     args = ap.parse_args()
 
     rec, configs = parity.load()
@@ -102,6 +113,49 @@ def main() -> None:
     print("new: one compiled call (JudgedStep); reference: check_sample + ControlCycle.compute")
     res = report(times, kinds, "the loop's compute of a clean cycle")
     print(f"compute median: {res['new'][0]:.2f} us (two calls: {res['reference'][0]:.2f} us)")
+    if args.realtime:
+        realtime(args.realtime, args.seconds, args.cpus)
+
+
+def realtime(windows: int, seconds: float, cpus: str | None) -> None:
+    import tempfile
+
+    from pneuctl.config import load_config
+    from pneuctl.runtime import run as run_module
+
+    opened = []
+    open_session = run_module.Session.open
+
+    def keep(*a, **kw):
+        s = open_session(*a, **kw)
+        opened.append(s)
+        return s
+
+    run_module.Session.open = keep  # type: ignore[method-assign]
+    path = ROOT / "config" / "sil.yaml"
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", dir=path.parent) as f:
+        f.write(f"extends: {path.name}\n" + (f"loop:\n  realtime:\n    cpus: [{cpus}]\n" if cpus else ""))
+        f.flush()
+        cfg = load_config(f.name)
+    ready = JudgedStep.ready
+    times: dict[str, list[int]] = {"new": [], "reference": []}
+    print(f"real-time SIL loop, recording off, {windows} windows of {seconds:g} s per kind, alternating"
+          + (f", pinned to CPU {cpus}" if cpus else ""), flush=True)
+    try:
+        for w in range(2 * windows):
+            name = ("new", "reference")[(w + w // 2) % 2]  # new, ref, ref, new, new, ref, ...
+            JudgedStep.ready = ready if name == "new" else property(lambda self: False)  # type: ignore[method-assign]
+            opened.clear()
+            summary = run_module.run(cfg, seconds, None, console=None)
+            c = opened[-1].loop.stats()["compute_ns"]
+            times[name].extend(int(v) for v in c)
+            print(f"  window {w + 1} {name:9s}: compute median {np.median(c) / 1e3:.2f} us, p99 "
+                  f"{np.percentile(c, 99) / 1e3:.2f} us ({summary.result.cycles} cycles, {summary.result.missed} "
+                  f"missed, {len(summary.result.faults)} faults)", flush=True)
+    finally:
+        JudgedStep.ready = ready  # type: ignore[method-assign]
+    print("real time: new: one compiled call; reference: check_sample + ControlCycle.compute")
+    report(times, ("new", "reference"), "the real-time loop's compute per cycle")
 
 
 if __name__ == "__main__":
