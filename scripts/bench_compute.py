@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT))
 from hal.contract import SensorSample  # noqa: E402
 from pneuctl.config import Config  # noqa: E402
 from pneuctl.control.cycle import ControlCycle  # noqa: E402
-from pneuctl.runtime.judged_step import JudgedStep  # noqa: E402
+from pneuctl.runtime.judged_step import NOT_READY, JudgedStep  # noqa: E402
 from pneuctl.runtime.watchdog import Watchdog  # noqa: E402
 from scripts._benchstats import report  # noqa: E402
 from tests.reference import parity  # noqa: E402
@@ -88,11 +88,8 @@ def main() -> None:
                     now = i * PERIOD_NS
                     if name == "new":
                         t0 = perf()
-                        if judged.ready:
-                            cmd = judged.step(s, i, 0, now)
-                            ok = cmd is not None and wd.check_command(cmd) is None
-                        else:
-                            ok = False
+                        cmd = judged.step(s, i, 0, now)  # the command checked too
+                        ok = cmd is not None and cmd is not NOT_READY
                         t1 = perf()
                     else:
                         t0 = perf()
@@ -137,14 +134,14 @@ def realtime(windows: int, seconds: float, cpus: str | None) -> None:
         f.write(f"extends: {path.name}\n" + (f"loop:\n  realtime:\n    cpus: [{cpus}]\n" if cpus else ""))
         f.flush()
         cfg = load_config(f.name)
-    ready = JudgedStep.ready
+    step = JudgedStep.step
     times: dict[str, list[int]] = {"new": [], "reference": []}
     print(f"real-time SIL loop, recording off, {windows} windows of {seconds:g} s per kind, alternating"
           + (f", pinned to CPU {cpus}" if cpus else ""), flush=True)
     try:
         for w in range(2 * windows):
             name = ("new", "reference")[(w + w // 2) % 2]  # new, ref, ref, new, new, ref, ...
-            JudgedStep.ready = ready if name == "new" else property(lambda self: False)  # type: ignore[method-assign]
+            JudgedStep.step = step if name == "new" else lambda self, *a: NOT_READY  # type: ignore[method-assign]
             opened.clear()
             summary = run_module.run(cfg, seconds, None, console=None)
             c = opened[-1].loop.stats()["compute_ns"]
@@ -153,7 +150,7 @@ def realtime(windows: int, seconds: float, cpus: str | None) -> None:
                   f"{np.percentile(c, 99) / 1e3:.2f} us ({summary.result.cycles} cycles, {summary.result.missed} "
                   f"missed, {len(summary.result.faults)} faults)", flush=True)
     finally:
-        JudgedStep.ready = ready  # type: ignore[method-assign]
+        JudgedStep.step = step  # type: ignore[method-assign]
     print("real time: new: one compiled call; reference: check_sample + ControlCycle.compute")
     report(times, ("new", "reference"), "the real-time loop's compute per cycle")
 

@@ -2,8 +2,8 @@
 watchdog's and the cycle's own paths: the same telemetry bit for bit, the same causes.
 
 Each run is made twice through the same loop: as shipped (clean cycles take JudgedStep) and
-with JudgedStep switched off (every cycle through check_sample and ControlCycle.compute,
-as the loop ran before it). Runs with faults of every kind, resets and estops exercise
+with JudgedStep switched off (its step answers NOT_READY: every cycle through check_sample
+and ControlCycle.compute, as the loop ran before it). Runs with faults of every kind, resets and estops exercise
 every switch between the two paths.
 """
 
@@ -22,7 +22,7 @@ from pneuctl.control.cycle import ControlCycle
 from pneuctl.experiments.scenario import load_scenario
 from pneuctl.experiments.sim import run_scenario
 from pneuctl.recording.telemetry import load
-from pneuctl.runtime.judged_step import JudgedStep
+from pneuctl.runtime.judged_step import NOT_READY, JudgedStep
 from pneuctl.runtime.watchdog import Watchdog
 
 REPO = Path(__file__).resolve().parent.parent
@@ -36,13 +36,12 @@ def _run(path: Path, out: Path, monkeypatch: pytest.MonkeyPatch, judged: bool) -
     step = JudgedStep.step
 
     def counted(self, *a):
-        taken[0] += 1
-        return step(self, *a)
+        cmd = step(self, *a)
+        taken[0] += cmd is not NOT_READY
+        return cmd
 
     with monkeypatch.context() as mp:
-        mp.setattr(JudgedStep, "step", counted)
-        if not judged:
-            mp.setattr(JudgedStep, "ready", property(lambda self: False))
+        mp.setattr(JudgedStep, "step", counted if judged else lambda self, *a: NOT_READY)
         run = run_scenario(load_scenario(path), out)
     tel = load(out)  # with the exit path's row
     chans = {n: v for n, v in tel.items() if n not in MACHINE}

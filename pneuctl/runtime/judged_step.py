@@ -66,18 +66,37 @@ class JudgedStep:
         FAULT (the caller knows whether the read went well)."""
         return self.watchdog.ready and self.cycle.sup.state is not FAULT  # (ControlCycle.faulted, one call less)
 
-    def step(self, s: SensorSample, k: int, lateness_ns: int, now_ns: int) -> ValveCommand | None:
-        """Judge sample s and, when it is clean, step the cycle: the command, or None when the
-        watchdog found a cause (latched, exactly as check_sample latches it; the cycle did
-        not run)."""
-        ch = self._checks
+    def step(self, s: SensorSample, k: int, lateness_ns: int, now_ns: int) -> ValveCommand | None | _NotReady:
+        """Judge sample s and, when it is clean, step the cycle and judge its command.
+
+        Returns the command; None when the watchdog found a cause in the sample or in the
+        command (latched exactly as check_sample and check_command latch it; on a sample's
+        cause the cycle did not run); NOT_READY, having done nothing, when the cycle is not
+        `ready` (the caller takes the watchdog's and the cycle's own paths). The readiness and
+        the command's check are made here, not in calls of their own: in real time each
+        Python call costs several times its warm time."""
+        wd = self.watchdog
         c = self.cycle
+        if not wd.ready or c.sup.state is FAULT:
+            return NOT_READY
+        ch = self._checks
         sp = c.setpoints
         t = k * c.Ts
         c.t = t
         w, code, u1, u2 = self._call(ch.mem, c.mem, s.status, s.index, s.valid, s.p11, s.p12, s.p21, s.p22, s.x1,
                                      s.x2, lateness_ns, now_ns, ch.u1, ch.u2, ch.armed, t, sp.q_d2, sp.tau_d_f,
                                      sp.stiffness, sp.damping, c.sup.unified)
-        if self.watchdog.judged(w, s, lateness_ns) is not None:
+        if wd.judged(w, s, lateness_ns) is not None:
             return None
-        return c.took(k, code, u1, u2)
+        cmd = c.took(k, code, u1, u2)
+        if cmd.u1 - cmd.u1 == 0.0 and cmd.u2 - cmd.u2 == 0.0:  # check_command's test: False for NaN, +-inf
+            return cmd
+        return None if wd.check_command(cmd) is not None else cmd
+
+
+class _NotReady:
+    def __repr__(self) -> str:
+        return "NOT_READY"
+
+
+NOT_READY = _NotReady()

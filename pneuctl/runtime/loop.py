@@ -52,7 +52,7 @@ from pneuctl.runtime.apply import apply_command
 from pneuctl.runtime.channels import LoopStats, Row, channels, row_function
 from pneuctl.runtime.clock import LockstepClock
 from pneuctl.runtime.command_port import CommandPort, Reply, Request
-from pneuctl.runtime.judged_step import JudgedStep
+from pneuctl.runtime.judged_step import NOT_READY, JudgedStep
 from pneuctl.runtime.setpoints import SetpointGenerator
 from pneuctl.runtime.watchdog import Watchdog
 
@@ -250,14 +250,14 @@ class ControlLoop:
                 if gen is not None:
                     gen.update(t, cycle.setpoints)
                 c0 = perf_ns()
-                if fault_text is None and transient is None and judged.ready:
-                    # the common cycle: the watchdog's check and the control step in one compiled
-                    # call (pneuctl.runtime.judged_step); the telemetry values: publish(), after the write
-                    cmd = judged.step(s, k, clock.lateness_ns, info.start_ns)
-                    if cmd is None or wd.check_command(cmd) is not None:
-                        cmd = self._enter_fault(k, t)
-                else:
+                # the common cycle: the watchdog's checks and the control step in one compiled call
+                # (pneuctl.runtime.judged_step); the telemetry values: publish(), after the write
+                cmd = judged.step(s, k, clock.lateness_ns, info.start_ns) if fault_text is None and \
+                    transient is None else NOT_READY
+                if cmd is NOT_READY:
                     cmd = self._compute_rare(s, k, t, fault_text, transient, info.start_ns)
+                elif cmd is None:
+                    cmd = self._enter_fault(k, t)
                 c1 = perf_ns()
                 try:
                     driver.write(cmd, info)
