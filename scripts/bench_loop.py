@@ -10,7 +10,9 @@
    the project's own minimal sleep-then-spin loop (pneuctl.runtime.clock.RealtimeClock) with no
    work in it.
 
-Prints the distributions and, as its last line, `loop p99 / reference p99: X`.
+Prints the distributions (over all windows of a condition, and the compute p99 of each
+window with their median: one window that caught a burst of host noise does not make the
+median) and, as its last line, `loop p99 / reference p99: X`.
 These machines are noisy VMs: figures vary run to run; nothing here is asserted.
 
     .venv/bin/python scripts/bench_loop.py [--seconds 10] [--windows 2] [--config config/sil.yaml]
@@ -214,6 +216,9 @@ def main() -> None:
         print(fmt(f"recording {cond}: wake latency", la))
         print(fmt(f"recording {cond}: compute", c))
         print(fmt(f"recording {cond}: busy", b))
+        per = sorted(float(np.percentile(w, 99)) / 1e3 for w in comp[cond])
+        print(f"{'':<28} compute p99 per window: {', '.join(f'{v:.2f}' for v in per)} us; median "
+              f"{float(np.median(per)):.2f} us")
         print(f"{'':<28} {sum(r.cycles for r in rs)} cycles, {sum(r.missed for r in rs)} missed in "
               f"{sum(r.overruns for r in rs)} overruns, {sum(len(r.faults) for r in rs)} faults"
               + "".join(f"\n    fault at {t:.4f} s: {cause}" for r in rs for t, cause in r.faults))
