@@ -55,6 +55,39 @@ def test_frames_sent_before_the_host_closes_all_arrive_even_with_frames_of_the_n
         node.shutdown()
 
 
+def test_a_node_that_answers_after_the_host_closed_still_reads_every_frame_the_host_sent(tmp_path):
+    # a node that lags (after a host stall) reads the first of the host's last frames, answers
+    # it and finds the host gone; the frames still queued behind it must arrive all the same
+    # (the node used to close the connection at that failed send: `pneuctl emulate-can`
+    # counted one command fewer than the host sent, found by tests/test_can_processes.py)
+    node, host = _pair(tmp_path)
+    try:
+        host.send(can.Message(arbitration_id=1, data=b"\x00", is_extended_id=False))
+        assert node.recv(1.0) is not None  # the connection is accepted
+        for i in range(1, 6):
+            host.send(can.Message(arbitration_id=1, data=bytes([i]), is_extended_id=False))
+        host.shutdown()
+        got = [node.recv(0.2).data[0]]  # type: ignore[union-attr]
+        node.send(can.Message(arbitration_id=2, data=b"\x00", is_extended_id=False))  # the host is gone
+        assert not node.peer_closed  # frames are still queued: the end of the stream comes after them
+        node.send(can.Message(arbitration_id=2, data=b"\x00", is_extended_id=False))  # dropped, no error
+        while (m := node.recv(0.2)) is not None:
+            got.append(m.data[0])
+        assert got == [1, 2, 3, 4, 5]
+        assert node.peer_closed and not node.connected
+        # the next host connects and is served as usual
+        host = can.Bus(interface="pneuctl-unix", channel=str(tmp_path / "can.sock"))
+        host.send(can.Message(arbitration_id=1, data=b"\x07", is_extended_id=False))
+        m = node.recv(1.0)
+        assert m is not None and m.data[0] == 7 and not node.peer_closed
+        node.send(can.Message(arbitration_id=2, data=b"\x08", is_extended_id=False))
+        back = host.recv(1.0)
+        assert back is not None and back.data[0] == 8
+        host.shutdown()
+    finally:
+        node.shutdown()
+
+
 def test_the_host_side_sees_a_dead_node_as_a_closed_bridge(tmp_path):
     node, host = _pair(tmp_path)
     try:

@@ -122,13 +122,10 @@ def test_two_processes_run_in_real_time_without_a_fault(tmp_path, emulator):
     # one command per cycle, and four safe ones: the reset at activation, activate's first write,
     # the loop's exit path and the driver's close: every command the loop sent reached the node
     # (a send refused by a full socket buffer is a counted transient error, not a command).
-    # Exact when no sample was lost; after a host stall the node has twice counted one command
-    # fewer than this, with no transmit error and no exception from the close (cause not yet
-    # found, see the issue-13 note), so the count is bounded there instead
+    # Also after a host stall: a node that lagged used to answer the host's last-but-one
+    # command, find the host gone and drop the last (tests/test_can_bridge.py)
     tx = diag.get("tx_errors", 0)
-    assert cycles + 2 - tx <= n <= cycles + 4 - tx, (n, cycles, diag)
-    if diag.get("lost_samples", 0) == 0:
-        assert n == cycles + 4 - tx, (n, cycles, diag)
+    assert n == cycles + 4 - tx, (n, cycles, diag)
     assert diag["node_state"] == "OPERATIONAL" and diag["bus_state"] == "error-active"
 
 

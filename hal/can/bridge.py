@@ -48,6 +48,10 @@ class UnixBridgeBus(can.BusABC):
         self._listen: socket.socket | None = None
         self.connections = 0  # accepted so far (node side)
         self.peer_closed = False  # the last connection was closed by the peer
+        # the node side's send found the host gone, but frames the host sent before it closed
+        # may still wait in the socket: they are read (and counted) until the end of the
+        # stream, and nothing is sent any more on this connection
+        self._send_gone = False
         if serve:
             self._listen = _listen(self.path)
         else:
@@ -67,6 +71,7 @@ class UnixBridgeBus(can.BusABC):
         self._conn = conn
         self.connections += 1
         self.peer_closed = False
+        self._send_gone = False
         return True
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
@@ -101,9 +106,9 @@ class UnixBridgeBus(can.BusABC):
             return _decode(self._buf, n, self.path), False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
-        if self._conn is None:
+        if self._conn is None or self._send_gone:
             if self.serve:
-                return  # no host connected: like a node talking to an empty bus
+                return  # no host connected (or it has gone): like a node talking to an empty bus
             raise BridgeClosedError(f"pneuctl-unix: not connected to {self.path}")
         n = _encode(msg, self._out)
         try:
@@ -116,9 +121,13 @@ class UnixBridgeBus(can.BusABC):
                     return
             raise can.CanOperationError("pneuctl-unix: transmit buffer full") from None
         except (BrokenPipeError, ConnectionResetError):
-            self._close_conn()
             if self.serve:
+                # the host closed: its last frames may not have been read yet (a node that lags,
+                # e.g. after a host stall, answers one of them and finds the host gone); closing
+                # here would drop them, so the connection closes at the end of the stream (recv)
+                self._send_gone = True
                 return
+            self._close_conn()
             raise BridgeClosedError(f"pneuctl-unix: the node side at {self.path} closed the connection") from None
 
     def _close_conn(self) -> None:
