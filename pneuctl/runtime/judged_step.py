@@ -6,13 +6,14 @@ The loop's compute is `Watchdog.check_sample`, then `ControlCycle.compute`, then
 the watchdog's and the cycle's glue. `judge_and_step` calls both compiled functions from
 compiled code, so a clean cycle crosses from Python into compiled code once. They are
 called, not inlined: each keeps its one compiled form, and this function compiles in
-seconds (inlined, the two took 80 s to compile together). Measured warm on the recorded
-contact-loss cycles (scripts/bench_controller.py): 1.44 us for the two paths one after the
-other, 0.84 us for this one; in the real-time loop the difference is larger (cold caches:
-fewer Python frames and objects touched per cycle).
+seconds (inlined, the two took 80 s to compile together). Measured with
+scripts/bench_compute.py, alternating with the separate calls: warm, on the recorded
+contact-loss cycles, 1.26 against 1.37 us; in the real-time SIL loop (cold caches after
+every sleep, where each Python call costs several times its warm time) a median of 4.40
+against 5.73 us and a p99 of 18.4 against 20.8 us.
 
-Only a cycle with nothing unusual takes it (`JudgedStep.ready`: the read went well, no
-fault latched, no estop pending, the cycle not in FAULT). Every other cycle takes the
+Only a cycle with nothing unusual takes it (`JudgedStep.ready`, tested inside `step`: the
+read went well, no fault latched, no estop pending, the cycle not in FAULT). Every other cycle takes the
 watchdog's and the cycle's own paths, which handle all cases. Both paths end in the same
 Python (`Watchdog.judged`, `ControlCycle.took`) and call the same compiled functions, so
 they differ in nothing but the number of calls from Python (the loop's telemetry is
