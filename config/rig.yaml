@@ -62,4 +62,5 @@ loop:
   realtime:
     priority: 80
     lock_memory: true
+    cpu_dma_latency: 0              # us: no CPU halts while the loop runs (/dev/cpu_dma_latency, README, bench)
     require: []                     # a bench machine adds [sched_fifo, lock_memory] (README, bench)

@@ -71,6 +71,17 @@ def test_limits_of_a_normal_user(monkeypatch, normal_user):
     assert doctor.memlock(RealtimeConfig(require=["lock_memory"])).status == "PASS"
 
 
+def test_wakeup_latency_request(tmp_path):
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+    ok = doctor.wakeup_latency(RealtimeConfig(), str(dev))
+    assert ok.status == "PASS" and "holds 0 us" in ok.text
+    missing = doctor.wakeup_latency(RealtimeConfig(), str(tmp_path / "none"))
+    assert missing.status == "WARN" and "does not exist" in missing.text and "udev" in missing.todo
+    assert doctor.wakeup_latency(RealtimeConfig(require=["cpu_dma_latency"]), str(tmp_path / "none")).status == "FAIL"
+    assert doctor.wakeup_latency(RealtimeConfig(cpu_dma_latency=None), str(tmp_path / "none")).status == "PASS"
+
+
 class FakeClock:
     """RealtimeClock's interface with scripted latencies (ns) and missed cycles."""
 
@@ -125,7 +136,7 @@ def test_doctor_on_this_machine_reports_no_ni_runtime_and_the_kernel():
     lines = r.stdout.splitlines()
     assert all(LINE.match(x) for x in lines[:-1]), lines
     names = [x.split()[1] for x in lines[:-1]]
-    assert names[:6] == ["kernel", "rtprio", "memlock", "cpufreq", "isolcpus", "latency"]
+    assert names[:7] == ["kernel", "rtprio", "memlock", "wakeup", "cpufreq", "isolcpus", "latency"]
     try:
         import nidaqmx
 

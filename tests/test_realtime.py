@@ -227,25 +227,38 @@ def _deny_fifo(monkeypatch):
     monkeypatch.setattr(os, "sched_setscheduler", deny)
 
 
-def test_refused_settings_without_require_are_warnings(monkeypatch):
+@pytest.fixture
+def pm_qos(tmp_path, monkeypatch):
+    """The PM QoS device replaced by a file (the real one holds every CPU out of idle)."""
+    dev = tmp_path / "cpu_dma_latency"
+    dev.write_bytes(b"")
+    monkeypatch.setattr(rt, "PM_QOS_DEVICE", str(dev))
+    yield dev
+    rt.release_realtime()
+
+
+def test_refused_settings_without_require_are_warnings(monkeypatch, tmp_path):
     _deny_fifo(monkeypatch)
     lib = FakeLibc(mlock=-1, prctl=-1)
     monkeypatch.setattr(rt, "_lib", lambda: lib)
+    monkeypatch.setattr(rt, "PM_QOS_DEVICE", str(tmp_path / "no-such-device"))
     rep = apply_realtime(RealtimeConfig(priority=80, cpus=[9999], lock_memory=True))
     assert rep.applied == []
-    assert len(rep.warnings) == 4
-    fifo, aff, mlock, slack = rep.warnings
+    assert len(rep.warnings) == 5
+    fifo, aff, mlock, slack, qos = rep.warnings
     assert "SCHED_FIFO priority 80 refused" in fifo and "Operation not permitted" in fifo and "ulimit -r" in fifo
     assert "CPU affinity [9999] refused" in aff and "this machine has CPUs" in aff
     assert "mlockall refused" in mlock and "ulimit -l" in mlock
     assert "timer slack refused" in slack
+    assert "CPU wake-up latency 0 us refused" in qos and "No such file" in qos and "udev rule" in qos
     assert all(w.endswith("running without it") and "\n" not in w for w in rep.warnings)
 
 
-@pytest.mark.parametrize("require", ["sched_fifo", "affinity", "lock_memory", "timer_slack"])
-def test_a_required_setting_that_is_refused_raises(monkeypatch, require):
+@pytest.mark.parametrize("require", ["sched_fifo", "affinity", "lock_memory", "timer_slack", "cpu_dma_latency"])
+def test_a_required_setting_that_is_refused_raises(monkeypatch, require, tmp_path):
     _deny_fifo(monkeypatch)
     monkeypatch.setattr(rt, "_lib", lambda: FakeLibc(mlock=-1, prctl=-1))
+    monkeypatch.setattr(rt, "PM_QOS_DEVICE", str(tmp_path / "no-such-device"))
     with pytest.raises(RealtimeError) as e:
         apply_realtime(RealtimeConfig(priority=80, cpus=[9999], lock_memory=True, require=[require]))
     msg = str(e.value)
@@ -287,17 +300,43 @@ def test_require_sched_fifo_with_priority_zero():
         apply_realtime(RealtimeConfig(priority=0, lock_memory=False, require=["sched_fifo"]))
 
 
-def test_granted_settings_are_reported(monkeypatch):
+def test_granted_settings_are_reported(monkeypatch, pm_qos):
     calls = []
     monkeypatch.setattr(os, "sched_setscheduler", lambda *a: calls.append(a))
     lib = FakeLibc()
     monkeypatch.setattr(rt, "_lib", lambda: lib)
-    rep = apply_realtime(RealtimeConfig(priority=42, lock_memory=True, timer_slack_ns=5,
-                                        require=["sched_fifo", "lock_memory", "timer_slack"]))
+    rep = apply_realtime(RealtimeConfig(priority=42, lock_memory=True, timer_slack_ns=5, cpu_dma_latency=7,
+                                        require=["sched_fifo", "lock_memory", "timer_slack", "cpu_dma_latency"]))
     assert rep.warnings == []
-    assert rep.applied == ["SCHED_FIFO priority 42", "memory locked (mlockall)", "timer slack 5 ns"]
+    assert rep.applied == ["SCHED_FIFO priority 42", "memory locked (mlockall)", "timer slack 5 ns",
+                           f"CPU wake-up latency 7 us ({pm_qos})"]
     assert calls and calls[0][1] == os.SCHED_FIFO and calls[0][2].sched_priority == 42
     assert lib.calls == ["mlockall", "prctl"]
+
+
+def test_the_wakeup_latency_request_is_held_until_release(monkeypatch, pm_qos):
+    """The kernel's PM QoS interface: a 32-bit value in us written to the device, the request
+    in force while the file stays open (closed by release_realtime, or by the process's end)."""
+    import struct
+
+    monkeypatch.setattr(rt, "_lib", lambda: FakeLibc())
+    apply_realtime(RealtimeConfig(priority=0, lock_memory=False))
+    assert pm_qos.read_bytes() == struct.pack("i", 0)
+    fd = rt._pm_qos_fd
+    assert fd is not None and os.fstat(fd).st_ino == pm_qos.stat().st_ino  # held open
+    apply_realtime(RealtimeConfig(priority=0, lock_memory=False, cpu_dma_latency=50))  # a second run: one request
+    assert rt._pm_qos_fd is not None and rt._pm_qos_fd != fd
+    with pytest.raises(OSError):
+        os.fstat(fd)  # the first request ended
+    rt.release_realtime()
+    assert rt._pm_qos_fd is None
+
+
+def test_no_wakeup_latency_request_with_null(monkeypatch, pm_qos):
+    monkeypatch.setattr(rt, "_lib", lambda: FakeLibc())
+    rep = apply_realtime(RealtimeConfig(priority=0, lock_memory=False, cpu_dma_latency=None))
+    assert rep.warnings == [] and not any("wake-up" in a for a in rep.applied)
+    assert pm_qos.read_bytes() == b"" and rt._pm_qos_fd is None
 
 
 def test_release_realtime_ignores_refusal(monkeypatch):

@@ -230,7 +230,7 @@ def rt_run(tmp_path_factory):
     f = d / "rt.yaml"
     f.write_text(f"extends: {SIL_YAML}\n"
                  "name: events-test\n"
-                 "loop: {realtime: {priority: 0, lock_memory: false}}\n"
+                 "loop: {realtime: {priority: 0, lock_memory: false, cpu_dma_latency: null}}\n"
                  "supervisor: {realign_time: 0.05}\n"
                  "watchdog: {on_fault: hold, late_max: 10.0, late_cycles: 10000000}\n"
                  "sil: {faults: [{at: 0.1, kind: timeout, duration: 0.05}]}\n")

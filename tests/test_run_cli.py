@@ -320,7 +320,8 @@ def test_required_sched_fifo_unavailable_refuses_to_start(tmp_path, no_sched_fif
 
 
 def test_sched_fifo_refused_without_require_is_a_warning(tmp_path, no_sched_fifo):
-    f = _config(tmp_path, "{lock_memory: false}")
+    # (no wake-up latency request: where /dev/cpu_dma_latency is not writable it is a warning too)
+    f = _config(tmp_path, "{lock_memory: false, cpu_dma_latency: null}")
     rec = tmp_path / "rec"
     r = CliRunner().invoke(main, ["run", "--config", str(f), "--duration", "0.05", "--record", str(rec)])
     summary = json.loads((rec / "summary.json").read_text())

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from pneuctl.runtime import realtime as rt_module
 from pneuctl.runtime.clock import RealtimeClock
 from pneuctl.runtime.realtime import (
     CAP_IPC_LOCK,
@@ -110,6 +111,22 @@ def memlock(rt: RealtimeConfig) -> Check:
                  f"with numpy and numba) is refused" + (" and the config requires it" if required else
                                                        ", the loop runs with pageable memory"),
                  "add '@realtime - memlock unlimited' to /etc/security/limits.conf, log in again (README, bench)")
+
+
+def wakeup_latency(rt: RealtimeConfig, device: str | None = None) -> Check:
+    """Whether the loop can hold its CPU wake-up latency request (loop.realtime.cpu_dma_latency)."""
+    device = device or rt_module.PM_QOS_DEVICE
+    if rt.cpu_dma_latency is None:
+        return Check(PASS, "wakeup", "loop.realtime.cpu_dma_latency is null: the system's idle states, nothing to "
+                     "request")
+    required = "cpu_dma_latency" in rt.require
+    if os.access(device, os.W_OK):
+        return Check(PASS, "wakeup", f"{device} writable: the loop holds {rt.cpu_dma_latency} us while it runs")
+    why = "does not exist" if not os.path.exists(device) else "is not writable by this user"
+    return Check(FAIL if required else WARN, "wakeup",
+                 f"{device} {why}: the CPUs may halt between cycles and wake late"
+                 + (" and the config requires the request" if required else ""),
+                 "a udev rule giving group realtime rw on it (README, bench)")
 
 
 def governor(sys_root: Path = Path("/sys")) -> Check:
@@ -326,7 +343,7 @@ def run_checks(cfg: Any | None, seconds: float = 2.0, echo: Callable[[str], None
             out.append(c)
             echo(c.line())
 
-    add(kernel(), rtprio(rt), memlock(rt), governor(), isolated(rt))
+    add(kernel(), rtprio(rt), memlock(rt), wakeup_latency(rt), governor(), isolated(rt))
     add(latency(loop.period, rt, wd.late_after, wd.late_max, seconds))
     if cfg is not None:
         add(*driver_checks(cfg))

@@ -1,8 +1,17 @@
 """OS real-time settings of the loop process.
 
-OS settings (SCHED_FIFO, CPU affinity, mlockall, timer slack) are applied by
-`apply_realtime`; each refusal (not root, no rtprio limit, no such CPU) becomes one warning,
-or a RealtimeError when the config lists it under `require`.
+OS settings (SCHED_FIFO, CPU affinity, mlockall, timer slack, the CPUs' wake-up latency) are
+applied by `apply_realtime`; each refusal (not root, no rtprio limit, no such CPU) becomes one
+warning, or a RealtimeError when the config lists it under `require`.
+
+The wake-up latency is a PM QoS request (/dev/cpu_dma_latency, held open while the loop
+runs, as cyclictest does): with 0 us no CPU enters an idle state it would take time to leave,
+so a CPU waiting for the next deadline polls instead of halting. On the VMs this matters
+most: a halted vCPU leaves the host free to run something else on its core, and the loop
+then wakes late and computes on cold caches (bench_loop.py, alternating with and without,
+two rounds: compute p50 2.5-3.3 against 4.6-4.9 us, p99 7-9 against 18-27 us; the reference
+loop's wake-up p99 0.1-3.7 against 46-134 us). The cost: every CPU stays busy while the
+loop runs. The kernel drops the request when the process ends, however it ends.
 """
 
 from __future__ import annotations
@@ -12,6 +21,7 @@ import ctypes.util
 import gc
 import os
 import resource
+import struct
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -19,7 +29,8 @@ from pydantic import Field
 
 from hal.model.params import Strict
 
-Requirement = Literal["sched_fifo", "affinity", "lock_memory", "timer_slack"]
+Requirement = Literal["sched_fifo", "affinity", "lock_memory", "timer_slack", "cpu_dma_latency"]
+PM_QOS_DEVICE = "/dev/cpu_dma_latency"
 
 
 class RealtimeConfig(Strict):
@@ -30,6 +41,10 @@ class RealtimeConfig(Strict):
     timer_slack_ns: int = Field(1, ge=1, description="prctl(PR_SET_TIMERSLACK): how late the kernel may wake us")
     spin_time: float = Field(2.0e-4, ge=0, le=0.01,
                              description="stop sleeping this long before a deadline, then spin, s")
+    cpu_dma_latency: int | None = Field(0, ge=0, le=1_000_000,
+                                        description="PM QoS request held while the loop runs, us: the longest "
+                                        "any CPU may take to wake from idle (0: no CPU halts; null: the "
+                                        "system's own setting)")
     require: list[Requirement] = Field([], description="settings without which the loop refuses to start")
 
 
@@ -144,7 +159,40 @@ def apply_realtime(cfg: RealtimeConfig) -> RealtimeReport:
         rep.applied.append(f"timer slack {cfg.timer_slack_ns} ns")
     else:
         refused("timer_slack", f"timer slack refused ({os.strerror(ctypes.get_errno())})")
+    if cfg.cpu_dma_latency is not None:
+        try:
+            _hold_wakeup_latency(cfg.cpu_dma_latency)
+            rep.applied.append(f"CPU wake-up latency {cfg.cpu_dma_latency} us ({PM_QOS_DEVICE})")
+        except OSError as e:
+            refused("cpu_dma_latency", f"CPU wake-up latency {cfg.cpu_dma_latency} us refused ({PM_QOS_DEVICE}: "
+                    f"{_why(e)}; needs write access to it: root, or a udev rule giving the realtime group "
+                    f"rw (README, bench))")
     return rep
+
+
+_pm_qos_fd: int | None = None  # the open PM QoS request; closing it ends the request
+
+
+def _hold_wakeup_latency(us: int) -> None:
+    global _pm_qos_fd
+    fd = os.open(PM_QOS_DEVICE, os.O_WRONLY)  # not inherited by child processes (PEP 446)
+    try:
+        os.write(fd, struct.pack("i", us))
+    except OSError:
+        os.close(fd)
+        raise
+    _end_wakeup_latency()
+    _pm_qos_fd = fd
+
+
+def _end_wakeup_latency() -> None:
+    global _pm_qos_fd
+    if _pm_qos_fd is not None:
+        try:
+            os.close(_pm_qos_fd)
+        except OSError:
+            pass
+        _pm_qos_fd = None
 
 
 def _why(e: BaseException) -> str:
@@ -152,7 +200,8 @@ def _why(e: BaseException) -> str:
 
 
 def release_realtime() -> None:
-    """Back to normal scheduling (for the shutdown work after the loop)."""
+    """Back to normal scheduling and the system's idle states (for the shutdown work after the loop)."""
+    _end_wakeup_latency()
     try:
         os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (PermissionError, OSError, AttributeError):
