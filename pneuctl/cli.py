@@ -78,6 +78,7 @@ class _Cli(click.Group):
         try:
             if args is not None or a or kw or os.environ.get("PNEUCTL_NORMAL_EXIT"):
                 return super().main(args, *a, **kw)
+            startup.process_entry = True
             try:
                 super().main()
             except SystemExit as e:

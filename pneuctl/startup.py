@@ -18,12 +18,15 @@ from __future__ import annotations
 import gc
 
 _held = False
+# set by the command line when it is the process itself (not a call of `main` from Python, as
+# tests and notebooks make): only then is freezing start-up's objects for good harmless
+process_entry = False
 
 
 def hold() -> None:
-    """Collector off until `started` or `release` (if it was on)."""
+    """Collector off until `started` or `release` (if it was on; only in a `pneuctl` process)."""
     global _held
-    if gc.isenabled():
+    if process_entry and gc.isenabled():
         gc.disable()
         _held = True
 

@@ -15,11 +15,22 @@ SIL = Path(__file__).resolve().parent.parent / "config" / "sil.yaml"
 
 
 @pytest.fixture(autouse=True)
-def _collector_restored():
+def _collector_restored(monkeypatch):
+    monkeypatch.setattr(startup, "process_entry", True)  # as in a `pneuctl` process
     yield
     startup.release()
     gc.unfreeze()
     gc.enable()
+
+
+def test_no_hold_when_the_command_line_is_called_from_python(monkeypatch):
+    """`main([...])` called from Python (tests, a notebook): its caller's objects are never frozen."""
+    monkeypatch.setattr(startup, "process_entry", False)
+    gc.unfreeze()
+    startup.hold()
+    assert gc.isenabled()
+    Session.open(load_config(SIL), realtime=False).close()
+    assert gc.isenabled() and gc.get_freeze_count() == 0
 
 
 def test_a_session_ends_the_hold_with_the_start_up_frozen_and_the_collector_on():
