@@ -9,8 +9,9 @@ alternating with the code before: median 1.250 s against 1.333 s). So `pneuctl s
 (`started`, from `Session.open`), what exists is frozen (the collector never scans it again)
 and the collector is back on for the run (`pneuctl run` then freezes it for the real-time
 loop as before). The command line's `release`, when a command returns, ends a hold that no
-session ended (a command that failed before its session opened). Outside those two commands
-(tests, scripts, the other commands) nothing holds it, and `started` does nothing.
+session ended (a command that failed before its session opened). Only a `pneuctl` process
+holds it (`process_entry`): a call of the command line from Python (tests, a notebook) would
+freeze its caller's objects for good. Elsewhere nothing holds it, and `started` does nothing.
 """
 
 from __future__ import annotations
