@@ -22,7 +22,6 @@ the two calls costs several times what it costs warm.
 from __future__ import annotations
 
 import argparse
-import gc
 import sys
 import time
 from pathlib import Path
@@ -36,8 +35,9 @@ from hal.contract import SensorSample  # noqa: E402
 from pneuctl.config import Config  # noqa: E402
 from pneuctl.control.cycle import ControlCycle  # noqa: E402
 from pneuctl.runtime.judged_step import NOT_READY, JudgedStep  # noqa: E402
+from pneuctl.runtime.realtime import GcFreeze  # noqa: E402
 from pneuctl.runtime.watchdog import Watchdog  # noqa: E402
-from scripts._benchstats import report  # noqa: E402
+from scripts._benchstats import capture_sessions, load_pinned, report  # noqa: E402
 from tests.reference import parity  # noqa: E402
 
 WINDOW = 1000
@@ -67,10 +67,7 @@ def main() -> None:
     state = {name: make() for name in kinds}
     times: dict[str, list[int]] = {name: [] for name in kinds}
     perf = time.perf_counter_ns
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    try:
+    with GcFreeze(True):  # collected, frozen and off, as in the real-time loop
         for w0 in range(0, args.cycles, WINDOW):
             for name in kinds:
                 wd, cycle, judged, s = state[name]
@@ -104,9 +101,6 @@ def main() -> None:
                     tl.append(t1 - t0)
                     wd.commanded(cmd)
                     cycle.publish()
-    finally:
-        gc.enable()
-        gc.unfreeze()
     print("new: one compiled call (JudgedStep); reference: check_sample + ControlCycle.compute")
     res = report(times, kinds, "the loop's compute of a clean cycle")
     print(f"compute median: {res['new'][0]:.2f} us (two calls: {res['reference'][0]:.2f} us)")
@@ -115,25 +109,11 @@ def main() -> None:
 
 
 def realtime(windows: int, seconds: float, cpus: str | None) -> None:
-    import tempfile
-
     from pneuctl.config import load_config
     from pneuctl.runtime import run as run_module
 
-    opened = []
-    open_session = run_module.Session.open
-
-    def keep(*a, **kw):
-        s = open_session(*a, **kw)
-        opened.append(s)
-        return s
-
-    run_module.Session.open = keep  # type: ignore[method-assign]
-    path = ROOT / "config" / "sil.yaml"
-    with tempfile.NamedTemporaryFile("w", suffix=".yaml", dir=path.parent) as f:
-        f.write(f"extends: {path.name}\n" + (f"loop:\n  realtime:\n    cpus: [{cpus}]\n" if cpus else ""))
-        f.flush()
-        cfg = load_config(f.name)
+    opened = capture_sessions()
+    cfg = load_pinned(load_config, ROOT / "config" / "sil.yaml", [int(c) for c in cpus.split(",")] if cpus else None)
     step = JudgedStep.step
     times: dict[str, list[int]] = {"new": [], "reference": []}
     print(f"real-time SIL loop, recording off, {windows} windows of {seconds:g} s per kind, alternating"

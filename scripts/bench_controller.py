@@ -17,7 +17,6 @@ garbage collector is frozen and off, as in the real-time loop.
 from __future__ import annotations
 
 import argparse
-import gc
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ sys.path.insert(0, str(ROOT))
 from hal.contract import SensorSample  # noqa: E402
 from pneuctl.config import Config  # noqa: E402
 from pneuctl.control.cycle import ControlCycle, safe_command_of  # noqa: E402
+from pneuctl.runtime.realtime import GcFreeze  # noqa: E402
 from scripts._benchstats import report  # noqa: E402
 from tests.reference import parity  # noqa: E402
 from tests.reference.control_pre13.cycle import ControlCycle as ReferenceCycle  # noqa: E402
@@ -60,10 +60,7 @@ def main() -> None:
     times: dict[str, list[int]] = {name: [] for name in kinds}
     make(ControlCycle).step(samples[0], 0)  # compiled (or loaded from its cache) before measuring
     perf = time.perf_counter_ns
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    try:
+    with GcFreeze(True):  # collected, frozen and off, as in the real-time loop
         for w0 in range(0, args.cycles, WINDOW):
             for name, cls in kinds.items():
                 cycle = cycles[name]
@@ -79,9 +76,6 @@ def main() -> None:
                     t0 = perf()
                     cycle.step(s, i)
                     tl.append(perf() - t0)
-    finally:
-        gc.enable()
-        gc.unfreeze()
     res = report(times, kinds, "targets: median <= 3 us, p99.9 <= 30 us")
     new = res["new"]
     print(f"controller median: {new[0]:.2f} us, p99.9: {new[2]:.2f} us")

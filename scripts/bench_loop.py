@@ -40,27 +40,12 @@ if "--code" in sys.argv:  # before the imports below: they must come from that c
     CODE = Path(sys.argv[sys.argv.index("--code") + 1]).resolve()
 sys.path.insert(0, str(CODE))
 
+from _benchstats import capture_sessions, load_pinned  # noqa: E402  (this checkout's, whatever --code runs)
+
 from pneuctl.config import load_config  # noqa: E402
 from pneuctl.runtime.clock import RealtimeClock  # noqa: E402
 from pneuctl.runtime.realtime import GcFreeze, apply_realtime, release_realtime  # noqa: E402
 from pneuctl.runtime.run import percentiles, run  # noqa: E402
-
-_sessions: list = []
-
-
-def _capture_sessions() -> None:
-    """Keep each session `run` opens, to read its loop's per-cycle timing afterwards (the
-    summary holds only percentiles, and the windows are pooled)."""
-    import pneuctl.runtime.run as run_module
-
-    opened = run_module.Session.open
-
-    def open_and_keep(*a, **kw):
-        s = opened(*a, **kw)
-        _sessions.append(s)
-        return s
-
-    run_module.Session.open = open_and_keep  # type: ignore[method-assign]
 
 
 class _BusyTime:
@@ -169,15 +154,8 @@ def main() -> None:
     ap.add_argument("--cpus", default=None, help="pin the loop and the reference to these CPUs (e.g. 1 or 2,3): "
                     "loop.realtime.cpus over the config's")
     args = ap.parse_args()
-    _capture_sessions()
-    pinned = None
-    if args.cpus:
-        cpus = [int(c) for c in args.cpus.split(",")]
-        # a file that extends the config: works with any checkout's config loader (--code)
-        pinned = tempfile.NamedTemporaryFile("w", suffix=".yaml", prefix="bench_loop_", dir=Path(args.config).parent)
-        pinned.write(f"extends: {Path(args.config).name}\nloop:\n  realtime:\n    cpus: {cpus}\n")
-        pinned.flush()
-    cfg = load_config(pinned.name if pinned else args.config)
+    sessions = capture_sessions()
+    cfg = load_pinned(load_config, args.config, [int(c) for c in args.cpus.split(",")] if args.cpus else None)
     Ts = cfg.loop.period
     busy_time = _BusyTime(int(args.seconds / Ts) + 1000)
     busy_time.install()
@@ -199,11 +177,9 @@ def main() -> None:
                 applied = (", ".join(summary.applied) or "none") + (
                     f"; refused: {'; '.join(summary.warnings)}" if summary.warnings else "")
                 res[cond].append(summary.result)
-                st = _sessions[-1].loop.stats()
+                st = sessions[-1].loop.stats()
                 comp[cond].append(st["compute_ns"])
                 lat[cond].append(st["latency_ns"])
-    if pinned:
-        pinned.close()
     print(f"   real-time settings: {applied}")
     print("2) reference ...", flush=True)
     ref = cyclictest_reference(Ts, args.seconds, cfg.loop.realtime.priority) or own_reference(Ts, args.seconds, cfg)

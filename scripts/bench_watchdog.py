@@ -18,7 +18,6 @@ real-time loop.
 from __future__ import annotations
 
 import argparse
-import gc
 import sys
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hal.contract import SensorSample, ValveCommand  # noqa: E402
+from pneuctl.runtime.realtime import GcFreeze  # noqa: E402
 from pneuctl.runtime.watchdog import Watchdog  # noqa: E402
 from scripts._benchstats import report  # noqa: E402
 from tests.reference import watchdog_calls as wc  # noqa: E402
@@ -59,10 +59,7 @@ def main() -> None:
     wds = {name: cls.from_config(cfg) for name, cls in kinds.items()}
     times: dict[str, list[int]] = {name: [] for name in kinds}
     perf = time.perf_counter_ns
-    gc.collect()
-    gc.freeze()
-    gc.disable()
-    try:
+    with GcFreeze(True):  # collected, frozen and off, as in the real-time loop
         for w0 in range(0, args.cycles, WINDOW):
             for name, cls in kinds.items():
                 wd = wds[name]
@@ -78,9 +75,6 @@ def main() -> None:
                     tl.append(perf() - t0)
                     if wd.fault is not None:
                         raise SystemExit(f"{name}: a fault on the clean recording at cycle {i}: {wd.fault}")
-    finally:
-        gc.enable()
-        gc.unfreeze()
     report(times, kinds, "target: median <= 1.5 us", max_ratio=True)
 
 
