@@ -21,6 +21,8 @@ import sys
 from pathlib import Path
 from typing import Any, Callable
 
+from hal.imports import without
+
 
 def _import_numba_without_scipy() -> None:
     """Import numba without letting it import scipy, when nothing has imported scipy yet.
@@ -32,16 +34,11 @@ def _import_numba_without_scipy() -> None:
     (np.dot in compiled code would then fail to compile; no compiled code here uses it),
     and afterwards scipy imports normally for those who need it (`pneuctl export --mat`).
     """
-    if "scipy" in sys.modules or "numba.np.arraymath" in sys.modules:
-        import numba  # noqa: F401
+    if "numba.np.arraymath" in sys.modules:
         return
-    sys.modules["scipy"] = None  # type: ignore[assignment]  # makes `import scipy...` raise ImportError
-    try:
+    with without("scipy"):
         import numba
         import numba.np.arraymath  # noqa: F401  (numba loads it at the first compile or cache load)
-    finally:
-        if sys.modules.get("scipy", 0) is None:
-            del sys.modules["scipy"]
 
 
 _import_numba_without_scipy()

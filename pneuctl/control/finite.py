@@ -32,6 +32,9 @@ from __future__ import annotations
 
 from math import isfinite
 
+import hal.model.jit  # noqa: F401  (first: it imports numba without scipy, hal/imports.py)
+
+# isort: split
 from numba import literal_unroll
 from numba.extending import register_jitable
 

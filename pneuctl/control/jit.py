@@ -37,11 +37,15 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
 
+# first: it imports numba without scipy (hal/imports.py) and sets the model's cache
+# directory (ours is set per function)
+import hal.model.jit
+
+# isort: split
 import numba
 import numpy as np
 from numba.extending import register_jitable
 
-import hal.model.jit  # (sets the model's cache directory first; ours is set per function)
 from hal.model.jit import entry_point  # noqa: F401  (one helper for hal's and the cycle's entry points)
 from hal.model.params import ModelParams
 

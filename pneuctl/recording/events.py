@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import IO, Any, BinaryIO, Callable
 
+from hal.imports import without
 from pneuctl.recording.telemetry import write_all
 
 
@@ -26,15 +27,8 @@ def _import_structlog_without_rich() -> Any:
     then formats tracebacks plainly; lines without an exception are the same): measured
     ~35 ms of every command's start-up (`import structlog` 97-108 ms -> 61-71 ms, five runs
     each). rich imports normally afterwards for those who need it."""
-    if "rich" in sys.modules or "structlog" in sys.modules:
+    with without("rich"):
         import structlog
-        return structlog
-    sys.modules["rich"] = None  # type: ignore[assignment]  # makes `import rich...` raise ImportError
-    try:
-        import structlog
-    finally:
-        if sys.modules.get("rich", 0) is None:
-            del sys.modules["rich"]
     return structlog
 
 
