@@ -1,5 +1,6 @@
-# Shared by scripts/demo and scripts/test: make .venv and install the project into it,
-# skipping the install when pyproject.toml has not changed since the last one.
+# Shared by scripts/demo and scripts/test: make .venv and install the project into it, every
+# package at the version constraints.txt locks (the numeric stack a result depends on), skipping
+# the install when neither pyproject.toml nor constraints.txt has changed since the last one.
 # Usage: source scripts/_venv.sh EXTRAS   (EXTRAS: "" or "test")
 set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -19,12 +20,12 @@ spec="."
 stamp=".venv/.pneuctl-installed"
 # the stamp records what was installed: the project files' hash and the extras; an install
 # with the test extras also serves the demo, so alternating demo and test installs nothing
-hash="$(cat pyproject.toml | sha256sum | cut -d' ' -f1)-$(ls -d pneuctl hal | tr '\n' '-')"
+hash="$(cat pyproject.toml constraints.txt | sha256sum | cut -d' ' -f1)-$(ls -d pneuctl hal | tr '\n' '-')"
 installed() { [ -f "$stamp" ] && grep -q -- "^$hash ${extras:-}" "$stamp"; }
 want="$hash ${extras}"
 if ! installed; then
     echo "installing pneuctl${extras:+ with [$extras]} into .venv ..."
-    .venv/bin/python -m pip install --quiet --disable-pip-version-check -e "$spec" 2>&1 \
+    .venv/bin/python -m pip install --quiet --disable-pip-version-check -c constraints.txt -e "$spec" 2>&1 \
         | grep -v "is ignored: it is neither a file nor a directory" || true
     .venv/bin/python -c "import pneuctl, hal" || { echo "install failed" >&2; exit 1; }
     # compile the plant's, the control cycle's and the watchdog's numba code now (cached on
