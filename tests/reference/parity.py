@@ -1,4 +1,4 @@
-"""Replay of the recorded cycle inputs (tests/data/parity_pre13.npz, see record_parity.py)."""
+"""Replay of the recorded cycle inputs (tests/data/cycle_inputs.npz, see record_parity.py)."""
 
 from __future__ import annotations
 
@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from hal.contract import SensorSample
+from pneuctl.runtime.channels import CONTROL_CHANNELS
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 SCENARIOS = ("contact-loss", "fault-reset", "torque-step", "injected")
@@ -23,9 +24,9 @@ def _no_nulls(tree):
 
 def load() -> tuple[dict, dict]:
     """(recording, frozen config trees by scenario)."""
-    with np.load(DATA / "parity_pre13.npz") as z:
+    with np.load(DATA / "cycle_inputs.npz") as z:
         rec = {k: z[k] for k in z.files}
-    return rec, _no_nulls(json.loads((DATA / "parity_pre13_config.json").read_text()))
+    return rec, _no_nulls(json.loads((DATA / "cycle_inputs_config.json").read_text()))
 
 
 def calls(rec: dict, name: str) -> list[tuple]:
@@ -47,6 +48,17 @@ def calls(rec: dict, name: str) -> list[tuple]:
             elif what == "sp":
                 sps[i][j] = v
     return [(ops[o], ks[i], ss[i], sps[i], unified[i], causes[i]) for i, o in enumerate(op)]
+
+
+def outputs(c) -> list[float]:
+    """Every telemetry control channel of cycle `c` after a call, in CONTROL_CHANNELS' order."""
+    vals = []
+    for ch in CONTROL_CHANNELS:
+        v = c
+        for a in ch.source.split(".")[1:]:
+            v = getattr(v, a)
+        vals.append(float(v))
+    return vals
 
 
 def replay(cycle, seq: list[tuple], outputs: Callable) -> np.ndarray:

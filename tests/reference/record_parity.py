@@ -1,29 +1,28 @@
 #!/usr/bin/env python3
-"""Record the control cycle's inputs and outputs on shipped scenarios, for the parity test.
+"""Record the control cycle's inputs on shipped scenarios, for the parity test.
 
-Run once, on the code just before issue 13 compiled the cycle (commit ab08b21); the result is
-tests/data/parity_pre13.npz and the config it was made with, frozen beside it as
-tests/data/parity_pre13_config.json (so later config changes cannot move the reference).
+Made once with the code of commit ab08b21 (the cycle before it was compiled); the result is
+tests/data/cycle_inputs.npz and the config it was made with, frozen beside it as
+tests/data/cycle_inputs_config.json (so later config changes cannot move the inputs).
 
 Every call the loop makes on the ControlCycle is recorded with what it was given: the method
 (step, hold_step, fault_step, final_step, enter_fault, leave_fault), k, the sample, the set
-points and the supervisor's mode as they were when it ran. Outputs are every telemetry
-control channel after the call, stored as SHA-256 digests of their bytes per block of
-BLOCK calls (bit-exact, and small; the block says where a difference starts), plus the
-supervisor's transitions verbatim. A NaN counts as one value: which NaN bits a NaN carries
-(its sign, its payload) depends on the instruction that made it, and means nothing.
+points and the supervisor's mode as they were when it ran. Only inputs are kept: outputs are
+floating-point bits of this machine, its CPU and its library versions (numba compiles for the
+host CPU), so the parity test computes them live, with both implementations, on the machine it
+runs on (tests/test_controller_parity.py).
 
 Scenarios: contact-loss (tracking, contact, torque control, contact loss, hold, realign),
 fault-reset (FAULT, a refused and an accepted reset, realign), torque-step, and "injected":
 contact-loss's inputs replayed with NaN / +-inf in samples and set points, transient
-holds and a fault with reset at chosen cycles, so every block's refusal path is covered.
+holds and a fault with reset at chosen cycles, so every block's refusal path is covered
+(only the injections are stored; the replay applies them to contact-loss's inputs).
 
     .venv/bin/python tests/reference/record_parity.py
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import sys
@@ -39,10 +38,8 @@ from hal.contract import SensorSample  # noqa: E402
 from pneuctl.control.cycle import ControlCycle  # noqa: E402
 from pneuctl.experiments.scenario import load_scenario  # noqa: E402
 from pneuctl.experiments.sim import run_scenario  # noqa: E402
-from pneuctl.runtime.channels import CONTROL_CHANNELS  # noqa: E402
 
 DATA = ROOT / "tests" / "data"
-BLOCK = 500
 OPS = ("step", "hold_step", "fault_step", "final_step", "enter_fault", "leave_fault")
 SCENARIOS = ("contact-loss", "fault-reset", "torque-step")
 NAN, INF = math.nan, math.inf
@@ -59,28 +56,6 @@ INJECTIONS: list[tuple[int, str, int, float]] = [
 ]
 
 
-def outputs(c) -> list[float]:
-    vals = []
-    for ch in CONTROL_CHANNELS:
-        v = c
-        for a in ch.source.split(".")[1:]:
-            v = getattr(v, a)
-        vals.append(float(v))
-    return vals
-
-
-def digests(out: np.ndarray) -> np.ndarray:
-    """(blocks, channels) first 8 bytes of SHA-256 of each channel's float64 bytes, per block."""
-    n = out.shape[0]
-    out = np.where(np.isnan(out), np.nan, out)  # one NaN: its sign and payload bits are no result
-    blocks = []
-    for b in range(0, n, BLOCK):
-        blk = np.ascontiguousarray(out[b:b + BLOCK])
-        blocks.append([int.from_bytes(hashlib.sha256(blk[:, j].tobytes()).digest()[:8], "little")
-                       for j in range(out.shape[1])])
-    return np.array(blocks, dtype=np.uint64)
-
-
 class Recorder:
     """Wraps ControlCycle's methods for one run, recording each call."""
 
@@ -90,9 +65,7 @@ class Recorder:
         self.s: list[tuple] = []
         self.sp: list[tuple] = []
         self.unified: list[int] = []
-        self.out: list[list[float]] = []
         self.causes: list[str] = []
-        self.transitions: list = []
 
     def take(self, c, op: str, k: int, s=None, cause: str = "") -> None:
         sp = c.setpoints
@@ -106,8 +79,7 @@ class Recorder:
     def arrays(self) -> dict:
         return {"op": np.array(self.op, np.uint8), "k": np.array(self.k, np.int64),
                 "s": np.array(self.s, np.float64), "sp": np.array(self.sp, np.float64),
-                "unified": np.array(self.unified, np.uint8), "out": digests(np.array(self.out, np.float64)),
-                "causes": np.array(json.dumps(self.causes)), "transitions": np.array(json.dumps(self.transitions))}
+                "unified": np.array(self.unified, np.uint8), "causes": np.array(json.dumps(self.causes))}
 
 
 def record_scenario(name: str) -> tuple[dict, object]:
@@ -125,10 +97,7 @@ def record_scenario(name: str) -> tuple[dict, object]:
             s = a[0] if op in ("step", "fault_step") else None
             k = a[-1] if op in ("step", "fault_step") else a[0]
             rec.take(self, op, k, s, a[1] if op == "enter_fault" else "")
-            n0 = len(self.sup.transitions)  # the loop drains the list into its event log
             r = f(self, *a)
-            rec.out.append(outputs(self))
-            rec.transitions += self.sup.transitions[n0:]
             return r
         return call
 
@@ -177,8 +146,6 @@ def replay_injected(base: dict, cfg) -> dict:
             c.enter_fault(k, "injected")
         else:
             getattr(c, op)(k)
-        rec.out.append(outputs(c))
-    rec.transitions = list(c.sup.transitions)
     return rec.arrays()
 
 
@@ -197,15 +164,13 @@ def main() -> None:
     # the sample and set points of the injected run are contact-loss's but for INJECTIONS: not stored twice
     for k in ("s", "sp", "k"):
         del arrays[f"injected/{k}"]
-    arrays["channels"] = np.array(json.dumps([ch.name for ch in CONTROL_CHANNELS]))
     arrays["injections"] = np.array(json.dumps(INJECTIONS))
     arrays["ops"] = np.array(json.dumps(OPS))
-    arrays["block"] = np.array(BLOCK)
     DATA.mkdir(exist_ok=True)
-    np.savez_compressed(DATA / "parity_pre13.npz", **arrays)
+    np.savez_compressed(DATA / "cycle_inputs.npz", **arrays)
     frozen = {name: json.loads(cfg.model_dump_json()) for name, cfg in cfgs.items()}
-    (DATA / "parity_pre13_config.json").write_text(json.dumps(frozen, indent=1, sort_keys=True) + "\n")
-    print(f"wrote {DATA / 'parity_pre13.npz'} ({(DATA / 'parity_pre13.npz').stat().st_size / 1e6:.2f} MB)")
+    (DATA / "cycle_inputs_config.json").write_text(json.dumps(frozen, indent=1, sort_keys=True) + "\n")
+    print(f"wrote {DATA / 'cycle_inputs.npz'} ({(DATA / 'cycle_inputs.npz').stat().st_size / 1e6:.2f} MB)")
 
 
 if __name__ == "__main__":
