@@ -3,8 +3,12 @@
 
 Runs `pneuctl sim` on each `config/scenarios/*.yaml` (through the command line, so it works
 on any version of the code), reads each recording's raw rows without importing pneuctl,
-and prints one SHA-256 per channel. Channels that measure the machine (compute and wall
-times) are left out: they differ run to run by nature.
+and prints one SHA-256 per channel and one of the event log (every event in order, without
+its wall-clock time stamp). Channels that measure the machine (compute and wall times) are
+left out: they differ run to run by nature. Besides the shipped scenarios, two randomised
+fault-injection runs (every fault kind of the SIL injector three times at random times,
+channels and durations, 40 resets; seeds 11 and 12) cover the watchdog's and the cycle's
+unusual paths.
 
     .venv/bin/python scripts/scenario_digests.py --save digests.json        # before a change
     .venv/bin/python scripts/scenario_digests.py --compare digests.json     # after it
@@ -28,6 +32,39 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SKIP = {"compute_ns", "wake_latency_ns"}  # machine timing, not results
+EVENT_SKIP = {"wall_time"}  # when an event was logged, on the wall clock
+KINDS = ["drop", "freeze", "spike", "nan", "stale", "timeout", "driver_error", "transient_error", "stall"]
+CHANNELS = ["p11", "p12", "p21", "p22", "x1", "x2"]
+SPIKE = {"p11": 9e5, "p12": -3e5, "p21": 4e5, "p22": 8e5, "x1": 0.004, "x2": -0.03}
+RANDOM_SEEDS = (11, 12)
+
+
+def random_faults(repo: Path, d: Path, seed: int) -> Path:
+    """Torque control in contact with every fault kind three times and 40 resets, at random."""
+    import random
+
+    rng = random.Random(seed)
+    duration = 2.4
+    faults = []
+    for kind in KINDS * 3:
+        ev: dict = {"at": round(rng.uniform(0.3, duration - 0.1), 4), "kind": kind}
+        ev["duration"] = 0.001 if kind == "stall" else rng.choice([0.0, 0.0, round(rng.uniform(0.001, 0.05), 4)])
+        if kind in ("drop", "freeze", "spike", "nan"):
+            ev["channel"] = rng.choice(CHANNELS)
+        if kind == "spike":
+            ev["value"] = SPIKE[ev["channel"]]
+        faults.append(ev)
+    resets = sorted(round(rng.uniform(0.3, duration - 0.01), 4) for _ in range(40))
+    sc = {"name": f"random-faults-{seed}", "config": str(repo / "config" / "sil.yaml"), "duration": duration,
+          "seed": 3, "overrides": {"watchdog": {"on_fault": "hold", "clear_cycles": 10},
+                                   "supervisor": {"realign_time": 0.05, "hold_time": 0.05},
+                                   "sil": {"contact": {"enabled": True}}},
+          "trajectory": {"start": 0.0, "segments": [{"move_to": -0.8, "duration": 0.2}]},
+          "torque": {"offset": 0.3, "amplitude": 0.1, "frequency": 5.0},
+          "faults": faults, "commands": [{"at": t, "command": "reset"} for t in resets]}
+    path = d / f"random-faults-{seed}.yaml"
+    path.write_text(json.dumps(sc))
+    return path
 
 
 def read_rows(path: Path) -> dict[str, np.ndarray]:
@@ -52,8 +89,12 @@ def digests(repo: Path, scenario: Path, python: str) -> dict[str, str]:
         if r.returncode != 0:
             raise SystemExit(f"{scenario.name}: pneuctl sim failed ({r.returncode}): {r.stderr.strip()[-500:]}")
         tel = read_rows(Path(d) / "telemetry")
-    return {k: hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest()[:16]
-            for k, v in tel.items() if k not in SKIP}
+        events = [json.loads(line) for line in (Path(d) / "events.jsonl").read_text().splitlines() if line.strip()]
+    out = {k: hashlib.sha256(np.ascontiguousarray(v).tobytes()).hexdigest()[:16]
+           for k, v in tel.items() if k not in SKIP}
+    text = "\n".join(json.dumps({k: v for k, v in e.items() if k not in EVENT_SKIP}, sort_keys=True) for e in events)
+    out["events"] = hashlib.sha256(text.encode()).hexdigest()[:16]
+    return out
 
 
 def main() -> None:
@@ -62,14 +103,18 @@ def main() -> None:
     ap.add_argument("--save", help="write the digests to this JSON file")
     ap.add_argument("--compare", help="compare with digests saved earlier")
     ap.add_argument("--python", default=sys.executable)
-    ap.add_argument("scenarios", nargs="*", help="scenario files (default: config/scenarios/*.yaml of --repo)")
+    ap.add_argument("scenarios", nargs="*", help="scenario files (default: config/scenarios/*.yaml of --repo and "
+                    "the randomised fault-injection runs)")
     args = ap.parse_args()
     repo = Path(args.repo).resolve()
-    files = [Path(s).resolve() for s in args.scenarios] or sorted((repo / "config" / "scenarios").glob("*.yaml"))
     out = {}
-    for f in files:
-        out[f.stem] = digests(repo, f, args.python)
-        print(f"{f.stem}: {len(out[f.stem])} channels", flush=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        files = [Path(s).resolve() for s in args.scenarios] or (
+            sorted((repo / "config" / "scenarios").glob("*.yaml"))
+            + [random_faults(repo, Path(tmp), seed) for seed in RANDOM_SEEDS])
+        for f in files:
+            out[f.stem] = digests(repo, f, args.python)
+            print(f"{f.stem}: {len(out[f.stem]) - 1} channels and the events", flush=True)
     if args.save:
         Path(args.save).write_text(json.dumps(out, indent=1, sort_keys=True))
         print(f"saved {args.save}")
