@@ -34,6 +34,6 @@ if ! installed; then
     .venv/bin/python -c "from hal.sil import Plant; from hal.model.params import ModelParams, PlantConfig; Plant(ModelParams.from_config(PlantConfig()))"
     # in one process: the loop's one compiled call links the two compiled in it (code loaded
     # from the cache would be compiled again for it)
-    .venv/bin/python -c "from pneuctl.config import load_config; from pneuctl.control.cycle import ControlCycle; from pneuctl.runtime.watchdog import Watchdog; from pneuctl.runtime.judged_step import JudgedStep; c = load_config('config/sil.yaml'); JudgedStep(Watchdog.from_config(c), ControlCycle.from_config(c))"
+    .venv/bin/python -c "from pneuctl.config import load_config; from pneuctl.control.cycle import ControlCycle; from pneuctl.runtime.watchdog import Watchdog; from pneuctl.runtime import step; c = load_config('config/sil.yaml'); step.compiled(Watchdog.from_config(c), ControlCycle.from_config(c))"
     echo "$want" > "$stamp"
 fi

@@ -106,7 +106,7 @@ def bits(x: Any) -> Any:
 
 def state_of(block: Any) -> dict[str, Any]:
     """Every attribute of a control block, floats as exact bits; a block whose state array has
-    named slots (pneuctl.control.jit.slots) by those names."""
+    named slots (pneuctl.control.layout.views) by those names."""
     d = dict(vars(block))
     names = getattr(type(block), "SLOTS", None)
     if names is not None:

@@ -13,7 +13,9 @@ import pytest
 from hal.contract import GroundTruth, SensorSample
 from pneuctl import commands
 from pneuctl.config import load_config
-from pneuctl.runtime.channels import LoopStats, channels, row_function
+from pneuctl.control.cycle import Out
+from pneuctl.control.layout import length
+from pneuctl.runtime.channels import CONTROL_CHANNELS, LoopStats, channels, row_function
 from pneuctl.runtime.command_port import CommandPort, Request
 from pneuctl.runtime.session import Session
 
@@ -153,10 +155,15 @@ class Bag:
 def test_every_named_channel_holds_the_value_of_its_source():
     chans = channels(ground_truth=True)
     values = {ch.source: 1000 + i for i, ch in enumerate(chans)}
-    row = row_function(chans)(Bag("c", values), Bag("s", values), Bag("L", values), Bag("g", values))
+    outputs = [0.0] * length(Out)
+    for m in Out:
+        if f"o.{m.name}" in values:
+            outputs[int(m)] = float(values[f"o.{m.name}"])
+    row = row_function(chans)(outputs, Bag("s", values), Bag("L", values), Bag("g", values))
     assert len(row) == len(chans)
     for ch, v in zip(chans, row):
         assert v == values[ch.source], ch.name
+    assert {ch.name for ch in CONTROL_CHANNELS} == {m.name for m in Out if m.dtype}  # one declaration
 
 
 def test_the_sources_name_real_attributes(tmp_path):
@@ -165,21 +172,23 @@ def test_the_sources_name_real_attributes(tmp_path):
     with Session.open(cfg, realtime=False) as s:
         s.run(3)
         loop = s.loop
-        row = loop.row(s.cycle, loop.sample, loop.stats_row, s.driver.truth())
+        row = loop.row(s.cycle.o.tolist(), loop.sample, loop.stats_row, s.driver.truth())
     by_name = dict(zip([c.name for c in loop.channels], row))
     assert by_name["q"] == s.cycle.est.q and by_name["tank_energy"] == s.cycle.tank.T
     assert by_name["p12"] == loop.sample.p12 and by_name["xp2"] == loop.sample.x2
     assert by_name["sample_index"] == loop.sample.index and by_name["state"] == s.cycle.sup.state
 
 
-def test_a_source_must_be_an_attribute_path():
+def test_a_source_must_be_an_output_or_an_attribute_path():
     from pneuctl.recording.telemetry import Channel
 
-    for bad in ("__import__('os').system('x')", "c.est.q + 1", "x.q", "c..q", "c.q()"):
-        with pytest.raises(ValueError, match="source must be an attribute path"):
+    for bad in ("__import__('os').system('x')", "s.p11 + 1", "x.q", "s..q", "s.q()", "o.q.x", "c.est.q"):
+        with pytest.raises(ValueError, match="source must be an output"):
             row_function([Channel("a", "", "", "f8", bad)])
+    with pytest.raises(ValueError, match="not an output of the cycle"):
+        row_function([Channel("a", "", "", "f8", "o.nothing")])
     with pytest.raises(ValueError, match="declared twice"):
-        row_function([Channel("a", "", "", "f8", "c.t"), Channel("a", "", "", "f8", "c.q")])
+        row_function([Channel("a", "", "", "f8", "o.t"), Channel("a", "", "", "f8", "o.q")])
 
 
 def test_ground_truth_channels_only_with_ground_truth():

@@ -140,12 +140,12 @@ def test_reset_defines_every_piece_of_state(params, nonfinite):
     for x in inputs:
         c.update(*x)
         spools.append(c.x_spool)
-        gated += (c.S < 0.0 and c.x_spool >= 1.0) or (c.S > 0.0 and c.x_spool <= -1.0)
+        gated += (c.s < 0.0 and c.x_spool >= 1.0) or (c.s > 0.0 and c.x_spool <= -1.0)
     assert max(spools) == 1.0 and min(spools) == -1.0 and gated > 10
     c = make_controller(params)
     for x in inputs[:245]:
         c.update(*x)
-    assert c.x_spool in (1.0, -1.0) and c.S != 0.0 and c.dFd != 0.0 and c.S_int != 0.0
+    assert c.x_spool in (1.0, -1.0) and c.s != 0.0 and c.dfd != 0.0 and c.s_int != 0.0
     c.reset()
     fresh = make_controller(params)
     assert nonfinite.state_of(c) == nonfinite.state_of(fresh)

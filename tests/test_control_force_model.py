@@ -187,7 +187,7 @@ def test_reset_defines_the_model_state(params, nonfinite):
     c = controller(params)
     for x in inputs[:245]:
         c.update(*x)
-    assert c.xs_model != 0.0 and c.vs_model != 0.0 and c.e_pred != 0.0
+    assert c.xs != 0.0 and c.vs != 0.0 and c.e_pred != 0.0
     c.reset()
     fresh = controller(params)
     assert nonfinite.state_of(c) == nonfinite.state_of(fresh)

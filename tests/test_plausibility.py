@@ -26,7 +26,7 @@ from pneuctl.experiments.sim import ScenarioScript
 from pneuctl.runtime import plausibility
 from pneuctl.runtime.plausibility import SensorModel, repeat_probability
 from pneuctl.runtime.session import Session
-from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig, plausibility_limits
+from pneuctl.runtime.watchdog import WK, Watchdog, WatchdogConfig, plausibility_limits
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"
@@ -331,33 +331,32 @@ def _session_run(tmp_path: Path, duration: float, hook, overrides: dict | None =
         return s, res
 
 
-def test_the_loop_reports_every_command_it_wrote(tmp_path, monkeypatch):
-    """The watchdog learns each command right after the driver got it (the loop's report):
-    at the start of cycle k the SIL valves hold exactly what was reported in cycle k - 1."""
-    seen: list[tuple[float, float]] = []
-    orig = Watchdog.commanded
-
-    def spy(self, cmd):
-        seen.append((cmd.u1, cmd.u2))
-        orig(self, cmd)
-
-    monkeypatch.setattr(Watchdog, "commanded", spy)
+def test_the_watchdog_learns_every_command_the_loop_wrote(tmp_path):
+    """The step leaves each cycle's command in the watchdog's record, and takes it as what the
+    valves hold once the loop says the write went through: at the start of cycle k the SIL
+    valves hold the command of cycle k - 1, and the watchdog's spool model is driven by it in
+    cycle k's judgement (it holds cycle k - 2's until then)."""
 
     class Held:
         def attach(self, session):
             self.drv = session.driver
+            self.wd = session.loop.watchdog
+            self.cmd: list[tuple[float, float]] = []
+            self.next: list[tuple[float, float]] = []
             self.held: list[tuple[float, float]] = []
 
         def __call__(self, k, t):
-            c = self.drv.command
-            self.held.append((c.u1, c.u2))
+            c, wk, x = self.drv.command, self.wd.wk, self.wd.checks.x
+            self.cmd.append((c.u1, c.u2))
+            self.next.append((float(wk[WK.U1_NEXT]), float(wk[WK.U2_NEXT])))
+            self.held.append((float(x[plausibility.X.U1]), float(x[plausibility.X.U2])))
 
     hook = Held()
     s, res = _session_run(tmp_path, 0.2, hook)
     assert res.faults == [] and s.loop.watchdog.checks.armed
-    assert len(seen) == res.cycles  # one report per cycle
-    assert hook.held[1:] == seen[:-1]
-    assert len(set(seen)) > 100  # the controller's commands, not a constant
+    assert hook.next[1:] == hook.cmd[1:]  # the command the step left is what the driver got
+    assert hook.held[2:] == hook.cmd[1:-1]  # ... and what the next judgement took as held
+    assert len(set(hook.cmd)) > 100  # the controller's commands, not a constant
 
 
 def test_the_spool_model_follows_the_plants_spool(tmp_path):

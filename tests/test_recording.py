@@ -18,6 +18,7 @@ import hal
 from hal.contract import CycleInfo, Driver, DriverError, SensorSample, ValveCommand
 from pneuctl import commands
 from pneuctl.config import load_config
+from pneuctl.control import force_control as fc
 from pneuctl.control.cycle import ControlCycle, safe_command_of
 from pneuctl.control.supervisor import STATE_NAMES, State
 from pneuctl.recording.direct import DirectRecorder
@@ -127,18 +128,17 @@ def test_normal_end(cfg, tmp_path):
 def test_exception_inside_a_control_block(cfg, tmp_path, monkeypatch):
     p = tmp_path / FILE_NAME
     drv, cycle, writer, loop, events = make_loop(cfg, p)
-    # the blocks run inside one compiled step, so the exception is injected around it: in
-    # `took`, where every path of the loop's compute ends (pneuctl.runtime.judged_step)
-    orig = cycle.took
+    # the blocks run inside the loop's one compiled step, so the exception is injected around it
+    orig = loop._step
     calls = [0]
 
-    def took(k, code, u1, u2):
+    def step(*a):
         calls[0] += 1
         if calls[0] == 38:  # in cycle 37
             raise ZeroDivisionError("injected in the allocation")
-        return orig(k, code, u1, u2)
+        return orig(*a)
 
-    monkeypatch.setattr(cycle, "took", took)
+    monkeypatch.setattr(loop, "_step", step)
     with pytest.raises(ZeroDivisionError, match="injected"):
         loop.run(1000)
     res = loop.result
@@ -151,16 +151,16 @@ def test_exception_inside_a_control_block(cfg, tmp_path, monkeypatch):
 def test_keyboard_interrupt(cfg, tmp_path, monkeypatch):
     p = tmp_path / FILE_NAME
     drv, cycle, writer, loop, events = make_loop(cfg, p)
-    orig = cycle.took
+    orig = loop._step
     calls = [0]
 
-    def took(k, code, u1, u2):
+    def step(*a):
         calls[0] += 1
         if calls[0] == 21:
             raise KeyboardInterrupt
-        return orig(k, code, u1, u2)
+        return orig(*a)
 
-    monkeypatch.setattr(cycle, "took", took)
+    monkeypatch.setattr(loop, "_step", step)
     with pytest.raises(KeyboardInterrupt):
         loop.run(None)
     assert loop.result.cycles == 20 and isinstance(loop.result.error, KeyboardInterrupt)
@@ -186,15 +186,17 @@ def test_request_stop(cfg, tmp_path):
 def test_a_nan_command_never_reaches_the_valves(cfg, tmp_path, monkeypatch):
     p = tmp_path / FILE_NAME
     drv, cycle, writer, loop, events = make_loop(cfg, p)
-    orig = ControlCycle.took  # where every path of the loop's compute ends
+    # the force controller of cylinder 1 computes NaN in cycle 10 (a NaN surface gain): the
+    # chain itself gives the non-finite command, inside the loop's one step
+    orig = loop._step
+    k1 = cycle.mem[0]["fc1_k"]
+    lam = float(k1[fc.K.LAM])
 
-    def took(self, k, code, u1, u2):
-        cmd = orig(self, k, code, u1, u2)
-        if k == 10:
-            cmd.u1 = math.nan
-        return cmd
+    def step(*a):
+        k1[fc.K.LAM] = math.nan if round(a[14] / 4e-4) == 10 else lam
+        return orig(*a)
 
-    monkeypatch.setattr(ControlCycle, "took", took)
+    monkeypatch.setattr(loop, "_step", step)
     res = loop.run(30)
     assert drv.writes[1 + 10] == SAFE
     assert all(math.isfinite(u) for w in drv.writes for u in w)

@@ -16,11 +16,12 @@ import pytest
 from hal.contract import SensorSample, SensorStatus, ValveCommand
 from hal.model.params import ModelParams, PlantConfig
 from hal.sil.driver import SilDriver
-from pneuctl.control.cycle import ControlCycle
+from pneuctl.control import force_control as fc
 from pneuctl.control.supervisor import State
 from pneuctl.experiments.scenario import load_scenario
 from pneuctl.experiments.sim import run_scenario
 from pneuctl.recording.telemetry import load
+from pneuctl.runtime import step as step_module
 from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig
 
 REPO = Path(__file__).resolve().parent.parent
@@ -53,6 +54,18 @@ def make(**cfg) -> Watchdog:
     return Watchdog(WatchdogConfig(**cfg), P)
 
 
+def check(wd: Watchdog, s: SensorSample | None, cmd: ValveCommand | None, lateness_ns: int,
+          driver_error: str | None) -> str | None:
+    """One whole cycle as the loop's step judges it: the sample, then (clean) the command,
+    then (clean) the command on the valves."""
+    cause = wd.check_sample(s, lateness_ns, driver_error)
+    if cause is None and cmd is not None:
+        cause = wd.check_command(cmd)
+        if cause is None:
+            wd.commanded(cmd)
+    return cause
+
+
 class Feed:
     """Feeds a watchdog one cycle at a time with fresh sequence numbers."""
 
@@ -63,11 +76,11 @@ class Feed:
     def clean(self, n: int = 1, lateness_ns: int = 0) -> None:
         for _ in range(n):
             self.seq += 1
-            assert self.wd.check(good(self.seq), OK_CMD, lateness_ns, None) is None
+            assert check(self.wd, good(self.seq), OK_CMD, lateness_ns, None) is None
 
     def bad(self, **kw) -> str | None:
         self.seq += 1
-        return self.wd.check(good(self.seq, **kw), OK_CMD, 0, None)
+        return check(self.wd, good(self.seq, **kw), OK_CMD, 0, None)
 
 
 def test_clean_samples_never_fault():
@@ -118,36 +131,36 @@ def test_limits_are_inclusive():
 
 def test_driver_error_and_non_finite_command():
     wd = make()
-    cause = wd.check(good(1), OK_CMD, 0, "bus off")
+    cause = check(wd, good(1), OK_CMD, 0, "bus off")
     assert cause == "driver error: bus off" and wd.fault == cause
     wd2 = make()
-    cause = wd2.check(good(1), ValveCommand(math.nan, 5.0), 0, None)
+    cause = check(wd2, good(1), ValveCommand(math.nan, 5.0), 0, None)
     assert cause.startswith("non-finite valve command") and wd2.fault == cause
     wd3 = make()
-    assert wd3.check(good(1), ValveCommand(5.0, -math.inf), 0, None).startswith("non-finite")
+    assert check(wd3, good(1), ValveCommand(5.0, -math.inf), 0, None).startswith("non-finite")
     # a write error is judged without a sample or command
     wd4 = make()
-    assert wd4.check(None, None, 0, "write: timeout") == "driver error: write: timeout"
+    assert check(wd4, None, None, 0, "write: timeout") == "driver error: write: timeout"
 
 
 def test_stale_needs_stale_cycles_repeats_in_a_row():
     wd = make(stale_cycles=3)
-    wd.check(good(10), OK_CMD, 0, None)
-    assert wd.check(good(10), OK_CMD, 0, None) is None  # 1st repeat
-    assert wd.check(good(10), OK_CMD, 0, None) is None  # 2nd
-    assert wd.check(good(11), OK_CMD, 0, None) is None  # new data: the count restarts
-    assert wd.check(good(11), OK_CMD, 0, None) is None
-    assert wd.check(good(11), OK_CMD, 0, None) is None
+    check(wd, good(10), OK_CMD, 0, None)
+    assert check(wd, good(10), OK_CMD, 0, None) is None  # 1st repeat
+    assert check(wd, good(10), OK_CMD, 0, None) is None  # 2nd
+    assert check(wd, good(11), OK_CMD, 0, None) is None  # new data: the count restarts
+    assert check(wd, good(11), OK_CMD, 0, None) is None
+    assert check(wd, good(11), OK_CMD, 0, None) is None
     assert wd.fault is None
-    cause = wd.check(good(11), OK_CMD, 0, None)  # 3rd repeat in a row
+    cause = check(wd, good(11), OK_CMD, 0, None)  # 3rd repeat in a row
     assert cause is not None and "stale" in cause and "11" in cause and wd.fault == cause
 
 
 def test_stale_status_bit_counts_as_a_repeat():
     wd = make(stale_cycles=2)
-    wd.check(good(1), OK_CMD, 0, None)
-    assert wd.check(good(2, status=SensorStatus.STALE), OK_CMD, 0, None) is None
-    assert "stale" in wd.check(good(3, status=SensorStatus.STALE), OK_CMD, 0, None)
+    check(wd, good(1), OK_CMD, 0, None)
+    assert check(wd, good(2, status=SensorStatus.STALE), OK_CMD, 0, None) is None
+    assert "stale" in check(wd, good(3, status=SensorStatus.STALE), OK_CMD, 0, None)
 
 
 def test_consecutive_late_cycles():
@@ -159,7 +172,7 @@ def test_consecutive_late_cycles():
     f.clean(4, lateness_ns=late)
     assert wd.fault is None
     f.seq += 1
-    cause = wd.check(good(f.seq), OK_CMD, late, None)  # the 5th in a row
+    cause = check(wd, good(f.seq), OK_CMD, late, None)  # the 5th in a row
     assert cause == "5 consecutive late cycles (limit 5)" and wd.fault == cause
 
 
@@ -169,7 +182,7 @@ def test_one_cycle_later_than_late_max():
     f.clean(3)
     f.clean(1, lateness_ns=5 * MS)  # exactly the limit: not a fault
     f.seq += 1
-    cause = wd.check(good(f.seq), OK_CMD, 5 * MS + 1, None)
+    cause = check(wd, good(f.seq), OK_CMD, 5 * MS + 1, None)
     assert cause is not None and "late" in cause and "5 ms" in cause and wd.fault == cause
 
 
@@ -258,7 +271,7 @@ def test_estop_latches_in_the_next_check_and_clears_by_the_same_rules():
     wd.estop("uid 1000 pid 42")
     assert wd.fault is None  # nothing happens until the loop judges the next cycle
     f.seq += 1
-    cause = wd.check(good(f.seq), OK_CMD, 0, None)
+    cause = check(wd, good(f.seq), OK_CMD, 0, None)
     assert cause == wd.fault == "estop (uid 1000 pid 42)" and wd.new_fault and wd.estopped
     ok, msg = wd.request_reset()
     assert not ok and "still present" in msg  # in its own cycle the cause is present
@@ -333,15 +346,22 @@ def _run(kind: str, out: Path, commands: list, monkeypatch: pytest.MonkeyPatch):
 
         monkeypatch.setattr(SilDriver, "read", read)
     elif kind == "nan_command":
-        orig_took = ControlCycle.took  # where every path of the loop's compute ends
+        # the force controller of cylinder 2 computes NaN in the window (a NaN surface gain):
+        # the chain itself produces the non-finite command, inside the loop's one step
+        compiled = step_module.compiled
 
-        def took(self, k, code, u1, u2):
-            cmd = orig_took(self, k, code, u1, u2)
-            if K_AT <= k < K_END:
-                cmd.u2 = math.nan
-            return cmd
+        def nan_gain(wd, cycle):
+            real = compiled(wd, cycle)
+            k2 = cycle.mem[0]["fc2_k"]
+            lam = float(k2[fc.K.LAM])
 
-        monkeypatch.setattr(ControlCycle, "took", took)
+            def stepped(*a):
+                k = round(a[14] / Ts)
+                k2[fc.K.LAM] = math.nan if K_AT <= k < K_END else lam
+                return real(*a)
+            return stepped
+
+        monkeypatch.setattr(step_module, "compiled", nan_gain)
     f = _scenario(out.parent / f"{out.name}.yaml", kind, faults, commands)
     ls = load_scenario(f)
     run = run_scenario(ls, out)

@@ -229,7 +229,7 @@ def test_the_blocks_as_plain_python_judge_as_the_compiled_step(contact_loss):
 
     stream = _transform(calls[:6000], fault)
     py = Watchdog.from_config(cfg)
-    py._step = wd_module.sample
+    py._judge = wd_module.judge_cycle
     a, b = wc.replay(stream, Watchdog.from_config(cfg)), wc.replay(stream, py)
     assert all(_same(x, y) for x, y in zip(a, b))
     assert any(isinstance(r, str) for r, _ in a)

@@ -21,37 +21,51 @@ from __future__ import annotations
 
 import numpy as np
 
-from pneuctl.control.jit import block, state_array
+from pneuctl.control.jit import block
+from pneuctl.control.layout import Slots, state_array
 
 _INF = float("inf")
 
-SATURATED = 0
-NX = 1
-R, F_MIN, F_MAX, F_P, TAU_MAX = range(5)
-NP = 5
+
+
+class X(Slots):
+    """The allocation's state."""
+
+    SATURATED = "", "+1 / -1 when the last joint torque command hit +-tau_max, else 0"
+
+
+class K(Slots):
+    """The allocation's parameters."""
+
+    R = "m", "pulley radius"
+    F_MIN = "N", "smallest tendon tension allowed"
+    F_MAX = "N", "largest tendon tension allowed"
+    F_P = "N", "pretension F_P of (7)"
+    TAU_MAX = "N m", "largest joint torque, r (F_max - F_min)"
+
 
 
 @block
 def allocate(x, p, tau_d):
     """Returns (tau actually allocated, F_d1, F_d2); (0, F_P, F_P) for a NaN or +-inf tau_d."""
-    lim = p[TAU_MAX]
+    lim = p[K.TAU_MAX]
     if tau_d > lim:
         if tau_d == _INF:
-            return 0.0, p[F_P], p[F_P]
+            return 0.0, p[K.F_P], p[K.F_P]
         tau_d = lim
-        x[SATURATED] = 1.0
+        x[X.SATURATED] = 1.0
     elif tau_d >= -lim:  # inside the range; NaN fails this comparison as it failed the one above
-        x[SATURATED] = 0.0
+        x[X.SATURATED] = 0.0
     elif tau_d > -_INF:
         tau_d = -lim
-        x[SATURATED] = -1.0
+        x[X.SATURATED] = -1.0
     else:  # -inf or NaN
-        return 0.0, p[F_P], p[F_P]
-    half = tau_d / (2.0 * p[R])
-    F1 = p[F_P] + half
-    F2 = p[F_P] - half
+        return 0.0, p[K.F_P], p[K.F_P]
+    half = tau_d / (2.0 * p[K.R])
+    F1 = p[K.F_P] + half
+    F2 = p[K.F_P] - half
     # guard against rounding at the limits
-    lo, hi = p[F_MIN], p[F_MAX]  # comparisons, not min(max()): cheaper, same values
+    lo, hi = p[K.F_MIN], p[K.F_MAX]  # comparisons, not min(max()): cheaper, same values
     F1 = lo if F1 < lo else hi if F1 > hi else F1
     F2 = lo if F2 < lo else hi if F2 > hi else F2
     return tau_d, F1, F2
@@ -68,14 +82,14 @@ class ForceAllocation:
         self.F_P = pretension
         # largest |tau| keeping both tendons in range: limited by the nearer bound
         self.tau_max = 2.0 * r * min(F_max - pretension, pretension - F_min)
-        self.x = state_array(NX, x)
-        self.p = state_array(NP, p)
+        self.x = state_array(X, x)
+        self.p = state_array(K, p)
         self.p[:] = (r, F_min, F_max, pretension, self.tau_max)
 
     @property
     def saturated(self) -> int:
         """+1 / -1 when the last tau_d was cut at +/- tau_max, else 0."""
-        return int(self.x[SATURATED])
+        return int(self.x[X.SATURATED])
 
     def allocate(self, tau_d: float) -> tuple[float, float, float]:
         """Returns (tau actually allocated, F_d1, F_d2); (0, F_P, F_P) for a NaN or +-inf tau_d."""

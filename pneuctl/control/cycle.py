@@ -4,19 +4,25 @@
     -> impedance (9) + PID (10)-(11) through the tank (17)-(23) -> allocation (7)
     -> sliding-mode force control per cylinder -> u1, u2
 
-Pure: the cycle never reads a clock or does I/O; time is k * Ts from the loop. The values
-of the last cycle stay on the object as named attributes, which the telemetry channels
-(pneuctl.runtime.channels) read by name. Set points that an operator or a scenario changes
-(q_d2, tau_d_f, stiffness, damping) are plain attributes of `setpoints`, read once per
-cycle, so a change lands at a cycle boundary.
+Pure: the cycle never reads a clock or does I/O; time is k * Ts from the loop.
 
-Composition (docs/design.md, "The compiled cycle"): each block keeps its state in a slice of
-one state array and its parameters in a slice of one parameter array; `cycle_step` below
-calls the blocks' functions on their slices, compiled as one function with every block
-inlined, so a cycle is one call from Python. The blocks' objects (`est`, `obs`, ...) hold
-views of the same slices, so their Python methods (the fault, reset and exit paths, tests)
-act on the state the compiled step works on: one implementation of every block. After the
-step, `step` copies the values the telemetry reads into plain attributes.
+The record (docs/design.md, "The cycle's record"). Everything a cycle reads and leaves is one
+numpy record, `ControlCycle.mem`, built from declarations: the model's parameters (by
+ModelParams' names), each block's state and parameters (`<block>_x`, `<block>_k`, laid out
+by the block's own `X` and `K` slot declarations, pneuctl/control/layout.py), and the
+outputs (`out`, laid out by `Out` below: what the telemetry records, the status shows and the
+events quote, each with its unit). The compiled `cycle_step` works on that record only; the
+block objects (`est`, `obs`, ...) are views of the same arrays, so tests and tools read and
+set the state the compiled step works on.
+
+One step, several actions. Every cycle is one call of `cycle_step` with a mode: RUN (the
+chain), HOLD (no new sample: the valves hold the last command and no tank power flows),
+FAULT (only the measurement side runs, for the recording; the valves get the safe command),
+FAULT_KEEP (the same without a new estimate: the cycle's own RUN already took the sample),
+and the transitions that go with a fault, ENTER (FAULT in the supervisor, the PID off) and
+LEAVE (after a cleared reset: every block in a defined state, q_d realigning from the
+angle). The loop's step (pneuctl/runtime/step.py) picks the mode from what the watchdog
+found; there is no other path through the blocks.
 
 The safe command is the one of the valves' config (`plant.valve.safe_voltage`), the same
 object the driver writes on its exit paths: FAULT and exit never disagree on what is safe.
@@ -26,6 +32,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from hal.contract import SensorSample, ValveCommand
 from hal.model.params import ModelParams
@@ -41,98 +48,213 @@ from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.control.estimation import StateEstimator
 from pneuctl.control.force_control import SlidingModeForceController
 from pneuctl.control.impedance import damping_from_ratio, impedance_torque
-from pneuctl.control.jit import cached, entry_point, model_record
+from pneuctl.control.jit import block, cached, entry_point, model_record
+from pneuctl.control.layout import FLAG, Slots, View, length
 from pneuctl.control.observer import MomentumObserver
 from pneuctl.control.shaping import shaping
 from pneuctl.control.supervisor import State, Supervisor
 from pneuctl.control.tank import EnergyTank
 from pneuctl.control.torque_pid import TorquePID
 
-# The state array: each block's slice, then the cycle's own slots.
-_XE = 0
-_XO = _XE + es.NX
-_XS = _XO + ob.NX
-_XP = _XS + sv.NX
-_XT = _XP + pd.NX
-_XA = _XT + tk.NX
-_XF1 = _XA + al.NX
-_XF2 = _XF1 + fc.NX
-STARTED = _XF2 + fc.NX
-NX = STARTED + 1
-# The parameter array, likewise.
-_PE = 0
-_PO = _PE + es.NP
-_PS = _PO + ob.NP
-_PP = _PS + sv.NP
-_PT = _PP + pd.NP
-_PA = _PT + tk.NP
-_PF1 = _PA + al.NP
-_PF2 = _PF1 + fc.NP
-BAND = _PF2 + fc.NP
-WIDTH, U_MIN, U_MAX = BAND + 1, BAND + 2, BAND + 3
-NP = BAND + 4
 
-HOLD = -1  # cycle_step's code for a refused sample (no block ran past the estimator)
+class Out(Slots):
+    """What a cycle leaves: every output the telemetry records (in this order, with this
+    dtype), the status shows and the events quote. `g_hat` (no dtype) is not recorded."""
+
+    t = "s", "cycle time k * Ts", 1, "f8"
+    state = "", "supervisor state (names in the header)", 1, "i1"
+    q = "rad", "joint angle from both encoders (8)", 1, "f8"
+    dq = "rad/s", "filtered joint velocity", 1, "f8"
+    q_d = "rad", "impedance set point", 1, "f8"
+    q_d2 = "rad", "desired trajectory", 1, "f8"
+    tau_m = "N m", "motor torque from pressures (2),(5)", 1, "f8"
+    tau_ext_hat = "N m", "momentum observer estimate of the external torque (12)", 1, "f8"
+    tau_d_f = "N m", "desired contact torque", 1, "f8"
+    tau_imp = "N m", "impedance torque (9)", 1, "f8"
+    tau_trq = "N m", "PID torque-controller output (10)", 1, "f8"
+    Gamma = "N m", "torque-controller torque applied after tank and shaping", 1, "f8"
+    tau_d = "N m", "joint torque command after saturation (23)", 1, "f8"
+    rho = "", "shaping function (24)-(25)", 1, "f8"
+    tank_energy = "J", "tank energy T after this cycle", 1, "f8"
+    tank_power_in = "W", "power stored in the tank this cycle", 1, "f8"
+    tank_power_out = "W", "power drawn from the tank this cycle", 1, "f8"
+    tank_limited = "", "the tank cut the torque controller's torque this cycle (T at T_l)", 1, "i1"
+    d_imp = "N m s/rad", "impedance damping used this cycle", 1, "f8"
+    k_imp = "N m/rad", "impedance stiffness used this cycle", 1, "f8"
+    pid_enabled = "", "torque PID active (the paper's alpha of (10))", 1, "i1"
+    F_d1 = "N", "desired tension, cylinder 1", 1, "f8"
+    F_d2 = "N", "desired tension, cylinder 2", 1, "f8"
+    F_t1 = "N", "tension from pressures, cylinder 1", 1, "f8"
+    F_t2 = "N", "tension from pressures, cylinder 2", 1, "f8"
+    u1 = "V", "valve voltage 1, as written to the driver", 1, "f8"
+    u2 = "V", "valve voltage 2, as written to the driver", 1, "f8"
+    g_hat = "N m", "gravity torque of the controller's model at q", 1, ""
+
+
+class C(Slots):
+    """The cycle's own state."""
+
+    STARTED = FLAG, "the first sample has been taken (the filters started from it)"
+
+
+class CK(Slots):
+    """The cycle's own parameters."""
+
+    BAND = "rad", "shaping: the robustness band Delta_q_s1"
+    WIDTH = "rad", "shaping: the raised cosine's width d_max"
+    U_MIN = "V", "lowest valve voltage"
+    U_MAX = "V", "highest valve voltage"
+    U1_SAFE = "V", "the safe command of valve 1"
+    U2_SAFE = "V", "the safe command of valve 2"
+
+
+# the blocks' arrays in the record, by name: each block's state `<name>_x` and parameters `<name>_k`
+BLOCKS: dict[str, tuple[type[Slots], type[Slots]]] = {
+    "est": (es.X, es.K), "obs": (ob.X, ob.K), "sup": (sv.X, sv.K), "pid": (pd.X, pd.K), "tank": (tk.X, tk.K),
+    "alloc": (al.X, al.K), "fc1": (fc.X, fc.K), "fc2": (fc.X, fc.K), "cyc": (C, CK)}
+ARRAYS = {**{f"{b}_{part}": length(s) for b, (x, k) in BLOCKS.items() for part, s in (("x", x), ("k", k))},
+          "out": length(Out)}
+
+# modes of cycle_step: one action (the low bits), and the transitions before it
+RUN, HOLD, FAULT_STEP, FAULT_KEEP = 1, 2, 3, 4
+ACTION = 7
+ENTER, LEAVE = 8, 16
+# the state each transition code leads to (the supervisor's codes, pneuctl/control/supervisor.py)
+TARGET = {sv.TO_CONTACT: State.CONTACT, sv.CONTACT_LOST: State.HOLD, sv.MODE_IMPEDANCE: State.HOLD,
+          sv.HOLD_OVER: State.REALIGN, sv.REALIGNED: State.TRACKING, sv.FAULTED: State.FAULT,
+          sv.FAULT_RESET: State.REALIGN}
 FAULT = State.FAULT  # read every cycle: an enum member's lookup on its class costs ~70 ns
-
-# The output array: what a step leaves for the telemetry, in the order `publish` copies it
-# into the attributes the channels read (pneuctl.runtime.channels).
-(O_Q, O_DQ, O_TAU_M, O_F_T1, O_F_T2, O_G_HAT, O_TAU_EXT_HAT, O_RHO, O_Q_D, O_TAU_IMP, O_TAU_TRQ, O_GAMMA, O_TAU_D,
- O_F_D1, O_F_D2, O_T, O_P_IN, O_P_OUT, O_LIMITED) = range(19)
-NOUT = 19
+_FAULT = float(State.FAULT)
 
 
-@cached
-def cycle_step(mem, p11, p12, p21, p22, x1, x2, t, q_d2, tau_d_f, k_imp, d_imp, unified):
-    """One cycle of the whole chain (module docstring). Returns the transition code (HOLD for a
-    refused sample) and the valve voltages; the values the telemetry reads go into the
-    output array O (only the voltages are needed before the write; `publish` copies the rest
-    after it)."""
-    P = mem[0]  # the model's parameters, and the state and parameter arrays X and PP
-    X, PP = P.X, P.PP
-    xe, xo, xs, xp = X[_XE:_XO], X[_XO:_XS], X[_XS:_XP], X[_XP:_XT]
-    xt, xa, xf1, xf2 = X[_XT:_XA], X[_XA:_XF1], X[_XF1:_XF2], X[_XF2:STARTED]
-    pe, po, ps, pp = PP[_PE:_PO], PP[_PO:_PS], PP[_PS:_PP], PP[_PP:_PT]
-    pt, pa, pf1, pf2 = PP[_PT:_PA], PP[_PA:_PF1], PP[_PF1:_PF2], PP[_PF2:BAND]
-    if not es.estimate(xe, pe, P, p11, p12, p21, p22, x1, x2):
-        # a non-finite sample (the loop's watchdog judges samples first, so this is the
-        # defence behind it): no block runs on it, the valves hold the last command
-        return HOLD, 0.0, 0.0
-    q, dq = xe[es.Q], xe[es.DQ]
-    if X[STARTED] == 0.0:
-        X[STARTED] = 1.0
+@block
+def run(m, p11, p12, p21, p22, x1, x2, t, q_d2, tau_d_f, k_imp, d_imp, unified):
+    """The chain on one sample: the transition code and the valve voltages, every output in
+    `out`. A refused sample (non-finite: the watchdog judges samples first, so this is the
+    defence behind it) runs no block past the estimator: the hold of `hold`, code -1."""
+    xe, pe, xo, po = m.est_x, m.est_k, m.obs_x, m.obs_k
+    xs, ps, xp, pp = m.sup_x, m.sup_k, m.pid_x, m.pid_k
+    xt, pt, xa, pa = m.tank_x, m.tank_k, m.alloc_x, m.alloc_k
+    xc, pc, o = m.cyc_x, m.cyc_k, m.out
+    if not es.estimate(xe, pe, m, p11, p12, p21, p22, x1, x2):
+        hold(o)
+        return -1
+    q, dq = xe[es.X.Q], xe[es.X.DQ]
+    if xc[C.STARTED] == 0.0:
+        xc[C.STARTED] = 1.0
         es.estimator_reset(xe, q)
         dq = 0.0
         ob.observer_reset(xo, po, 0.0)
-        xs[sv.Q_D] = q_d2
-    g_hat = P.gml * math.cos(q)
-    tau_ext_hat = ob.observe(xo, po, dq, xe[es.TAU_M], g_hat)
-    rho = shaping(q, xs[sv.Q_D], xs[sv.PUSH], PP[BAND], PP[WIDTH]) if xp[pd.ENABLED] != 0.0 else 1.0
+        xs[sv.X.Q_D] = q_d2
+    g_hat = m.gml * math.cos(q)
+    tau_ext_hat = ob.observe(xo, po, dq, xe[es.X.TAU_M], g_hat)
+    rho = shaping(q, xs[sv.X.Q_D], xs[sv.X.PUSH], pc[CK.BAND], pc[CK.WIDTH]) if xp[pd.X.ENABLED] != 0.0 else 1.0
     code = sv.supervise(xs, ps, t, q, tau_ext_hat, rho, q_d2, unified)
-    q_d = xs[sv.Q_D]
-    if xs[sv.PID_CHANGED] != 0.0:
-        if xs[sv.PID_ON] != 0.0:
+    q_d = xs[sv.X.Q_D]
+    if xs[sv.X.PID_CHANGED] != 0.0:
+        if xs[sv.X.PID_ON] != 0.0:
             pd.pid_enable(xp, pp, tau_ext_hat, tau_d_f)
             rho = 1.0
         else:
             pd.pid_disable(xp)
     tau_imp = impedance_torque(k_imp, d_imp, q_d, q, dq, g_hat)
-    tau_trq = pd.pid_update(xp, pp, tau_d_f, tau_ext_hat, xa[al.SATURATED])
+    tau_trq = pd.pid_update(xp, pp, tau_d_f, tau_ext_hat, xa[al.X.SATURATED])
     Gamma, p_in, p_out, limited = tk.tank_step(xt, pt, dq, rho * tau_trq, d_imp)
     tau_d, F_d1, F_d2 = al.allocate(xa, pa, tau_imp + Gamma)
-    rdq = P.r * dq  # piston velocities: x_p1' = -r q', x_p2' = r q'
-    u1 = fc.force_control(xf1, pf1, P, F_d1, p11, p12, x1, -rdq)
-    u2 = fc.force_control(xf2, pf2, P, F_d2, p21, p22, x2, rdq)
-    lo, hi = PP[U_MIN], PP[U_MAX]
+    rdq = m.r * dq  # piston velocities: x_p1' = -r q', x_p2' = r q'
+    u1 = fc.force_control(m.fc1_x, m.fc1_k, m, F_d1, p11, p12, x1, -rdq)
+    u2 = fc.force_control(m.fc2_x, m.fc2_k, m, F_d2, p21, p22, x2, rdq)
+    lo, hi = pc[CK.U_MIN], pc[CK.U_MAX]
     u1 = lo if u1 < lo else hi if u1 > hi else u1
     u2 = lo if u2 < lo else hi if u2 > hi else u2
-    o = P.O
-    o[O_Q], o[O_DQ], o[O_TAU_M], o[O_F_T1], o[O_F_T2] = xe[es.Q], xe[es.DQ], xe[es.TAU_M], xe[es.F_T1], xe[es.F_T2]
-    o[O_G_HAT], o[O_TAU_EXT_HAT], o[O_RHO], o[O_Q_D] = g_hat, tau_ext_hat, rho, q_d
-    o[O_TAU_IMP], o[O_TAU_TRQ], o[O_GAMMA], o[O_TAU_D] = tau_imp, tau_trq, Gamma, tau_d
-    o[O_F_D1], o[O_F_D2] = F_d1, F_d2
-    o[O_T], o[O_P_IN], o[O_P_OUT], o[O_LIMITED] = xt[tk.T], p_in, p_out, 1.0 if limited else 0.0
-    return code, u1, u2
+    measured(o, xe)
+    o[Out.g_hat], o[Out.tau_ext_hat], o[Out.rho], o[Out.q_d] = g_hat, tau_ext_hat, rho, q_d
+    o[Out.tau_imp], o[Out.tau_trq], o[Out.Gamma], o[Out.tau_d] = tau_imp, tau_trq, Gamma, tau_d
+    o[Out.F_d1], o[Out.F_d2] = F_d1, F_d2
+    o[Out.tank_energy], o[Out.tank_power_in], o[Out.tank_power_out] = xt[tk.X.T], p_in, p_out
+    o[Out.tank_limited] = 1.0 if limited else 0.0
+    o[Out.u1], o[Out.u2] = u1, u2
+    return code
+
+
+@block
+def measured(o, xe):
+    """The estimator's values into the outputs."""
+    o[Out.q], o[Out.dq], o[Out.tau_m] = xe[es.X.Q], xe[es.X.DQ], xe[es.X.TAU_M]
+    o[Out.F_t1], o[Out.F_t2] = xe[es.X.F_T1], xe[es.X.F_T2]
+
+
+@block
+def hold(o):
+    """No block runs: the valves hold the last command, and no tank power flows (the recorded
+    powers must say so, or the energy balance read from the telemetry would count the last
+    cycle's again)."""
+    o[Out.tank_power_in] = o[Out.tank_power_out] = 0.0
+    o[Out.tank_limited] = 0.0
+
+
+@block
+def outputs_off(o, pc):
+    """FAULT and exit: no torque asked for, no tank power, the safe command."""
+    hold(o)
+    o[Out.tau_trq] = o[Out.Gamma] = o[Out.tau_d] = 0.0
+    o[Out.F_d1] = o[Out.F_d2] = 0.0
+    o[Out.rho] = 1.0
+    o[Out.u1], o[Out.u2] = pc[CK.U1_SAFE], pc[CK.U2_SAFE]
+
+
+@block
+def leave(m, t):
+    """After a cleared reset, every block in a defined state: the filters restart from the
+    current angle, the PID is off and empty, the tank keeps what it holds (clamped to its
+    bounds; never refilled, which would inject energy), q_d realigns from the angle."""
+    xe, o = m.est_x, m.out
+    q = xe[es.X.Q]
+    es.estimator_reset(xe, q)
+    ob.observer_reset(m.obs_x, m.obs_k, 0.0)
+    pd.pid_reset(m.pid_x)
+    tk.tank_recover(m.tank_x, m.tank_k)
+    fc.force_control_reset(m.fc1_x)
+    fc.force_control_reset(m.fc2_x)
+    measured(o, xe)
+    o[Out.tank_energy] = m.tank_x[tk.X.T]
+    hold(o)
+    return sv.supervisor_resume(m.sup_x, t, q)
+
+
+def step(mem, mode, p11, p12, p21, p22, x1, x2, t, q_d2, tau_d_f, k_imp, d_imp, unified):
+    """One call of the cycle in `mode` (module docstring). Returns the transitions it took
+    (supervisor codes, the first in the low 4 bits, the next in the 4 above) and the valve
+    voltages."""
+    m = mem[0]
+    o = m.out
+    trans = 0
+    if mode & ENTER:
+        trans = sv.supervisor_fault(m.sup_x, t)
+        pd.pid_disable(m.pid_x)
+    if mode & LEAVE:
+        trans = leave(m, t)
+    action = mode & ACTION
+    if action != 0:
+        o[Out.t] = t
+    if action == RUN:
+        code = run(m, p11, p12, p21, p22, x1, x2, t, q_d2, tau_d_f, k_imp, d_imp, unified)
+        if code > 0:
+            trans = trans | (code << 4) if trans else code
+    elif action == HOLD:
+        hold(o)
+    elif action == FAULT_STEP or action == FAULT_KEEP:
+        if action == FAULT_STEP and es.estimate(m.est_x, m.est_k, m, p11, p12, p21, p22, x1, x2):
+            measured(o, m.est_x)
+        outputs_off(o, m.cyc_k)
+    o[Out.state] = m.sup_x[sv.X.STATE]
+    o[Out.pid_enabled] = m.pid_x[pd.X.ENABLED]
+    o[Out.q_d2], o[Out.tau_d_f], o[Out.k_imp], o[Out.d_imp] = q_d2, tau_d_f, k_imp, d_imp
+    return trans, o[Out.u1], o[Out.u2]
+
+
+# the compiled cycle: every block inlined (pneuctl/control/jit.py)
+cycle_step = cached(step)
 
 
 @dataclass
@@ -144,51 +266,50 @@ class Setpoints:
 
 
 class ControlCycle:
+    """The record of one control chain, its block objects (views of it), its set points, and
+    the compiled step."""
+
     def __init__(self, P: ModelParams, ctrl: ControllerConfig, sup: SupervisorConfig, Ts: float,
                  safe: ValveCommand | None = None):
         self.P = P
         self.Ts = Ts
         self.cfg = ctrl
-        self.mem = model_record(P, X=NX, PP=NP, O=NOUT)
-        self.X = X = self.mem["X"][0]
-        self.PP = PP = self.mem["PP"][0]
-        self.out = self.mem["O"][0]
-        self._fresh = False  # the output array holds a step that `publish` has not copied yet
-        self.est = StateEstimator(P, Ts, ctrl.estimator.velocity_cutoff, X[_XE:_XO], PP[_PE:_PO])
-        self.obs = MomentumObserver(P.J_c, ctrl.observer.gain, Ts, X[_XO:_XS], PP[_PO:_PS])
+        self.mem = model_record(P, **ARRAYS)
+        m = self.mem[0]
+        self.est = StateEstimator(P, Ts, ctrl.estimator.velocity_cutoff, m["est_x"], m["est_k"])
+        self.obs = MomentumObserver(P.J_c, ctrl.observer.gain, Ts, m["obs_x"], m["obs_k"])
         pretension = ctrl.allocation.pretension or 0.5 * (P.F_min + P.F_max)
-        self.alloc = ForceAllocation(P.r, P.F_min, P.F_max, pretension, X[_XA:_XF1], PP[_PA:_PF1])
+        self.alloc = ForceAllocation(P.r, P.F_min, P.F_max, pretension, m["alloc_x"], m["alloc_k"])
         pid = ctrl.torque_pid
         self.pid = TorquePID(pid.kp, pid.kd, pid.ki, Ts, pid.derivative_filter, self.alloc.tau_max,
                              ctrl.observer.gain if pid.reference_filter else 0.0, pid.feedforward,
-                             X[_XP:_XT], PP[_PP:_PT])
+                             m["pid_x"], m["pid_k"])
         tkc = ctrl.tank
-        self.tank = EnergyTank(tkc.initial, tkc.lower, tkc.upper, Ts, X[_XT:_XA], PP[_PT:_PA])
+        self.tank = EnergyTank(tkc.initial, tkc.lower, tkc.upper, Ts, m["tank_x"], m["tank_k"])
         fcc = ctrl.force
-        self.fc1 = SlidingModeForceController.from_config(P, Ts, fcc, X[_XF1:_XF2], PP[_PF1:_PF2])
-        self.fc2 = SlidingModeForceController.from_config(P, Ts, fcc, X[_XF2:STARTED], PP[_PF2:BAND])
-        self.sup = Supervisor(sup, X[_XS:_XP], PP[_PS:_PP])
-        self.band = PP[BAND] = ctrl.shaping.band
-        self.width = PP[WIDTH] = ctrl.shaping.width
+        self.fc1 = SlidingModeForceController.from_config(P, Ts, fcc, m["fc1_x"], m["fc1_k"])
+        self.fc2 = SlidingModeForceController.from_config(P, Ts, fcc, m["fc2_x"], m["fc2_k"])
+        self.sup = Supervisor(sup, m["sup_x"], m["sup_k"])
+        self.safe = safe if safe is not None else ValveCommand(P.u_center, P.u_center)
+        k = m["cyc_k"]
+        k[CK.BAND], k[CK.WIDTH] = ctrl.shaping.band, ctrl.shaping.width
+        k[CK.U_MIN], k[CK.U_MAX] = P.u_min, P.u_max
+        k[CK.U1_SAFE], k[CK.U2_SAFE] = self.safe.u1, self.safe.u2
         imp = ctrl.impedance
         self.setpoints = Setpoints(stiffness=imp.stiffness)
         self.damping_ratio: float | None = None
         self.set_impedance(imp.stiffness, damping_ratio=imp.damping_ratio, damping=imp.damping)
-        self.safe = safe if safe is not None else ValveCommand(P.u_center, P.u_center)
-        self.cmd = ValveCommand(self.safe.u1, self.safe.u2)  # until the first step: what activate wrote
-        self.u_min, self.u_max = PP[U_MIN], PP[U_MAX] = P.u_min, P.u_max
-        # outputs of the last cycle (telemetry)
-        self.t = 0.0
-        self.g_hat = 0.0
-        self.tau_ext_hat = 0.0
-        self.rho = 1.0
-        self.q_d = 0.0
-        self.tau_imp = 0.0
-        self.tau_trq = 0.0
-        self.Gamma = 0.0
-        self.tau_d = 0.0
-        self.F_d1 = self.F_d2 = 0.0
-        self._step = entry_point(cycle_step, self.mem, *(0.0,) * 11, True)
+        # the outputs before the first step: what activate wrote, a full tank, no torque
+        self.o = m["out"]
+        self.out: Any = View(Out, self.o)
+        out = self.out
+        out.rho = 1.0
+        out.tank_energy = tkc.initial
+        out.u1, out.u2 = self.safe.u1, self.safe.u2
+        sp = self.setpoints
+        out.q_d2, out.tau_d_f, out.k_imp, out.d_imp = sp.q_d2, sp.tau_d_f, sp.stiffness, sp.damping
+        self.cmd = ValveCommand(self.safe.u1, self.safe.u2)  # the command of the last step
+        self._step = entry_point(cycle_step, self.mem, 0, *(0.0,) * 11, True)
 
     @classmethod
     def from_config(cls, cfg) -> ControlCycle:
@@ -218,119 +339,70 @@ class ControlCycle:
     def faulted(self) -> bool:
         return self.sup.state is FAULT
 
-    def enter_fault(self, k: int, cause: str) -> None:
-        """FAULT: the PID goes off and step() returns the safe command until leave_fault()."""
-        self.sup.fault(k * self.Ts, cause)
-        self.pid.disable()
+    @property
+    def state(self) -> State:
+        return self.sup.state
 
-    def leave_fault(self, k: int) -> None:
-        """After a cleared reset, every block in a defined state: the filters restart from the
-        current sample, the PID is off and empty, the tank keeps what it holds (clamped to its
-        bounds; never refilled, which would inject energy), q_d realigns from the angle."""
-        q = self.est.q
-        self.est.reset(q)
-        self.obs.reset(0.0)
-        self.pid.reset()
-        self.tank.recover()
-        self.fc1.reset()
-        self.fc2.reset()
-        self.sup.resume(k * self.Ts, q)
+    def transitions(self, t: float, trans: int, fault: str = "") -> None:
+        """Record the transitions a step took (its `trans`), with their causes; `fault`: the
+        text of the fault a FAULTED transition is for."""
+        out = self.out
+        sup = self.sup
+        while trans:
+            code = trans & 15
+            trans >>= 4
+            if code:
+                sup.record(t, sup.state, code, out.tau_ext_hat, out.q, fault, TARGET[code])
+
+    # --- the block's step from Python, one mode per call (tests, tools, the exit path) -----------
+    def call(self, mode: int, s: SensorSample | None, k: int, fault: str = "") -> ValveCommand:
+        """One call of the compiled step in `mode` for cycle k; its transitions recorded."""
+        t = k * self.Ts
+        sp = self.setpoints
+        if s is None:
+            s = _NO_SAMPLE
+        trans, u1, u2 = self._step(self.mem, mode, s.p11, s.p12, s.p21, s.p22, s.x1, s.x2, t, sp.q_d2,
+                                   sp.tau_d_f, sp.stiffness, sp.damping, self.sup.unified)
+        if trans:
+            self.transitions(t, trans, fault)
+        cmd = self.cmd
+        cmd.u1, cmd.u2 = u1, u2
+        return cmd
 
     def step(self, s: SensorSample, k: int) -> ValveCommand:
-        """One cycle: `compute`, then `publish` (every output on its attribute)."""
-        cmd = self.compute(s, k)
-        self.publish()
-        return cmd
-
-    def compute(self, s: SensorSample, k: int) -> ValveCommand:
-        """The cycle's valve command from sample s: every block steps. Only the command, the
-        state and a transition are Python objects after it; the values the telemetry reads
-        are in the output array until `publish`. The loop writes the command between the two,
-        so the valves get it without waiting for ~20 attribute copies."""
-        t = k * self.Ts
-        self.t = t
-        sup = self.sup
-        if sup.state is FAULT:
-            return self.fault_step(s, k)
-        sp = self.setpoints
-        code, u1, u2 = self._step(self.mem, s.p11, s.p12, s.p21, s.p22, s.x1, s.x2, t,
-                                  sp.q_d2, sp.tau_d_f, sp.stiffness, sp.damping, sup.unified)
-        return self.took(k, code, u1, u2)
-
-    def took(self, k: int, code: int, u1: float, u2: float) -> ValveCommand:
-        """After `cycle_step` ran for cycle k (here, or inside the loop's one compiled call,
-        pneuctl.runtime.judged_step): its code and voltages into the state and the command."""
-        if code:
-            if code == HOLD:
-                self.est.valid = False
-                return self.hold_step(k)
-            # the PID is switched only with a transition
-            out = self.out
-            self.sup.record(self.t, self.sup.state, code, float(out[O_TAU_EXT_HAT]), float(out[O_Q]))
-            self.pid.enabled = bool(self.X[_XP + pd.ENABLED])
-        self.est.valid = True
-        self._fresh = True
-        cmd = self.cmd
-        cmd.u1 = u1
-        cmd.u2 = u2
-        return cmd
-
-    def publish(self) -> None:
-        """The last compute's outputs onto the attributes the telemetry and the status read
-        (nothing when there is no new compute since the last publish)."""
-        if not self._fresh:
-            return
-        self._fresh = False
-        (q, dq, tau_m, F_t1, F_t2, self.g_hat, self.tau_ext_hat, self.rho, self.q_d, self.tau_imp, self.tau_trq,
-         self.Gamma, self.tau_d, self.F_d1, self.F_d2, T, p_in, p_out, limited) = self.out.tolist()
-        est = self.est
-        est.q, est.dq, est.tau_m, est.F_t1, est.F_t2 = q, dq, tau_m, F_t1, F_t2
-        tank = self.tank
-        tank.T, tank.power_in, tank.power_out, tank.limited = T, p_in, p_out, limited != 0.0
+        """One cycle on sample s: the chain, or the fault step while in FAULT."""
+        return self.call(FAULT_STEP if self.faulted else RUN, s, k)
 
     def hold_step(self, k: int) -> ValveCommand:
         """A cycle without a usable sample (a transient driver error): no block runs, the
         valves hold the last command, and no tank power flows in this cycle."""
-        self.publish()
-        self.t = k * self.Ts
-        self.tank.power_in = self.tank.power_out = 0.0
-        self.tank.limited = False
-        return self.cmd
+        return self.call(HOLD, None, k)
 
     def fault_step(self, s: SensorSample, k: int) -> ValveCommand:
         """In FAULT only the measurement side runs (for the recording); the valves get the safe state."""
-        self.publish()  # a compute of this cycle whose command was refused: its values stay recorded
-        self.t = k * self.Ts
-        est = self.est
-        try:
-            est.update(s.p11, s.p12, s.p21, s.p22, s.x1, s.x2)
-        except (ValueError, ZeroDivisionError, OverflowError):
-            pass  # a broken sample must not end the recording of the fault
-        self._outputs_off()
-        return self.cmd
+        return self.call(FAULT_STEP, s, k)
+
+    def enter_fault(self, k: int, cause: str) -> None:
+        """FAULT: the PID goes off and the steps give the safe command until leave_fault()."""
+        self.call(ENTER, None, k, cause)
+
+    def leave_fault(self, k: int) -> None:
+        """After a cleared reset, every block in a defined state (`leave`), q_d realigning."""
+        self.call(LEAVE, None, k)
 
     def final_step(self, k: int) -> ValveCommand:
-        """The exit path wrote the safe command: record that as the state STOPPED."""
-        self.publish()
-        self.t = k * self.Ts
+        """The exit path wrote the safe command: the outputs say so, as the state STOPPED (not a
+        cycle: nothing is computed)."""
+        o = self.o
+        o[Out.t] = k * self.Ts
         self.sup.state = State.STOPPED
-        self.X[_XS + sv.STATE] = float(State.STOPPED)
-        self._outputs_off()
+        self.sup.x[sv.X.STATE] = o[Out.state] = float(State.STOPPED)
+        outputs_off(o, self.mem[0]["cyc_k"])
+        self.cmd.u1, self.cmd.u2 = self.safe.u1, self.safe.u2
         return self.cmd
 
-    def _outputs_off(self) -> None:
-        # the tank does not step here: no power flows (and the recorded powers must say so, or
-        # the energy balance read from the telemetry would count the last cycle's again)
-        self.tank.power_in = self.tank.power_out = 0.0
-        self.tank.limited = False
-        self.tau_trq = self.Gamma = self.tau_d = 0.0
-        self.F_d1 = self.F_d2 = 0.0
-        self.rho = 1.0
-        self.cmd.u1, self.cmd.u2 = self.safe.u1, self.safe.u2
 
-    @property
-    def state(self) -> State:
-        return self.sup.state
+_NO_SAMPLE = SensorSample()
 
 
 def safe_command_of(plant) -> ValveCommand:

@@ -22,12 +22,29 @@ import numpy as np
 
 from hal.model.params import ModelParams
 from pneuctl.control.finite import all_finite
-from pneuctl.control.jit import block, state_array
+from pneuctl.control.jit import block
+from pneuctl.control.layout import FLAG, Slots, state_array
 
-Q, DQ, V1, Q_PREV, HAS_PREV, TAU_M, F_T1, F_T2 = range(8)
-NX = 8
-A, TS = range(2)
-NP = 2
+
+class X(Slots):
+    """The estimator's state: the values of the last accepted sample and the velocity filter."""
+
+    Q = "rad", "joint angle (8)"
+    DQ = "rad/s", "filtered joint velocity"
+    V1 = "rad/s", "first section of the velocity filter"
+    Q_PREV = "rad", "angle of the previous accepted sample"
+    HAS_PREV = FLAG, "Q_PREV holds an angle"
+    TAU_M = "N m", "motor torque from the pressures (2),(5)"
+    F_T1 = "N", "tension of tendon 1 from its pressures (2)"
+    F_T2 = "N", "tension of tendon 2 from its pressures (2)"
+
+
+class K(Slots):
+    """The estimator's parameters."""
+
+    A = "", "pole of each velocity-filter section, exp(-2 pi f_c Ts)"
+    TS = "s", "cycle time"
+
 
 
 @block
@@ -41,18 +58,18 @@ def estimate(x, p, P, p11, p12, p21, p22, x1, x2):
     # is NaN, not 0); a finite sum proves every input finite, all_finite settles the rest (finite.py).
     if not isfinite(q + F_t1 + F_t2) and not all_finite(p11, p12, p21, p22, x1, x2):
         return False
-    if x[HAS_PREV] == 0.0:
-        x[Q_PREV] = q
-        x[HAS_PREV] = 1.0
-    raw = (q - x[Q_PREV]) / p[TS]
-    x[Q_PREV] = q
-    b = 1.0 - p[A]
-    x[V1] += b * (raw - x[V1])
-    x[DQ] += b * (x[V1] - x[DQ])
-    x[Q] = q
-    x[F_T1] = F_t1
-    x[F_T2] = F_t2
-    x[TAU_M] = P.r * (F_t1 - F_t2)
+    if x[X.HAS_PREV] == 0.0:
+        x[X.Q_PREV] = q
+        x[X.HAS_PREV] = 1.0
+    raw = (q - x[X.Q_PREV]) / p[K.TS]
+    x[X.Q_PREV] = q
+    b = 1.0 - p[K.A]
+    x[X.V1] += b * (raw - x[X.V1])
+    x[X.DQ] += b * (x[X.V1] - x[X.DQ])
+    x[X.Q] = q
+    x[X.F_T1] = F_t1
+    x[X.F_T2] = F_t2
+    x[X.TAU_M] = P.r * (F_t1 - F_t2)
     return True
 
 
@@ -64,19 +81,19 @@ def estimator_reset(x, q):
     difference quotient (as at power-up) and q keeps the last accepted angle.
     """
     if isfinite(q):
-        x[Q_PREV] = q
-        x[Q] = q
-        x[HAS_PREV] = 1.0
+        x[X.Q_PREV] = q
+        x[X.Q] = q
+        x[X.HAS_PREV] = 1.0
     else:
-        x[HAS_PREV] = 0.0
-    x[V1] = 0.0
-    x[DQ] = 0.0
+        x[X.HAS_PREV] = 0.0
+    x[X.V1] = 0.0
+    x[X.DQ] = 0.0
 
 
 def estimator_params(p: np.ndarray, Ts: float, velocity_cutoff: float) -> None:
     # two cascaded exact first-order sections: y += (1 - a)(u - y), a zero-order-hold pole
-    p[A] = math.exp(-2.0 * math.pi * velocity_cutoff * Ts)
-    p[TS] = Ts
+    p[K.A] = math.exp(-2.0 * math.pi * velocity_cutoff * Ts)
+    p[K.TS] = Ts
 
 
 class StateEstimator:
@@ -85,44 +102,40 @@ class StateEstimator:
     one 1 um count is 70 mrad/s); tau_m = r (F_t1 - F_t2) with (2) from the four pressures.
 
     The filter is discretised exactly (zero-order hold) for the cycle time. q, dq, tau_m,
-    F_t1, F_t2 and valid are plain attributes (the telemetry reads them every cycle), copied
-    from the state after every call; in a ControlCycle the cycle copies them after its step.
+    F_t1 and F_t2 read the state (the values of the last accepted sample); `valid` says
+    whether the last sample given to `update` was accepted.
     """
 
     def __init__(self, P: ModelParams, Ts: float, velocity_cutoff: float,
                  x: np.ndarray | None = None, p: np.ndarray | None = None):
         self.P = P
         self.Ts = Ts
-        self.x = state_array(NX, x)
-        self.p = state_array(NP, p)
+        self.x = state_array(X, x)
+        self.p = state_array(K, p)
         estimator_params(self.p, Ts, velocity_cutoff)
-        self.q = self.dq = self.tau_m = self.F_t1 = self.F_t2 = 0.0
-        self.valid = True  # False: the last sample was refused (non-finite), the values above are older
+        self.valid = True  # False: the last sample was refused (non-finite), the values are older
+
+    q = property(lambda self: float(self.x[X.Q]), doc=X.Q.doc)
+    dq = property(lambda self: float(self.x[X.DQ]), doc=X.DQ.doc)
+    tau_m = property(lambda self: float(self.x[X.TAU_M]), doc=X.TAU_M.doc)
+    F_t1 = property(lambda self: float(self.x[X.F_T1]), doc=X.F_T1.doc)
+    F_t2 = property(lambda self: float(self.x[X.F_T2]), doc=X.F_T2.doc)
 
     @property
     def a(self) -> float:
-        return float(self.p[A])
+        return float(self.p[K.A])
 
     @property
     def v1(self) -> float:
-        return float(self.x[V1])
+        return float(self.x[X.V1])
 
     @property
     def q_prev(self) -> float | None:
-        return float(self.x[Q_PREV]) if self.x[HAS_PREV] else None
-
-    def pull(self) -> None:
-        """The plain attributes from the state."""
-        x = self.x
-        self.q, self.dq, self.tau_m, self.F_t1, self.F_t2 = (
-            float(x[Q]), float(x[DQ]), float(x[TAU_M]), float(x[F_T1]), float(x[F_T2]))
+        return float(self.x[X.Q_PREV]) if self.x[X.HAS_PREV] else None
 
     def reset(self, q: float) -> None:
         estimator_reset(self.x, q)
-        self.pull()
 
     def update(self, p11: float, p12: float, p21: float, p22: float, x1: float, x2: float) -> None:
         """Take one sample; a sample with a NaN or +-inf is refused: state held, `valid` = False."""
         self.valid = estimate(self.x, self.p, self.P, p11, p12, p21, p22, x1, x2)
-        if self.valid:
-            self.pull()

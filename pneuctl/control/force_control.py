@@ -69,15 +69,47 @@ from hal.model.gas import psi
 from hal.model.params import ModelParams
 from hal.model.valve import net_rate, path_opening, spool_for_rate, spool_voltage
 from pneuctl.control.finite import all_finite
-from pneuctl.control.jit import model_block, slots, state_array
+from pneuctl.control.jit import model_block
+from pneuctl.control.layout import FLAG, Slots, state_array, views
 
-# state
-FD_PREV, HAS_FD, DFD, S, X_SPOOL, S_INT, XS, VS, E_PRED = range(9)
-NX = 9
-# parameters; LEAK_MODEL and SPOOL_MODEL are 0.0 / 1.0
-(TS, LAM, K, PHI, A_F, K_FLOW, KI, S_INT_MAX, LEAK_MODEL, SPOOL_MODEL,
- A0, A1, A3, B0, B1, B3, LAG, V_TO_X, LEAD) = range(19)
-NP = 19
+
+class X(Slots):
+    """One cylinder's force controller state."""
+
+    FD_PREV = "N", "the previous desired tension"
+    HAS_FD = FLAG, "FD_PREV holds a tension"
+    DFD = "N/s", "filtered rate of the desired tension"
+    S = "N", "sliding surface S = F - F_d"
+    X_SPOOL = "", "the spool position asked for, -1 .. 1"
+    S_INT = "N s", "integral of S"
+    XS = "", "the spool model's position (Smith predictor)"
+    VS = "1/s", "the spool model's velocity"
+    E_PRED = "N", "the predicted tension error the spool's lag will add"
+
+
+class K(Slots):
+    """One cylinder's force controller parameters."""
+
+    TS = "s", "cycle time"
+    LAM = "1/s", "surface gain lambda"
+    K = "N/s", "switching gain"
+    PHI = "N", "boundary layer"
+    A_F = "", "rate filter pole"
+    K_FLOW = "", "R T / sqrt(T) of the flow (3), (4)"
+    KI = "1/s", "integral gain"
+    S_INT_MAX = "N/s", "bound of the integral's demand"
+    LEAK_MODEL = FLAG, "the inverse models the closed paths' leak"
+    SPOOL_MODEL = FLAG, "the Smith predictor models the spool's lag"
+    A0 = "", "spool step matrix: position from position"
+    A1 = "s", "spool step matrix: position from velocity"
+    A3 = "", "spool step matrix: position from the command"
+    B0 = "1/s", "spool step matrix: velocity from position"
+    B1 = "", "spool step matrix: velocity from velocity"
+    B3 = "1/s", "spool step matrix: velocity from the command"
+    LAG = "s", "the spool's equivalent delay 2 zeta / w"
+    V_TO_X = "s", "spool velocity to position lead 1 / (2 zeta w)"
+    LEAD = "s", "how far ahead the reference is aimed"
+
 
 
 def spool_step_matrices(w: float, zeta: float, Ts: float) -> tuple[tuple[float, ...], ...]:
@@ -105,18 +137,18 @@ def spool_step_matrices(w: float, zeta: float, Ts: float) -> tuple[tuple[float, 
 def force_control_params(p: np.ndarray, P: ModelParams, Ts: float, surface_gain: float, switching_gain: float,
                          boundary_layer: float, rate_filter: float, integral_gain: float, leak_model: bool,
                          spool_model: bool, reference_lead: bool) -> None:
-    p[TS], p[LAM], p[K], p[PHI], p[KI] = Ts, surface_gain, switching_gain, boundary_layer, integral_gain
-    p[A_F] = math.exp(-Ts / rate_filter) if rate_filter > 0 else 0.0
-    p[K_FLOW] = P.R * P.T * P.inv_sqrt_T  # R T / sqrt(T): (3) times (4)
-    p[S_INT_MAX] = 2.0 * boundary_layer / Ts  # bound: the integral alone never asks more than ~2 Phi per cycle
-    p[LEAK_MODEL] = 1.0 if leak_model else 0.0
-    p[SPOOL_MODEL] = 1.0 if spool_model else 0.0
-    (p[A0], p[A1], p[A3]), (p[B0], p[B1], p[B3]) = spool_step_matrices(P.w_spool, P.z_spool, Ts)
-    p[LAG] = 2.0 * P.z_spool / P.w_spool  # the spool's equivalent delay, s
-    p[V_TO_X] = 1.0 / (2.0 * P.z_spool * P.w_spool)
+    p[K.TS], p[K.LAM], p[K.K], p[K.PHI], p[K.KI] = Ts, surface_gain, switching_gain, boundary_layer, integral_gain
+    p[K.A_F] = math.exp(-Ts / rate_filter) if rate_filter > 0 else 0.0
+    p[K.K_FLOW] = P.R * P.T * P.inv_sqrt_T  # R T / sqrt(T): (3) times (4)
+    p[K.S_INT_MAX] = 2.0 * boundary_layer / Ts  # bound: the integral alone never asks more than ~2 Phi per cycle
+    p[K.LEAK_MODEL] = 1.0 if leak_model else 0.0
+    p[K.SPOOL_MODEL] = 1.0 if spool_model else 0.0
+    (p[K.A0], p[K.A1], p[K.A3]), (p[K.B0], p[K.B1], p[K.B3]) = spool_step_matrices(P.w_spool, P.z_spool, Ts)
+    p[K.LAG] = 2.0 * P.z_spool / P.w_spool  # the spool's equivalent delay, s
+    p[K.V_TO_X] = 1.0 / (2.0 * P.z_spool * P.w_spool)
     # the tension follows the predictor's loop through the spool lag, ~ a delay of 2 zeta / w
     # at low frequency, plus half a cycle of the zero-order hold: aim that far ahead
-    p[LEAD] = (2.0 * P.z_spool / P.w_spool + 0.5 * Ts) if (reference_lead and spool_model) else 0.0
+    p[K.LEAD] = (2.0 * P.z_spool / P.w_spool + 0.5 * Ts) if (reference_lead and spool_model) else 0.0
 
 
 @model_block
@@ -153,14 +185,14 @@ def force_control(x, p, P, F_d, p_b, p_r, x_p, dx_p):
     # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
     if not isfinite(F_d + p_b + p_r + x_p + dx_p) and not all_finite(F_d, p_b, p_r, x_p, dx_p):
         return P.u_center
-    Ts = p[TS]
-    if x[HAS_FD] == 0.0:
-        x[FD_PREV] = F_d
-        x[HAS_FD] = 1.0
-    a_f = p[A_F]
-    dFd = a_f * x[DFD] + (1.0 - a_f) * (F_d - x[FD_PREV]) / Ts
-    x[DFD] = dFd
-    x[FD_PREV] = F_d
+    Ts = p[K.TS]
+    if x[X.HAS_FD] == 0.0:
+        x[X.FD_PREV] = F_d
+        x[X.HAS_FD] = 1.0
+    a_f = p[K.A_F]
+    dFd = a_f * x[X.DFD] + (1.0 - a_f) * (F_d - x[X.FD_PREV]) / Ts
+    x[X.DFD] = dFd
+    x[X.FD_PREV] = F_d
     # a dead sensor reads 0 Pa; keep the arithmetic finite (the watchdog judges the sensor)
     if p_b < 1.0e3:
         p_b = 1.0e3
@@ -171,22 +203,22 @@ def force_control(x, p, P, F_d, p_b, p_r, x_p, dx_p):
     F = -p_b * P.A1 + p_r * P.A2 + P.P_atm * P.Ar
     f = P.alpha * (P.A1 * p_b * P.A1 * dx_p / V_b + P.A2 * p_r * P.A2 * dx_p / V_r)
     Sm = F - F_d
-    x[S] = Sm
+    x[X.S] = Sm
     S_ = Sm
-    kf = p[K_FLOW]
-    leak_model = p[LEAK_MODEL] != 0.0
-    spool_model = p[SPOOL_MODEL] != 0.0
+    kf = p[K.K_FLOW]
+    leak_model = p[K.LEAK_MODEL] != 0.0
+    spool_model = p[K.SPOOL_MODEL] != 0.0
     modelled = leak_model or spool_model
     g_plus = g_minus = 0.0
     if modelled:
         # both directions' gains: the closing paths' leak acts against the opening ones
         g_plus, g_minus = gains(P, kf, p_b, p_r, V_b, V_r)
         if spool_model:
-            ahead = x[XS] + x[VS] * p[V_TO_X]
-            e_pred = p[LAG] * (net_rate(ahead, g_plus, g_minus, P) - net_rate(0.0, g_plus, g_minus, P))
-            x[E_PRED] = e_pred
-            S_ = S_ + e_pred - p[LEAD] * dFd
-    sat = S_ / p[PHI]
+            ahead = x[X.XS] + x[X.VS] * p[K.V_TO_X]
+            e_pred = p[K.LAG] * (net_rate(ahead, g_plus, g_minus, P) - net_rate(0.0, g_plus, g_minus, P))
+            x[X.E_PRED] = e_pred
+            S_ = S_ + e_pred - p[K.LEAD] * dFd
+    sat = S_ / p[K.PHI]
     if sat > 1.0:
         sat = 1.0
     elif sat < -1.0:
@@ -194,22 +226,22 @@ def force_control(x, p, P, F_d, p_b, p_r, x_p, dx_p):
     # integrate only while the valve is not saturated in the direction the error drives it
     # (the valve at full opening cannot do more: integrating then only winds up); on the
     # measured error, never the predicted one, so no steady error can stay
-    ki = p[KI]
-    if ki > 0.0 and not ((Sm < 0.0 and x[X_SPOOL] >= 1.0) or (Sm > 0.0 and x[X_SPOOL] <= -1.0)):
-        S_int = x[S_INT] + Sm * Ts
-        lim = p[S_INT_MAX] / ki if ki > 0 else 0.0
-        x[S_INT] = min(max(S_int, -lim), lim)
-    v = dFd - f - p[LAM] * S_ - p[K] * sat - ki * x[S_INT]
+    ki = p[K.KI]
+    if ki > 0.0 and not ((Sm < 0.0 and x[X.X_SPOOL] >= 1.0) or (Sm > 0.0 and x[X.X_SPOOL] <= -1.0)):
+        S_int = x[X.S_INT] + Sm * Ts
+        lim = p[K.S_INT_MAX] / ki if ki > 0 else 0.0
+        x[X.S_INT] = min(max(S_int, -lim), lim)
+    v = dFd - f - p[K.LAM] * S_ - p[K.K] * sat - ki * x[X.S_INT]
     if modelled:
         if leak_model:
             xs = spool_for_rate(v, g_plus, g_minus, P)
         else:
             xs = opening_only(v, g_plus, g_minus, P)
-        x[X_SPOOL] = xs
+        x[X.X_SPOOL] = xs
         if spool_model:
-            xm, vm = x[XS], x[VS]
-            x[XS] = p[A0] * xm + p[A1] * vm + p[A3] * xs
-            x[VS] = p[B0] * xm + p[B1] * vm + p[B3] * xs
+            xm, vm = x[X.XS], x[X.VS]
+            x[X.XS] = p[K.A0] * xm + p[K.A1] * vm + p[K.A3] * xs
+            x[X.VS] = p[K.B0] * xm + p[K.B1] * vm + p[K.B3] * xs
         return spool_voltage(xs, P)
     if v >= 0.0:  # sigma = +1: fill the rod side, vent the bore side
         g = kf * (P.A2 * P.alpha_in * P.P_sup * psi(min(p_r / P.P_sup, 1.0), P) / V_r
@@ -221,11 +253,11 @@ def force_control(x, p, P, F_d, p_b, p_r, x_p, dx_p):
         sign = -1.0
         v = -v
     s = 1.0 if g <= 0.0 else path_opening(v / g, P)
-    x[X_SPOOL] = sign * s
+    x[X.X_SPOOL] = sign * s
     return spool_voltage(sign * s, P)
 
 
-@slots(("_fd_prev", "_has_fd", "dFd", "S", "x_spool", "S_int", "xs_model", "vs_model", "e_pred"))
+@views(X, private=("FD_PREV", "HAS_FD"))
 class SlidingModeForceController:
     def __init__(self, P: ModelParams, Ts: float, surface_gain: float, switching_gain: float,
                  boundary_layer: float, rate_filter: float, integral_gain: float = 0.0,
@@ -235,8 +267,8 @@ class SlidingModeForceController:
         self.Ts = Ts
         self.leak_model = leak_model
         self.spool_model = spool_model
-        self.x = state_array(NX, x)
-        self.p = state_array(NP, p)
+        self.x = state_array(X, x)
+        self.p = state_array(K, p)
         force_control_params(self.p, P, Ts, surface_gain, switching_gain, boundary_layer, rate_filter,
                              integral_gain, leak_model, spool_model, reference_lead)
         self.x[:] = 0.0
@@ -250,7 +282,7 @@ class SlidingModeForceController:
 
     @property
     def Fd_prev(self) -> float | None:
-        return float(self.x[FD_PREV]) if self.x[HAS_FD] else None
+        return float(self.x[X.FD_PREV]) if self.x[X.HAS_FD] else None
 
     def reset(self) -> None:
         """Every piece of state defined: no F_d history, filters and integral 0, spool centred."""
@@ -265,5 +297,5 @@ class SlidingModeForceController:
 
     def gains(self, p_b: float, p_r: float, V_b: float, V_r: float) -> tuple[float, float]:
         """(g_plus, g_minus) of `gains` at these pressures and volumes."""
-        gp, gm = gains.py_func(self.P, float(self.p[K_FLOW]), p_b, p_r, V_b, V_r)
+        gp, gm = gains.py_func(self.P, float(self.p[K.K_FLOW]), p_b, p_r, V_b, V_r)
         return float(gp), float(gm)

@@ -33,24 +33,37 @@ from math import isfinite
 import numpy as np
 
 from pneuctl.control.finite import all_finite
-from pneuctl.control.jit import block, slots, state_array
+from pneuctl.control.jit import block
+from pneuctl.control.layout import FLAG, Slots, state_array, views
 
-XI, TAU_EXT, STARTED = range(3)
-NX = 3
-J_C, A, C = range(3)
-NP = 3
+
+class X(Slots):
+    """The observer's state."""
+
+    XI = "N m", "filter state: the low-passed tau_m - g + C J_c q_dot"
+    TAU_EXT = "N m", "estimate of the external torque (12)"
+    STARTED = FLAG, "XI holds the momentum of a sample"
+
+
+class K(Slots):
+    """The observer's parameters."""
+
+    J_C = "kg m2", "link inertia about the joint"
+    A = "", "filter pole exp(-K_O Ts)"
+    C = "1/s", "momentum gain (1 - a) / Ts"
+
 
 
 @block
 def observer_reset(x, p, dq):
     """Start with tau_ext_hat = 0 at the current momentum (q_dot not finite: at the next update's)."""
-    x[TAU_EXT] = 0.0
+    x[X.TAU_EXT] = 0.0
     if isfinite(dq):
-        x[XI] = p[C] * p[J_C] * dq
-        x[STARTED] = 1.0
+        x[X.XI] = p[K.C] * p[K.J_C] * dq
+        x[X.STARTED] = 1.0
     else:
-        x[XI] = 0.0
-        x[STARTED] = 0.0
+        x[X.XI] = 0.0
+        x[X.STARTED] = 0.0
 
 
 @block
@@ -59,38 +72,38 @@ def observe(x, p, dq, tau_m, g):
 
     A NaN or +-inf argument: state held, returns the last estimate (module docstring).
     """
-    Kp = p[C] * p[J_C] * dq
+    Kp = p[K.C] * p[K.J_C] * dq
     u = tau_m - g + Kp
     # exact: u is linear in all three inputs with nonzero coefficients, so it is finite only
     # if they are (NaN and inf never come back through + and *); all_finite settles an
     # overflow of finite inputs (finite.py)
     if not isfinite(u) and not all_finite(dq, tau_m, g):
-        return x[TAU_EXT]
-    if x[STARTED] == 0.0:
+        return x[X.TAU_EXT]
+    if x[X.STARTED] == 0.0:
         observer_reset(x, p, dq)
-    a = p[A]
-    tau_ext = Kp - x[XI]
-    x[TAU_EXT] = tau_ext
-    x[XI] = a * x[XI] + (1.0 - a) * u
+    a = p[K.A]
+    tau_ext = Kp - x[X.XI]
+    x[X.TAU_EXT] = tau_ext
+    x[X.XI] = a * x[X.XI] + (1.0 - a) * u
     return tau_ext
 
 
 def observer_params(p: np.ndarray, J_c: float, gain: float, Ts: float) -> None:
-    p[J_C] = J_c
-    p[A] = math.exp(-gain * Ts)
+    p[K.J_C] = J_c
+    p[K.A] = math.exp(-gain * Ts)
     # momentum gain (1 - a) / Ts (= K_O to first order): exact for inputs held over a
     # cycle, where K_O itself would over-read momentum changes by K_O Ts / (1 - a) - 1
-    p[C] = (1.0 - p[A]) / Ts
+    p[K.C] = (1.0 - p[K.A]) / Ts
 
 
-@slots(("xi", "tau_ext", "_started"), flags=("_started",))
+@views(X, private=("STARTED",))
 class MomentumObserver:
     def __init__(self, J_c: float, gain: float, Ts: float,
                  x: np.ndarray | None = None, p: np.ndarray | None = None):
         self.J_c = J_c
         self.K = gain
-        self.x = state_array(NX, x)
-        self.p = state_array(NP, p)
+        self.x = state_array(X, x)
+        self.p = state_array(K, p)
         observer_params(self.p, J_c, gain, Ts)
 
     def reset(self, dq: float) -> None:

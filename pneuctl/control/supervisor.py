@@ -39,7 +39,8 @@ import numpy as np
 
 from pneuctl.control.config import SupervisorConfig
 from pneuctl.control.finite import all_finite
-from pneuctl.control.jit import block, slots, state_array
+from pneuctl.control.jit import block
+from pneuctl.control.layout import FLAG, Slots, state_array, views
 
 
 class State(enum.IntEnum):
@@ -54,10 +55,35 @@ class State(enum.IntEnum):
 STATE_NAMES = {s.value: s.name for s in State}
 
 # state and parameter slots
-STATE, Q_D, PUSH, Q_C, T0, Q_D_T0, ABOVE_SINCE, HAS_ABOVE, T_STATE, Q_FROM, PID_ON, PID_CHANGED = range(12)
-NX = 12
-CONTACT_THRESHOLD, CONTACT_TIME, EPSILON, FADE_RATE, HOLD_TIME, REALIGN_TIME = range(6)
-NP = 6
+
+
+class X(Slots):
+    """The supervisor's state."""
+
+    STATE = "", "the State, as a float"
+    Q_D = "rad", "impedance set point q_d"
+    PUSH = "", "direction the torque controller pushes: -1 or +1"
+    Q_C = "rad", "angle at which the contact was recognised"
+    T0 = "s", "time the contact was recognised"
+    Q_D_T0 = "rad", "q_d when the contact was recognised (the fade (26)-(27) starts there)"
+    ABOVE_SINCE = "s", "since when |tau_ext_hat| is above the threshold"
+    HAS_ABOVE = FLAG, "ABOVE_SINCE holds a time"
+    T_STATE = "s", "time the current state was entered"
+    Q_FROM = "rad", "q_d at the start of a realignment"
+    PID_ON = FLAG, "the state wants the PID on"
+    PID_CHANGED = FLAG, "this cycle switched the PID"
+
+
+class K(Slots):
+    """The supervisor's parameters."""
+
+    CONTACT_THRESHOLD = "N m", "|tau_ext_hat| above this is a contact"
+    CONTACT_TIME = "s", "for this long (Delta_t)"
+    EPSILON = "rad", "q_d settles this far past q_c"
+    FADE_RATE = "1/s", "rate of the fade of q_d (27)"
+    HOLD_TIME = "s", "HOLD lasts this long"
+    REALIGN_TIME = "s", "REALIGN lasts this long"
+
 
 # transitions (the supervisor's return value; 0: none)
 TO_CONTACT, CONTACT_LOST, MODE_IMPEDANCE, HOLD_OVER, REALIGNED, FAULTED, FAULT_RESET = range(1, 8)
@@ -77,62 +103,62 @@ def smooth_step(x):
 
 @block
 def supervise(x, p, t, q, tau_ext_hat, rho, q_d2, unified):
-    """Advance one cycle (the impedance set point is then x[Q_D]); returns the transition
+    """Advance one cycle (the impedance set point is then x[X.Q_D]); returns the transition
     taken, 0 for none.
 
     A NaN or +-inf argument: state held, no PID switch, q_d held (module docstring).
     """
-    x[PID_CHANGED] = 0.0
+    x[X.PID_CHANGED] = 0.0
     # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
     if not isfinite(t + q + tau_ext_hat + rho + q_d2) and not all_finite(t, q, tau_ext_hat, rho, q_d2):
         return 0
-    st = x[STATE]
+    st = x[X.STATE]
     if st == _TRACKING:
-        x[Q_D] = q_d2
-        if unified and abs(tau_ext_hat) > p[CONTACT_THRESHOLD]:
-            if x[HAS_ABOVE] == 0.0:
-                x[ABOVE_SINCE] = t
-                x[HAS_ABOVE] = 1.0
-            elif t - x[ABOVE_SINCE] >= p[CONTACT_TIME] - 1e-12:
-                x[T0] = t
-                x[Q_C] = q
-                x[Q_D_T0] = x[Q_D]
+        x[X.Q_D] = q_d2
+        if unified and abs(tau_ext_hat) > p[K.CONTACT_THRESHOLD]:
+            if x[X.HAS_ABOVE] == 0.0:
+                x[X.ABOVE_SINCE] = t
+                x[X.HAS_ABOVE] = 1.0
+            elif t - x[X.ABOVE_SINCE] >= p[K.CONTACT_TIME] - 1e-12:
+                x[X.T0] = t
+                x[X.Q_C] = q
+                x[X.Q_D_T0] = x[X.Q_D]
                 # the environment pushes back against the link: the controller pushes the other way
-                x[PUSH] = -1.0 if tau_ext_hat > 0.0 else 1.0
-                x[PID_ON] = 1.0
-                x[PID_CHANGED] = 1.0
-                x[HAS_ABOVE] = 0.0
-                x[STATE] = _CONTACT
-                x[T_STATE] = t
+                x[X.PUSH] = -1.0 if tau_ext_hat > 0.0 else 1.0
+                x[X.PID_ON] = 1.0
+                x[X.PID_CHANGED] = 1.0
+                x[X.HAS_ABOVE] = 0.0
+                x[X.STATE] = _CONTACT
+                x[X.T_STATE] = t
                 return TO_CONTACT
         else:
-            x[HAS_ABOVE] = 0.0
+            x[X.HAS_ABOVE] = 0.0
     elif st == _CONTACT:
-        target = x[Q_C] + x[PUSH] * p[EPSILON]
+        target = x[X.Q_C] + x[X.PUSH] * p[K.EPSILON]
         # ** 3.0, not ** 3: Python computes both with pow(), numba multiplies out an integer power
-        f = (1.0 - math.exp(-p[FADE_RATE] * (t - x[T0]))) ** 3.0
-        x[Q_D] = (target - x[Q_D_T0]) * f + x[Q_D_T0]
+        f = (1.0 - math.exp(-p[K.FADE_RATE] * (t - x[X.T0]))) ** 3.0
+        x[X.Q_D] = (target - x[X.Q_D_T0]) * f + x[X.Q_D_T0]
         if rho <= 0.0 or not unified:
-            x[PID_ON] = 0.0
-            x[PID_CHANGED] = 1.0
-            x[STATE] = _HOLD
-            x[T_STATE] = t
+            x[X.PID_ON] = 0.0
+            x[X.PID_CHANGED] = 1.0
+            x[X.STATE] = _HOLD
+            x[X.T_STATE] = t
             return CONTACT_LOST if unified else MODE_IMPEDANCE
     elif st == _HOLD:
-        if t - x[T_STATE] >= p[HOLD_TIME] - 1e-12:
-            x[Q_FROM] = x[Q_D]
-            x[STATE] = _REALIGN
-            x[T_STATE] = t
+        if t - x[X.T_STATE] >= p[K.HOLD_TIME] - 1e-12:
+            x[X.Q_FROM] = x[X.Q_D]
+            x[X.STATE] = _REALIGN
+            x[X.T_STATE] = t
             return HOLD_OVER
     elif st == _FAULT:
         pass  # q_d holds; the loop commands the safe state
     elif st == _REALIGN:
-        s = smooth_step((t - x[T_STATE]) / p[REALIGN_TIME])
-        x[Q_D] = x[Q_FROM] + (q_d2 - x[Q_FROM]) * s
+        s = smooth_step((t - x[X.T_STATE]) / p[K.REALIGN_TIME])
+        x[X.Q_D] = x[X.Q_FROM] + (q_d2 - x[X.Q_FROM]) * s
         if s >= 1.0:
-            x[HAS_ABOVE] = 0.0
-            x[STATE] = _TRACKING
-            x[T_STATE] = t
+            x[X.HAS_ABOVE] = 0.0
+            x[X.STATE] = _TRACKING
+            x[X.T_STATE] = t
             return REALIGNED
     return 0
 
@@ -140,10 +166,10 @@ def supervise(x, p, t, q, tau_ext_hat, rho, q_d2, unified):
 @block
 def supervisor_fault(x, t):
     """Enter FAULT (the loop commands the safe state); the PID goes off."""
-    if x[STATE] != _FAULT:
-        x[PID_ON] = 0.0
-        x[STATE] = _FAULT
-        x[T_STATE] = t
+    if x[X.STATE] != _FAULT:
+        x[X.PID_ON] = 0.0
+        x[X.STATE] = _FAULT
+        x[X.T_STATE] = t
         return FAULTED
     return 0
 
@@ -153,11 +179,11 @@ def supervisor_resume(x, t, q):
     """Leave FAULT after a reset: q_d starts where the link is (or where q_d is, if q is
     not finite) and realigns with q_d2."""
     if isfinite(q):
-        x[Q_D] = q
-    x[Q_FROM] = x[Q_D]
-    x[HAS_ABOVE] = 0.0
-    x[STATE] = _REALIGN
-    x[T_STATE] = t
+        x[X.Q_D] = q
+    x[X.Q_FROM] = x[X.Q_D]
+    x[X.HAS_ABOVE] = 0.0
+    x[X.STATE] = _REALIGN
+    x[X.T_STATE] = t
     return FAULT_RESET
 
 
@@ -183,34 +209,35 @@ def supervisor_params(p: np.ndarray, c: SupervisorConfig) -> None:
     p[:] = (c.contact_threshold, c.contact_time, c.epsilon, c.fade_rate, c.hold_time, c.realign_time)
 
 
-@slots(("_state", "q_d", "push", "q_c", "t0", "q_d_t0", "_above", "_has_above", "_t_state", "_q_from",
-        "pid_on", "pid_changed"), flags=("pid_on", "pid_changed", "_has_above"))
+@views(X, private=("STATE", "ABOVE_SINCE", "HAS_ABOVE", "T_STATE", "Q_FROM"))
 class Supervisor:
     def __init__(self, cfg: SupervisorConfig, x: np.ndarray | None = None, p: np.ndarray | None = None):
         self.cfg = cfg
-        self.x = state_array(NX, x)
-        self.p = state_array(NP, p)
+        self.x = state_array(X, x)
+        self.p = state_array(K, p)
         supervisor_params(self.p, cfg)
-        self.x[PUSH] = -1.0  # direction the torque controller pushes (towards the contact)
+        self.x[X.PUSH] = -1.0  # direction the torque controller pushes (towards the contact)
         self.state = State.TRACKING
         self.transitions: list[tuple[float, str, str, str]] = []
         self.unified = cfg.mode == "unified"  # False: pure impedance, no contact recognition (see above)
 
     @property
     def _above_since(self) -> float | None:
-        return float(self.x[ABOVE_SINCE]) if self.x[HAS_ABOVE] else None
+        return float(self.x[X.ABOVE_SINCE]) if self.x[X.HAS_ABOVE] else None
 
-    def record(self, t: float, old: State, code: int, tau_ext_hat: float, q: float, fault: str = "") -> None:
-        """Note a transition taken by the compiled machine (code != 0); `state` follows it."""
-        self.state = new = State(int(self.x[STATE]))
+    def record(self, t: float, old: State, code: int, tau_ext_hat: float, q: float, fault: str = "",
+               new: State | None = None) -> None:
+        """Note a transition taken by the compiled machine (code != 0); `state` follows it (to
+        `new`, else the state the machine is in)."""
+        self.state = new = new if new is not None else State(int(self.x[X.STATE]))
         self.transitions.append((t, old.name, new.name, cause(code, self.cfg, tau_ext_hat, q, fault)))
 
     def _call(self, fn, *args) -> int:
-        self.x[STATE] = float(self.state)  # `state` may have been set by hand (final_step, tests)
+        self.x[X.STATE] = float(self.state)  # `state` may have been set by hand (final_step, tests)
         return int(fn(self.x, *args))
 
     def start(self, q_d2: float) -> None:
-        self.x[Q_D] = q_d2
+        self.x[X.Q_D] = q_d2
 
     def fault(self, t: float, cause: str) -> None:
         """Enter FAULT (the loop commands the safe state); the PID goes off."""
@@ -233,4 +260,4 @@ class Supervisor:
         code = self._call(supervise, self.p, t, q, tau_ext_hat, rho, q_d2, self.unified)
         if code:
             self.record(t, old, code, tau_ext_hat, q)
-        return float(self.x[Q_D])
+        return float(self.x[X.Q_D])

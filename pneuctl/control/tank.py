@@ -26,9 +26,9 @@ it, so in operation this changes nothing) and turns a non-finite T into T_l, nev
 full tank: refilling on a reset would hand the controller energy that no dissipation paid
 for, and passivity is exactly the promise that this never happens.
 
-The state (T) is an array (pneuctl/control/jit.py). T, power_in, power_out and limited are
-plain attributes on the class (the telemetry reads them every cycle), copied after every call;
-T is written back before one, so setting `tank.T` works as it did.
+The state (T) is an array (pneuctl/control/layout.py); `T` reads and writes it. A step's
+power_in, power_out and limited are plain attributes of the block on its own (in a cycle they
+are the cycle's outputs, pneuctl/control/cycle.py).
 """
 
 from __future__ import annotations
@@ -38,12 +38,23 @@ from math import isfinite
 import numpy as np
 
 from pneuctl.control.finite import all_finite
-from pneuctl.control.jit import block, state_array
+from pneuctl.control.jit import block
+from pneuctl.control.layout import Slots, state_array
 
-T = 0
-NX = 1
-T_L, T_U, TS = range(3)
-NP = 3
+
+class X(Slots):
+    """The tank's state."""
+
+    T = "J", "tank energy"
+
+
+class K(Slots):
+    """The tank's parameters."""
+
+    T_L = "J", "lower bound T_l: no energy is drawn below it"
+    T_U = "J", "upper bound T_u: no energy is stored above it"
+    TS = "s", "cycle time"
+
 
 
 @block
@@ -58,16 +69,16 @@ def tank_step(x, p, dq, gamma_wanted, d_imp):
     # finite only if all three are; all_finite settles an overflow of finite inputs (finite.py)
     if not isfinite(pw + d_imp) and not all_finite(dq, gamma_wanted, d_imp):
         return 0.0, 0.0, 0.0, False
-    Ts = p[TS]
-    E = x[T]
-    beta = 1.0 if E < p[T_U] else 0.0
+    Ts = p[K.TS]
+    E = x[X.T]
+    beta = 1.0 if E < p[K.T_U] else 0.0
     applied = gamma_wanted
     if pw < 0.0:  # gamma = 1: the controller brakes the link, the tank stores it
         p_in = beta * (d_imp * dq * dq - pw)
         p_out = 0.0
     else:  # gamma = 0: the controller injects energy, the tank pays
         p_in = beta * d_imp * dq * dq
-        available = (E - p[T_L]) / Ts + p_in
+        available = (E - p[K.T_L]) / Ts + p_in
         if pw > available:
             if available <= 0.0:
                 applied = 0.0
@@ -76,13 +87,13 @@ def tank_step(x, p, dq, gamma_wanted, d_imp):
                 applied = gamma_wanted * available / pw
                 pw = available
         p_out = pw
-    room = (p[T_U] - E) / Ts + p_out  # storing stops at T_u (beta), not past it
+    room = (p[K.T_U] - E) / Ts + p_out  # storing stops at T_u (beta), not past it
     if p_in > room:
         p_in = room if room > 0.0 else 0.0
     E += (p_in - p_out) * Ts
-    if E < p[T_L]:  # rounding only: p_out was limited to keep T >= T_l
-        E = p[T_L]
-    x[T] = E
+    if E < p[K.T_L]:  # rounding only: p_out was limited to keep T >= T_l
+        E = p[K.T_L]
+    x[X.T] = E
     return applied, p_in, p_out, applied != gamma_wanted
 
 
@@ -93,14 +104,14 @@ def tank_recover(x, p):
     A non-finite T (which tank_step no longer lets in) becomes T_l: an empty tank, the one
     value that lends the controller nothing (module docstring: never refill).
     """
-    E = x[T]
+    E = x[X.T]
     if not isfinite(E):
-        E = p[T_L]
-    elif E < p[T_L]:
-        E = p[T_L]
-    elif E > p[T_U]:
-        E = p[T_U]
-    x[T] = E
+        E = p[K.T_L]
+    elif E < p[K.T_L]:
+        E = p[K.T_L]
+    elif E > p[K.T_U]:
+        E = p[K.T_U]
+    x[X.T] = E
 
 
 class EnergyTank:
@@ -109,30 +120,34 @@ class EnergyTank:
         self.T_l = lower
         self.T_u = upper
         self.Ts = Ts
-        self.x = state_array(NX, x)
-        self.p = state_array(NP, p)
+        self.x = state_array(X, x)
+        self.p = state_array(K, p)
         self.p[:] = (lower, upper, Ts)
-        self.x[T] = initial
-        self.T = initial
+        self.x[X.T] = initial
         self.power_in = 0.0  # W, this cycle
         self.power_out = 0.0
         self.limited = False  # this cycle the tank let through less torque than the controller asked
+
+    @property
+    def T(self) -> float:
+        """The tank energy, J."""
+        return float(self.x[X.T])
+
+    @T.setter
+    def T(self, value: float) -> None:
+        self.x[X.T] = value
 
     def step(self, dq: float, gamma_wanted: float, d_imp: float) -> float:
         """Apply one cycle; returns the torque Gamma the tank lets the controller apply.
 
         A NaN or +-inf argument: T held, powers 0, returns 0 (module docstring).
         """
-        self.x[T] = self.T
         applied, self.power_in, self.power_out, self.limited = tank_step(
             self.x, self.p, dq, gamma_wanted, d_imp)
-        self.T = float(self.x[T])
         return float(applied)
 
     def recover(self) -> None:
         """Defined state after a fault: a finite T clamped into [T_l, T_u], powers 0."""
-        self.x[T] = self.T
         tank_recover(self.x, self.p)
-        self.T = float(self.x[T])
         self.power_in = self.power_out = 0.0
         self.limited = False

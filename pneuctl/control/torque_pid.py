@@ -42,12 +42,36 @@ from math import isfinite
 import numpy as np
 
 from pneuctl.control.finite import all_finite
-from pneuctl.control.jit import block, slots, state_array
+from pneuctl.control.jit import block
+from pneuctl.control.layout import FLAG, Slots, state_array, views
 
-ENABLED, REF, REF_NEXT, INTEGRAL, DE, E_PREV, E, OUTPUT = range(8)
-NX = 8
-KP, KD, KI, TS, A_REF, FILTER_REF, FF, LIMIT, A_D = range(9)
-NP = 9
+
+class X(Slots):
+    """The PID's state."""
+
+    ENABLED = FLAG, "the PID acts (the paper's alpha of (10))"
+    REF = "N m", "the reference the error is taken against (the filtered tau_d_f)"
+    REF_NEXT = "N m", "the reference filter's next value"
+    INTEGRAL = "N m s", "integral of the error"
+    DE = "N m/s", "filtered derivative of the error"
+    E_PREV = "N m", "the previous error"
+    E = "N m", "this cycle's error (11)"
+    OUTPUT = "N m", "this cycle's torque tau_trq (10)"
+
+
+class K(Slots):
+    """The PID's parameters."""
+
+    KP = "", "proportional gain"
+    KD = "s", "derivative gain"
+    KI = "1/s", "integral gain"
+    TS = "s", "cycle time"
+    A_REF = "", "reference filter pole exp(-K_O Ts)"
+    FILTER_REF = FLAG, "the reference is filtered"
+    FF = "", "feed-forward gain of tau_d_f"
+    LIMIT = "N m", "the integral's share is bounded by this torque"
+    A_D = "", "derivative filter pole"
+
 
 
 @block
@@ -58,14 +82,14 @@ def pid_reset(x):
     each: while disabled the output is 0 whatever the filters hold, and pid_enable sets the
     integral, derivative, reference and previous error afresh before they act.
     """
-    x[ENABLED] = 0.0
-    x[REF] = 0.0  # the reference the error is taken against (filtered tau_d_f)
-    x[REF_NEXT] = 0.0
-    x[INTEGRAL] = 0.0  # integral of e, N m s
-    x[DE] = 0.0
-    x[E_PREV] = 0.0
-    x[E] = 0.0
-    x[OUTPUT] = 0.0
+    x[X.ENABLED] = 0.0
+    x[X.REF] = 0.0  # the reference the error is taken against (filtered tau_d_f)
+    x[X.REF_NEXT] = 0.0
+    x[X.INTEGRAL] = 0.0  # integral of e, N m s
+    x[X.DE] = 0.0
+    x[X.E_PREV] = 0.0
+    x[X.E] = 0.0
+    x[X.OUTPUT] = 0.0
 
 
 @block
@@ -75,23 +99,23 @@ def pid_enable(x, p, tau_ext_hat, tau_d_f):
     The filtered reference starts at the current estimate, so it moves from there to
     tau_d_f with the observer's time constant instead of stepping.
     """
-    x[ENABLED] = 1.0
-    x[INTEGRAL] = 0.0
-    x[DE] = 0.0
-    ref = tau_ext_hat if p[FILTER_REF] != 0.0 else tau_d_f
+    x[X.ENABLED] = 1.0
+    x[X.INTEGRAL] = 0.0
+    x[X.DE] = 0.0
+    ref = tau_ext_hat if p[K.FILTER_REF] != 0.0 else tau_d_f
     e_prev = ref - tau_ext_hat
     if not isfinite(e_prev):  # a NaN here would never leave e_prev (module docstring)
         ref = ref if isfinite(ref) else 0.0
         e_prev = 0.0
-    x[REF] = ref
-    x[REF_NEXT] = ref
-    x[E_PREV] = e_prev
+    x[X.REF] = ref
+    x[X.REF_NEXT] = ref
+    x[X.E_PREV] = e_prev
 
 
 @block
 def pid_disable(x):
-    x[ENABLED] = 0.0
-    x[OUTPUT] = 0.0
+    x[X.ENABLED] = 0.0
+    x[X.OUTPUT] = 0.0
 
 
 @block
@@ -102,53 +126,53 @@ def pid_update(x, p, tau_d_f, tau_ext_hat, saturated):
     """
     # exact: a finite sum proves each term finite; all_finite only when it is not (finite.py)
     if not isfinite(tau_d_f + tau_ext_hat + saturated) and not all_finite(tau_d_f, tau_ext_hat, saturated):
-        x[OUTPUT] = 0.0
+        x[X.OUTPUT] = 0.0
         return 0.0
-    if p[FILTER_REF] != 0.0:
-        x[REF] = x[REF_NEXT]  # like the observer: this cycle sees last cycle's input
-        x[REF_NEXT] = p[A_REF] * x[REF_NEXT] + (1.0 - p[A_REF]) * tau_d_f
+    if p[K.FILTER_REF] != 0.0:
+        x[X.REF] = x[X.REF_NEXT]  # like the observer: this cycle sees last cycle's input
+        x[X.REF_NEXT] = p[K.A_REF] * x[X.REF_NEXT] + (1.0 - p[K.A_REF]) * tau_d_f
     else:
-        x[REF] = tau_d_f
-    e = x[REF] - tau_ext_hat
-    x[E] = e
-    if x[ENABLED] == 0.0:
-        x[E_PREV] = e
-        x[OUTPUT] = 0.0
+        x[X.REF] = tau_d_f
+    e = x[X.REF] - tau_ext_hat
+    x[X.E] = e
+    if x[X.ENABLED] == 0.0:
+        x[X.E_PREV] = e
+        x[X.OUTPUT] = 0.0
         return 0.0
-    Ts = p[TS]
-    raw = (e - x[E_PREV]) / Ts
-    x[E_PREV] = e
-    x[DE] = p[A_D] * x[DE] + (1.0 - p[A_D]) * raw
+    Ts = p[K.TS]
+    raw = (e - x[X.E_PREV]) / Ts
+    x[X.E_PREV] = e
+    x[X.DE] = p[K.A_D] * x[X.DE] + (1.0 - p[K.A_D]) * raw
     # output = -(...): a positive e drives the output negative; don't integrate further
     # into a saturation that already holds the command at its limit
     if not ((saturated < 0 and e > 0.0) or (saturated > 0 and e < 0.0)):
-        integral = x[INTEGRAL] + e * Ts
-        ki = p[KI]
-        lim = p[LIMIT] / ki if ki > 0 else 0.0
+        integral = x[X.INTEGRAL] + e * Ts
+        ki = p[K.KI]
+        lim = p[K.LIMIT] / ki if ki > 0 else 0.0
         if integral > lim:
             integral = lim
         elif integral < -lim:
             integral = -lim
-        x[INTEGRAL] = integral
-    out = -(p[KP] * e + p[KD] * x[DE] + p[KI] * x[INTEGRAL] + p[FF] * tau_d_f)
-    x[OUTPUT] = out
+        x[X.INTEGRAL] = integral
+    out = -(p[K.KP] * e + p[K.KD] * x[X.DE] + p[K.KI] * x[X.INTEGRAL] + p[K.FF] * tau_d_f)
+    x[X.OUTPUT] = out
     return out
 
 
-@slots(("_enabled", "ref", "_ref_next", "integral", "de", "e_prev", "e", "output"))
+@views(X, private=("ENABLED", "REF_NEXT"))
 class TorquePID:
     def __init__(self, kp: float, kd: float, ki: float, Ts: float, derivative_filter: float, limit: float,
                  reference_gain: float = 0.0, feedforward: float = 0.0,
                  x: np.ndarray | None = None, p: np.ndarray | None = None):
         self.kp, self.kd, self.ki, self.Ts = kp, kd, ki, Ts
         self.limit = limit
-        self.x = state_array(NX, x)
-        self.p = state_array(NP, p)
+        self.x = state_array(X, x)
+        self.p = state_array(K, p)
         p = self.p
-        p[KP], p[KD], p[KI], p[TS], p[LIMIT], p[FF] = kp, kd, ki, Ts, limit, feedforward
-        p[A_REF] = math.exp(-reference_gain * Ts) if reference_gain > 0 else 0.0
-        p[FILTER_REF] = 1.0 if reference_gain > 0 else 0.0
-        p[A_D] = math.exp(-Ts / derivative_filter) if derivative_filter > 0 else 0.0
+        p[K.KP], p[K.KD], p[K.KI], p[K.TS], p[K.LIMIT], p[K.FF] = kp, kd, ki, Ts, limit, feedforward
+        p[K.A_REF] = math.exp(-reference_gain * Ts) if reference_gain > 0 else 0.0
+        p[K.FILTER_REF] = 1.0 if reference_gain > 0 else 0.0
+        p[K.A_D] = math.exp(-Ts / derivative_filter) if derivative_filter > 0 else 0.0
         self.reset()
 
     def reset(self) -> None:

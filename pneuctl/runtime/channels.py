@@ -1,17 +1,18 @@
 """The telemetry channels, each declared once with where its value comes from.
 
-A channel's `source` is an attribute path on one of four objects the loop has each cycle:
+A channel's `source` says which value of the cycle it records:
 
-    c   the ControlCycle (its blocks and the outputs of the last step)
+    o   the cycle's outputs (pneuctl.control.cycle.Out, by name: the control channels are
+        exactly the recorded outputs, declared there with their units)
     s   the loop's own copy of this cycle's SensorSample
     L   the loop's per-cycle record (LoopStats: timing, overruns, fault, dropped rows)
     g   the driver's GroundTruth (only when the driver declares capabilities.ground_truth)
 
-`row_function(channels)` compiles the sources into one function that returns the row tuple
-(the way `dataclasses` and `namedtuple` build their methods): a row costs what a
-hand-written tuple costs, and a name can never drift from its value by position, because
-both come from the same declaration. Sources are checked to be plain attribute paths, so
-the compiled code can do nothing but read attributes.
+`row_function(channels)` compiles the sources into one function `row(o, s, L, g)` that
+returns the row tuple, `o` being the outputs as a list (`out.tolist()`, one call); the way
+`dataclasses` and `namedtuple` build their methods: a row costs what a hand-written tuple
+costs, and a name can never drift from its value by position, because both come from the
+same declaration.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import re
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from pneuctl.control.cycle import Out
 from pneuctl.recording.telemetry import Channel
 
 
@@ -27,36 +29,9 @@ def _ch(name: str, unit: str, description: str, source: str, dtype: str = "f8") 
     return Channel(name, unit, description, dtype, source)
 
 
-CONTROL_CHANNELS: tuple[Channel, ...] = (
-    _ch("t", "s", "cycle time k * Ts", "c.t"),
-    _ch("state", "", "supervisor state (names in the header)", "c.sup.state", "i1"),
-    _ch("q", "rad", "joint angle from both encoders (8)", "c.est.q"),
-    _ch("dq", "rad/s", "filtered joint velocity", "c.est.dq"),
-    _ch("q_d", "rad", "impedance set point", "c.q_d"),
-    _ch("q_d2", "rad", "desired trajectory", "c.setpoints.q_d2"),
-    _ch("tau_m", "N m", "motor torque from pressures (2),(5)", "c.est.tau_m"),
-    _ch("tau_ext_hat", "N m", "momentum observer estimate of the external torque (12)", "c.tau_ext_hat"),
-    _ch("tau_d_f", "N m", "desired contact torque", "c.setpoints.tau_d_f"),
-    _ch("tau_imp", "N m", "impedance torque (9)", "c.tau_imp"),
-    _ch("tau_trq", "N m", "PID torque-controller output (10)", "c.tau_trq"),
-    _ch("Gamma", "N m", "torque-controller torque applied after tank and shaping", "c.Gamma"),
-    _ch("tau_d", "N m", "joint torque command after saturation (23)", "c.tau_d"),
-    _ch("rho", "", "shaping function (24)-(25)", "c.rho"),
-    _ch("tank_energy", "J", "tank energy T after this cycle", "c.tank.T"),
-    _ch("tank_power_in", "W", "power stored in the tank this cycle", "c.tank.power_in"),
-    _ch("tank_power_out", "W", "power drawn from the tank this cycle", "c.tank.power_out"),
-    _ch("tank_limited", "", "the tank cut the torque controller's torque this cycle (T at T_l)",
-        "c.tank.limited", "i1"),
-    _ch("d_imp", "N m s/rad", "impedance damping used this cycle", "c.setpoints.damping"),
-    _ch("k_imp", "N m/rad", "impedance stiffness used this cycle", "c.setpoints.stiffness"),
-    _ch("pid_enabled", "", "torque PID active (the paper's alpha of (10))", "c.pid.enabled", "i1"),
-    _ch("F_d1", "N", "desired tension, cylinder 1", "c.F_d1"),
-    _ch("F_d2", "N", "desired tension, cylinder 2", "c.F_d2"),
-    _ch("F_t1", "N", "tension from pressures, cylinder 1", "c.est.F_t1"),
-    _ch("F_t2", "N", "tension from pressures, cylinder 2", "c.est.F_t2"),
-    _ch("u1", "V", "valve voltage 1, as written to the driver", "c.cmd.u1"),
-    _ch("u2", "V", "valve voltage 2, as written to the driver", "c.cmd.u2"),
-)
+# the recorded outputs of the cycle, in their declared order
+CONTROL_CHANNELS: tuple[Channel, ...] = tuple(_ch(m.name, m.unit, m.doc, f"o.{m.name}", m.dtype) for m in Out
+                                              if m.dtype)
 
 SAMPLE_CHANNELS: tuple[Channel, ...] = (
     _ch("p11", "Pa", "pressure, cylinder 1 bore side (measured)", "s.p11"),
@@ -108,22 +83,33 @@ class LoopStats:
     rows_dropped: int = 0
 
 
-_SOURCE = re.compile(r"[csLg](\.[A-Za-z_][A-Za-z0-9_]*)+")
+_SOURCE = re.compile(r"[sLg](\.[A-Za-z_][A-Za-z0-9_]*)+|o\.[A-Za-z_][A-Za-z0-9_]*")
+_INT = {"i1", "i2", "i4", "i8", "u1", "u2", "u4", "u8"}
 
 Row = Callable[..., tuple]
 
 
+def _code(ch: Channel) -> str:
+    if ch.source.startswith("o."):
+        name = ch.source[2:]
+        if name not in Out.__members__:
+            raise ValueError(f"channel {ch.name}: {name!r} is not an output of the cycle (pneuctl.control.cycle.Out)")
+        i = int(Out[name])
+        return f"int(o[{i}])" if ch.dtype in _INT else f"o[{i}]"
+    return ch.source
+
+
 def row_function(chans: Sequence[Channel]) -> Row:
-    """A compiled `row(c, s, L, g) -> tuple` of the channels' sources, in the channels' order."""
+    """A compiled `row(o, s, L, g) -> tuple` of the channels' sources, in the channels' order."""
     names = set()
     for ch in chans:
         if not _SOURCE.fullmatch(ch.source):
-            raise ValueError(f"channel {ch.name}: source must be an attribute path on c, s, L or g "
-                             f"(got {ch.source!r})")
+            raise ValueError(f"channel {ch.name}: source must be an output (o.name) or an attribute path on s, L "
+                             f"or g (got {ch.source!r})")
         if ch.name in names:
             raise ValueError(f"channel {ch.name}: declared twice")
         names.add(ch.name)
-    code = "def row(c, s, L, g):\n    return (" + "".join(f"{ch.source}, " for ch in chans) + ")\n"
+    code = "def row(o, s, L, g):\n    return (" + "".join(f"{_code(ch)}, " for ch in chans) + ")\n"
     namespace: dict = {}
     exec(compile(code, "<pneuctl telemetry row>", "exec"), namespace)
     return namespace["row"]

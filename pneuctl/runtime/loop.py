@@ -8,17 +8,22 @@ reads cycle index and lateness off the sample).
 
 Per cycle: the driver's sample is copied into the loop's own `SensorSample` (the driver's
 object is read-only to us). Commands that arrived through the command port are applied at
-this boundary, then the set-point generator runs. The watchdog judges the sample *before*
-the control step: a bad sample goes straight to the fault step, so no NaN or spike ever
-reaches a filter or the energy tank. The step's command is judged after it.
+this boundary, then the set-point generator runs. Then the one compiled step
+(pneuctl/runtime/step.py) judges the sample *before* the control step, so a bad sample goes
+straight to the fault step and no NaN or spike ever reaches a filter or the energy tank,
+and steps the cycle in the mode the judgement leaves; what happened in the read (an error,
+a transient error) and at the boundary (an estop) are its inputs. Python after it only
+formats a cause, keeps the fault's text, records transitions and emits events.
 
 Faults latch in the watchdog; from the cycle a fault is seen, the safe command goes out
 (the valves' one safe command, shared by the cycle and the driver), and reading and
 recording go on. `on_fault: stop` ends the run once `stop_delay` of the fault is recorded;
 `hold` waits in FAULT for a reset. A transient driver error holds the last command for
-that cycle, counted by the watchdog's policy. On every exit path (end, stop request,
-exception, KeyboardInterrupt) the driver gets the safe command, a last row with the state
-STOPPED records exactly that, and the recorder is flushed.
+that cycle, counted by the watchdog's policy. A failed write latches (or is counted) at
+once; the cycle enters FAULT in the next one, whose step gives the safe command. On every
+exit path (end, stop request, exception, KeyboardInterrupt) the driver gets the safe
+command, a last row with the state STOPPED records exactly that, and the recorder is
+flushed.
 
 Nothing is logged or formatted inside a cycle's computation: events go to the recorder's
 queue (and to `events` in lockstep); the overrun summary and the driver's diagnostics are
@@ -43,18 +48,18 @@ from hal.contract import (
     SensorSample,
     SensorStatus,
     TransientDriverError,
-    ValveCommand,
 )
 from pneuctl import commands
-from pneuctl.control.cycle import ControlCycle
+from pneuctl.control.cycle import ControlCycle, Out
 from pneuctl.control.limits import JointLimits, LimitError
+from pneuctl.control.supervisor import FAULT_RESET
+from pneuctl.runtime import step
 from pneuctl.runtime.apply import apply_command
 from pneuctl.runtime.channels import LoopStats, Row, channels, row_function
 from pneuctl.runtime.clock import LockstepClock
 from pneuctl.runtime.command_port import CommandPort, Reply, Request
-from pneuctl.runtime.judged_step import NOT_READY, JudgedStep
 from pneuctl.runtime.setpoints import SetpointGenerator
-from pneuctl.runtime.watchdog import Watchdog
+from pneuctl.runtime.watchdog import NEW, WROTE, Watchdog
 
 __all__ = ["ControlLoop", "CycleHook", "LoopResult", "Recorder"]
 
@@ -132,7 +137,7 @@ class ControlLoop:
         self.keep_events = keep_events
         self.events: list[dict] = []  # kept only with keep_events (lockstep runs, tests)
         self.caps = driver.capabilities
-        self.judged = JudgedStep(watchdog, cycle)
+        self._step = step.compiled(watchdog, cycle)  # the one compiled step (pneuctl/runtime/step.py)
         self.channels = channels(self.caps.ground_truth)
         self.row: Row = row_function(self.channels)
         self.sample = SensorSample()  # the loop's own copy of this cycle's sample
@@ -189,10 +194,13 @@ class ControlLoop:
         Ts = cycle.Ts
         truth = driver.truth if self.caps.ground_truth else None
         transitions = cycle.sup.transitions
-        tank = cycle.tank
+        sup, sp, o, mem, wmem = cycle.sup, cycle.setpoints, cycle.o, cycle.mem, wd.mem
+        step_ = self._step
+        cmd = cycle.cmd
+        TL = int(Out.tank_limited)
         tank_limited = False
+        wrote = 0
         row = self.row
-        judged = self.judged
         s = self.sample
         L = self.stats_row
         info = CycleInfo(period_ns=int(round(Ts * 1e9)), lockstep=not clock.realtime)
@@ -222,15 +230,15 @@ class ControlLoop:
                 info.deadline_ns = clock.deadline(k)
                 info.start_ns = clock.start_ns
                 info.missed = clock.missed
-                fault_text = transient = None
+                inputs = wrote
                 try:
                     driver.read(info).copy_into(s)
                 except TransientDriverError as e:
-                    transient = _text(e)
+                    inputs |= wd.read_failed(_text(e), True)
                     s.status |= SensorStatus.DRIVER_ERROR | SensorStatus.STALE  # s still holds the last sample
                     driver.on_error(e)
                 except DriverError as e:
-                    fault_text = _text(e)
+                    inputs |= wd.read_failed(_text(e), False)
                     s.status |= SensorStatus.DRIVER_ERROR
                     driver.on_error(e)
                 k = clock.after_read(s, k)
@@ -248,29 +256,30 @@ class ControlLoop:
                 if port.pending:
                     self._take_commands(k, t)
                 if gen is not None:
-                    gen.update(t, cycle.setpoints)
+                    gen.update(t, sp)
+                if wd.estop_pending:
+                    inputs |= wd.take_estop()
                 c0 = perf_ns()
-                # the common cycle: the watchdog's checks and the control step in one compiled call
-                # (pneuctl.runtime.judged_step); the telemetry values: publish(), after the write
-                cmd = judged.step(s, k, clock.lateness_ns, info.start_ns) if fault_text is None and \
-                    transient is None else NOT_READY
-                if cmd is NOT_READY:
-                    cmd = self._compute_rare(s, k, t, fault_text, transient, info.start_ns)
-                elif cmd is None:
-                    cmd = self._enter_fault(k, t)
+                # the one compiled step (pneuctl.runtime.step): the watchdog's judgement, the cycle
+                w, trans, cmd.u1, cmd.u2 = step_(wmem, mem, inputs, s.status, s.index, s.valid, s.p11, s.p12, s.p21,
+                                                s.p22, s.x1, s.x2, clock.lateness_ns, info.start_ns, t, sp.q_d2,
+                                                sp.tau_d_f, sp.stiffness, sp.damping, sup.unified)
                 c1 = perf_ns()
+                if w or trans:
+                    self._judged(w, trans, t)
                 try:
                     driver.write(cmd, info)
-                    wd.commanded(cmd)  # what the valves hold while the next sample is taken
+                    wrote = WROTE  # what the valves hold while the next sample is taken
                 except TransientDriverError as e:
+                    wrote = 0
                     driver.on_error(e)
                     if wd.transient_error(f"write: {_text(e)}", info.start_ns):
-                        self._latch(k, t)  # the safe command goes out from the next cycle
+                        self._fault_event(t)  # the cycle enters FAULT in the next one
                 except DriverError as e:
+                    wrote = 0
                     driver.on_error(e)
-                    if wd.trip(f"driver error: write: {_text(e)}"):
-                        self._latch(k, t)
-                cycle.publish()
+                    if wd.write_error(_text(e)):
+                        self._fault_event(t)
                 # an operator's estop holds until a reset or a stop, whatever on_fault says
                 if wd.fault is not None and stop_on_fault and not wd.estopped:
                     if fault_at is None:
@@ -286,14 +295,14 @@ class ControlLoop:
                     L.fault = 0 if wd.fault is None else 1
                     if truth is not None:
                         g = truth()
-                    if not rec.append(row(cycle, s, L, g)):
+                    if not rec.append(row(o.tolist(), s, L, g)):
                         L.rows_dropped += 1
-                if tank.limited is not tank_limited:  # the tank starts or stops cutting the torque
-                    tank_limited = tank.limited
+                if (o[TL] != 0.0) != tank_limited:  # the tank starts or stops cutting the torque
+                    tank_limited = not tank_limited
                     if tank_limited:
-                        self.event(t, "tank limiting", energy_J=tank.T, lower_J=tank.T_l)
+                        self.event(t, "tank limiting", energy_J=cycle.out.tank_energy, lower_J=cycle.tank.T_l)
                     else:
-                        self.event(t, "tank limiting ended", energy_J=tank.T)
+                        self.event(t, "tank limiting ended", energy_J=cycle.out.tank_energy)
                 if transitions:
                     for tr in transitions:
                         res.transitions.append(tr)
@@ -328,40 +337,24 @@ class ControlLoop:
                 res.wall_s = time.perf_counter() - t_wall
         return res
 
-    def _compute_rare(self, s: SensorSample, k: int, t: float, fault_text: str | None, transient: str | None,
-                      now_ns: int) -> ValveCommand:
-        """A cycle's compute through the watchdog's and the cycle's own paths: a driver error or
-        a transient one, an estop, a latched fault (reset pending or not), the cycle in FAULT."""
-        wd, cycle = self.watchdog, self.cycle
-        wd.check_sample(s, self.clock.lateness_ns, fault_text, transient, now_ns)
-        if wd.fault is None:
-            if cycle.faulted:
-                cycle.leave_fault(k)
-                self.event(t, "fault cleared")
-            if transient is None:
-                cmd = cycle.compute(s, k)
-                if wd.check_command(cmd) is not None:
-                    cmd = self._enter_fault(k, t)
-            else:
-                cmd = cycle.hold_step(k)  # no new sample to act on: hold the last command
-        else:
-            cmd = self._enter_fault(k, t) if not cycle.faulted else cycle.fault_step(s, k)
-        return cmd
+    def _judged(self, w: int, trans: int, t: float) -> None:
+        """After a step that found a cause or took a transition: the fault's text, the events
+        (in the order they happened: the fault cleared, a new fault), the transitions."""
+        wd = self.watchdog
+        wd.judged(w)
+        if trans & 15 == FAULT_RESET:
+            self.event(t, "fault cleared")
+        if w & NEW:
+            self._fault_event(t)
+        if trans:
+            self.cycle.transitions(t, trans, wd.fault or "fault")
 
-    def _enter_fault(self, k: int, t: float):
-        """Latch FAULT in the cycle and return the safe command for this cycle."""
-        self._latch(k, t)
-        return self.cycle.fault_step(self.sample, k)
-
-    def _latch(self, k: int, t: float) -> None:
-        """FAULT in the cycle (PID off; the fault step from now on) and the fault event, once."""
-        wd, cycle = self.watchdog, self.cycle
-        if not cycle.faulted:
-            cycle.enter_fault(k, wd.fault or "fault")
-        if wd.new_fault:
-            wd.new_fault = False
-            self.result.faults.append((t, wd.fault))
-            self.event(t, "fault", cause=wd.fault)
+    def _fault_event(self, t: float) -> None:
+        """A fault latched: noted once, with its cause."""
+        wd = self.watchdog
+        wd.new_fault = False
+        self.result.faults.append((t, wd.fault))
+        self.event(t, "fault", cause=wd.fault)
 
     def _final(self, k: int, s: SensorSample, truth, g_last) -> None:
         """The exit path: the safe command to the driver, then a last row (state STOPPED) that
@@ -382,7 +375,7 @@ class ControlLoop:
                         g = truth()
                     except Exception:  # a broken simulation must not cost the recording its last row
                         g = g_last if g_last is not None else GroundTruth()
-                rec.append(self.row(cycle, s, L, g))
+                rec.append(self.row(cycle.o.tolist(), s, L, g))
 
     # --- commands --------------------------------------------------------------------------------
     def _take_commands(self, k: int, t: float) -> None:

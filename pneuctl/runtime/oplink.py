@@ -165,7 +165,7 @@ class LoopSide:
         """Write the status block (seqlock)."""
         loop = self.loop
         c = loop.cycle
-        sp = c.setpoints
+        o = c.out
         tank = c.tank
         res = loop.result
         fault = loop.watchdog.fault
@@ -176,9 +176,9 @@ class LoopSide:
             self._fault = fault
             b = (fault or "").encode()[:FAULT_MAX]
             struct.pack_into(f"<i{len(b)}s", mm, FAULT_AT, len(b) if fault is not None else -1, b)
-        STATUS.pack_into(mm, 0, 2 * self._seq - 1, k, t, int(c.sup.state), c.est.q, c.q_d, sp.q_d2, c.tau_ext_hat,
-                         sp.tau_d_f, c.tau_d, c.rho, tank.T, tank.T_l, tank.T_u, c.pid.enabled, c.sup.unified,
-                         sp.stiffness, sp.damping, c.cmd.u1, c.cmd.u2, res.missed, res.overruns, running)
+        STATUS.pack_into(mm, 0, 2 * self._seq - 1, k, t, int(c.sup.state), o.q, o.q_d, o.q_d2, o.tau_ext_hat,
+                         o.tau_d_f, o.tau_d, o.rho, o.tank_energy, tank.T_l, tank.T_u, o.pid_enabled, c.sup.unified,
+                         o.k_imp, o.d_imp, o.u1, o.u2, res.missed, res.overruns, running)
         struct.pack_into("<q", mm, 0, 2 * self._seq)  # even: done
 
     def close(self) -> None:

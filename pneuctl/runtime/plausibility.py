@@ -54,7 +54,6 @@ from typing import Annotated, Any
 
 from pydantic import Field
 
-from hal.contract import SensorSample
 from hal.model.dynamics import chamber_pressure_rates
 from hal.model.flat import N_FLAT, flatten, unflatten
 from hal.model.jit import jit, jit_outer
@@ -63,6 +62,8 @@ from hal.model.valve import spool_command
 from hal.sil.config import SensorConfig
 from pneuctl.control.force_control import spool_step_matrices
 from pneuctl.control.jit import block, model_record
+from pneuctl.control.layout import FLAG, Slots, View, length
+from pneuctl.runtime.causes import N_VALUES, Cause
 
 DEFAULT_PERIOD = 4.0e-4  # s: the shipped loop.period (DESIGN 5), for a watchdog built without a config
 STUCK_FALSE_ALARMS_PER_HOUR = 1.0e-3  # target of the derived pressure_stuck.cycles (4 channels)
@@ -308,51 +309,99 @@ class Limits:
 
 
 # --- the detectors' state, and their blocks --------------------------------------------------
-# The four detectors are block functions over the state arrays of a `SensorChecks` (`x` floats,
-# `n` integers and flags, `k` the limits, `rp` / `rm` the direction windows, `out` the values a
-# cause text quotes), plain Python here and inlined into the watchdog's one compiled check
-# (pneuctl/runtime/watchdog.py, `sample_step`); a cause is a code, formatted by `cause_text`.
+# The four detectors are block functions over the arrays of a `SensorChecks` (`x` floats, `n`
+# integers and flags, `k` the limits, `rp` / `rm` the direction windows, `cv` the values a
+# cause's text quotes), plain Python here and inlined into the watchdog's compiled step
+# (pneuctl/runtime/watchdog.py); a cause is a code of pneuctl/runtime/causes.py.
 
-# x: floats
-(XS1, XS2, VS1, VS2, XSP1, XSP2, X1, X2, D1, D2, V1, V2, XM1, XM2, P0, _P1, _P2, _P3, SM0, _SM1, _SM2, _SM3,
- PK_CONSISTENCY, PK_RATE, PK_STUCK, PK_DIRECTION) = range(26)
-NX = 26
-# n: integers and flags (0 / 1)
-HAVE_NOW, NOW, HAVE_INDEX, INDEX, HAVE_X, HAVE_D, HAVE_P, SAME0, _S1, _S2, _S3, DIR_LIVE, AG0, _A1, _A2, _A3, \
-    SLOT = range(17)
-NN = 17
-# k: limits (flags and counts as floats)
-(ON_CONSISTENCY, ON_RATE, ON_STUCK, ON_DIRECTION, TOLERANCE, RATE_LIMIT, DITHER, STUCK_N, STUCK_MIN, WINDOW,
- DIR_CYCLES, DIR_THRESHOLD, P_DELTA, PERIOD_NS, TS, PHI) = range(16)
-NK = PHI + 6
-# out: what the cause text quotes, the encoders' and the pressures' apart (the first cause
-# wins, but both run)
-NOUT = 7
+class X(Slots):
+    """The detectors' floats."""
+
+    XS1 = "", "spool model of valve 1: position (-1 .. 1)"
+    XS2 = "", "spool model of valve 2: position"
+    VS1 = "1/s", "spool model of valve 1: velocity"
+    VS2 = "1/s", "spool model of valve 2: velocity"
+    XSP1 = "", "spool 1 at the previous cycle's start"
+    XSP2 = "", "spool 2 at the previous cycle's start"
+    X1 = "m", "the last x1 the encoder checks accepted"
+    X2 = "m", "the last x2 the encoder checks accepted"
+    D1 = "m", "the step into X1"
+    D2 = "m", "the step into X2"
+    V1 = "m/s", "piston 1 velocity of the last accepted step"
+    V2 = "m/s", "piston 2 velocity of the last accepted step"
+    XM1 = "m", "piston 1 mid-cycle, for the model"
+    XM2 = "m", "piston 2 mid-cycle, for the model"
+    P = "Pa", "the last reading of each chamber (p11, p12, p21, p22)", 4
+    SM = "Pa", "the model's change of each chamber over the direction window", 4
+    PK_CONSISTENCY = "", "largest |x1 + x2| / its tolerance seen"
+    PK_RATE = "", "largest step growth / its limit seen"
+    PK_STUCK = "", "longest run of identical readings / its limit seen"
+    PK_DIRECTION = "", "longest run against the model / its limit seen"
+    U1 = "V", "the command valve 1 holds (the last one written)"
+    U2 = "V", "the command valve 2 holds"
+
+
+class N(Slots):
+    """The detectors' integers and flags."""
+
+    HAVE_NOW = FLAG, "NOW holds a cycle start"
+    NOW = "ns", "the last cycle's start"
+    HAVE_INDEX = FLAG, "INDEX holds a sample index"
+    INDEX = "", "the last judged sample's index"
+    HAVE_X = FLAG, "X1, X2 hold readings"
+    HAVE_D = FLAG, "D1, D2 hold steps"
+    HAVE_P = FLAG, "P holds readings"
+    SAME = "", "bit-identical readings in a row beyond the first, per chamber", 4
+    DIR_LIVE = FLAG, "the direction windows hold a consistent history"
+    AGAINST = "", "cycles in a row against the model, per chamber", 4
+    SLOT = "", "the direction windows' next slot"
+    ARMED = FLAG, "a command has been written: the valves' state is known (U1, U2)"
+
+
+class K(Slots):
+    """The detectors' limits (flags and counts as floats)."""
+
+    ON_CONSISTENCY = FLAG, "encoder_consistency on"
+    ON_RATE = FLAG, "encoder_rate on"
+    ON_STUCK = FLAG, "pressure_stuck on"
+    ON_DIRECTION = FLAG, "pressure_direction on"
+    TOLERANCE = "m", "largest plausible |x1 + x2|"
+    RATE_LIMIT = "m", "largest growth of an encoder's step per cycle"
+    DITHER = FLAG, "the noise dithers the pressure ADC"
+    STUCK_N = "", "identical readings that are a fault"
+    STUCK_MIN = "Pa", "model change per cycle below which a repeat does not count (no dither)"
+    WINDOW = "", "cycles of the direction window"
+    DIR_CYCLES = "", "cycles in a row against the model that are a fault"
+    DIR_THRESHOLD = "Pa", "both changes must exceed it"
+    P_DELTA = "Pa", "the model is evaluated this far either side of the reading"
+    PERIOD_NS = "ns", "cycle time"
+    TS = "s", "cycle time"
+    PHI = "", "the spool's exact one-cycle step (a, b, c, d, e, f)", 6
+
+
 MAX_WINDOW = 1000  # the rings' size: PressureDirectionConfig.window's bound, so one record type fits all
 
-# cause codes
-RATE_X1, RATE_X2, CONSISTENCY, STUCK, DIRECTION = 21, 22, 23, 24, 25
-
-# records per SensorChecks, so its arrays are what the compiled check works on
-FLOATS = {"PV": N_FLAT, "CX": NX, "CK": NK, "RP": 4 * MAX_WINDOW, "RM": 4 * MAX_WINDOW, "OUT": NOUT}
-INTS = {"CN": NN}
+# the record's arrays of a SensorChecks, so its arrays are what the compiled check works on
+FLOATS = {"PV": N_FLAT, "CX": length(X), "CK": length(K), "RP": 4 * MAX_WINDOW, "RM": 4 * MAX_WINDOW,
+          "CV": N_VALUES}
+INTS = {"CN": length(N)}
 
 
 @block
 def forget(x, n):
     """No valid reference any more (a refused sample, a gap): every history restarts."""
-    n[HAVE_INDEX] = 0
-    n[HAVE_X] = 0  # X1, X2: the last readings the encoder checks accepted
-    x[X1] = x[X2] = 0.0
-    n[HAVE_D] = 0  # D1, D2: the steps into them
-    x[D1] = x[D2] = 0.0
-    x[V1] = x[V2] = 0.0  # piston velocities of the last accepted step
-    n[HAVE_P] = 0
+    n[N.HAVE_INDEX] = 0
+    n[N.HAVE_X] = 0  # X1, X2: the last readings the encoder checks accepted
+    x[X.X1] = x[X.X2] = 0.0
+    n[N.HAVE_D] = 0  # D1, D2: the steps into them
+    x[X.D1] = x[X.D2] = 0.0
+    x[X.V1] = x[X.V2] = 0.0  # piston velocities of the last accepted step
+    n[N.HAVE_P] = 0
     for j in range(4):
-        x[P0 + j] = 0.0
-        n[SAME0 + j] = 0  # bit-identical readings in a row, beyond the first
-        x[SM0 + j] = 0.0  # the model's change over each window
-    n[DIR_LIVE] = 0  # the direction windows hold a consistent history
+        x[X.P + j] = 0.0
+        n[N.SAME + j] = 0  # bit-identical readings in a row, beyond the first
+        x[X.SM + j] = 0.0  # the model's change over each window
+    n[N.DIR_LIVE] = 0  # the direction windows hold a consistent history
 
 
 @block
@@ -362,174 +411,176 @@ def tick(x, n, k, P, now_ns, u1, u2):
     from the start times, so a wake-up later than half a period can shift the model by one
     cycle of spool travel for a few cycles: small against the direction check's threshold
     and persistence (in lockstep the count is exact)."""
-    have_last = n[HAVE_NOW]
-    last = n[NOW]
-    n[NOW] = now_ns
-    n[HAVE_NOW] = 1
-    x[XSP1] = x[XS1]
-    x[XSP2] = x[XS2]
+    have_last = n[N.HAVE_NOW]
+    last = n[N.NOW]
+    n[N.NOW] = now_ns
+    n[N.HAVE_NOW] = 1
+    x[X.XSP1] = x[X.XS1]
+    x[X.XSP2] = x[X.XS2]
     if have_last == 0:
         return  # the first cycle: the spool is where it started
-    c = int(round((now_ns - last) / k[PERIOD_NS]))
+    c = int(round((now_ns - last) / k[K.PERIOD_NS]))
     c = 1 if c < 1 else (64 if c > 64 else c)  # after 64 cycles (26 ms) it has settled anyway
-    a, b, cc, d, e, f = k[PHI], k[PHI + 1], k[PHI + 2], k[PHI + 3], k[PHI + 4], k[PHI + 5]
+    a, b, cc, d, e, f = k[K.PHI], k[K.PHI + 1], k[K.PHI + 2], k[K.PHI + 3], k[K.PHI + 4], k[K.PHI + 5]
     c1 = spool_command(u1, P)
     c2 = spool_command(u2, P)
-    x1, v1, x2, v2 = x[XS1], x[VS1], x[XS2], x[VS2]
+    x1, v1, x2, v2 = x[X.XS1], x[X.VS1], x[X.XS2], x[X.VS2]
     for _ in range(c):  # written out for both valves: this runs every cycle
         x1, v1 = a * x1 + b * v1 + cc * c1, d * x1 + e * v1 + f * c1
         x2, v2 = a * x2 + b * v2 + cc * c2, d * x2 + e * v2 + f * c2
-    x[XS1] = x1
-    x[VS1] = v1
-    x[XS2] = x2
-    x[VS2] = v2
+    x[X.XS1] = x1
+    x[X.VS1] = v1
+    x[X.XS2] = x2
+    x[X.VS2] = v2
 
 
 @block
-def encoders(x, n, k, out, x1, x2):
+def encoders(x, n, k, cv, x1, x2):
     """encoder_rate, then encoder_consistency: the first one's cause code (0: none)."""
     code = 0
-    have_d = n[HAVE_X]
-    d1 = x1 - x[X1]
-    d2 = x2 - x[X2]
-    if have_d != 0 and n[HAVE_D] != 0:
-        lim = k[RATE_LIMIT]
-        g1 = abs(d1) - abs(x[D1])
-        g2 = abs(d2) - abs(x[D2])
+    have_d = n[N.HAVE_X]
+    d1 = x1 - x[X.X1]
+    d2 = x2 - x[X.X2]
+    if have_d != 0 and n[N.HAVE_D] != 0:
+        lim = k[K.RATE_LIMIT]
+        g1 = abs(d1) - abs(x[X.D1])
+        g2 = abs(d2) - abs(x[X.D2])
         g = g1 if g1 > g2 else g2
-        if g > x[PK_RATE] * lim:
-            x[PK_RATE] = g / lim
-        if k[ON_RATE] != 0.0 and g > lim:
+        if g > x[X.PK_RATE] * lim:
+            x[X.PK_RATE] = g / lim
+        if k[K.ON_RATE] != 0.0 and g > lim:
             if g1 >= g2:
-                code, out[0], out[1] = RATE_X1, d1, x[D1]
+                code, cv[0], cv[1], cv[2] = Cause.ENCODER_RATE.value, 0.0, d1, x[X.D1]
             else:
-                code, out[0], out[1] = RATE_X2, d2, x[D2]
+                code, cv[0], cv[1], cv[2] = Cause.ENCODER_RATE.value, 1.0, d2, x[X.D2]
     e = x1 + x2
-    tol = k[TOLERANCE]
-    if abs(e) > x[PK_CONSISTENCY] * tol:
-        x[PK_CONSISTENCY] = abs(e) / tol
-    if code == 0 and k[ON_CONSISTENCY] != 0.0 and abs(e) > tol:
-        code, out[0], out[1], out[2] = CONSISTENCY, e, x1, x2
+    tol = k[K.TOLERANCE]
+    if abs(e) > x[X.PK_CONSISTENCY] * tol:
+        x[X.PK_CONSISTENCY] = abs(e) / tol
+    if code == 0 and k[K.ON_CONSISTENCY] != 0.0 and abs(e) > tol:
+        code, cv[0], cv[1], cv[2] = Cause.ENCODER_CONSISTENCY.value, e, x1, x2
     if code != 0:
         # a reading an encoder check refused is no reference, nor is the step out of it:
         # the model keeps the last good pistons, and the next reading starts afresh
-        n[HAVE_X] = n[HAVE_D] = 0
-        x[XM1] = x[X1]
-        x[XM2] = x[X2]
+        n[N.HAVE_X] = n[N.HAVE_D] = 0
+        x[X.XM1] = x[X.X1]
+        x[X.XM2] = x[X.X2]
         return code
     if have_d != 0:
-        x[D1] = d1
-        x[D2] = d2
-        x[V1] = d1 / k[TS]
-        x[V2] = d2 / k[TS]
-        x[XM1] = x1 - 0.5 * d1  # the pistons mid-cycle
-        x[XM2] = x2 - 0.5 * d2
+        x[X.D1] = d1
+        x[X.D2] = d2
+        x[X.V1] = d1 / k[K.TS]
+        x[X.V2] = d2 / k[K.TS]
+        x[X.XM1] = x1 - 0.5 * d1  # the pistons mid-cycle
+        x[X.XM2] = x2 - 0.5 * d2
     else:
-        x[XM1] = x1
-        x[XM2] = x2
-    n[HAVE_D] = have_d
-    x[X1] = x1
-    x[X2] = x2
-    n[HAVE_X] = 1
+        x[X.XM1] = x1
+        x[X.XM2] = x2
+    n[N.HAVE_D] = have_d
+    x[X.X1] = x1
+    x[X.X2] = x2
+    n[N.HAVE_X] = 1
     return 0
 
 
 @block
-def pressures(x, n, k, rp, rm, out, pv, p0, p1, p2, p3, armed):
+def pressures(x, n, k, rp, rm, cv, pv, p0, p1, p2, p3, armed, quiet):
     """pressure_stuck, then pressure_direction, against the last readings (x[P0:P0 + 4]): the
     first one's cause code (0: none)."""
     code = 0
-    Ts = k[TS]
-    if armed and (k[ON_DIRECTION] != 0.0 or k[DITHER] == 0.0):
+    Ts = k[K.TS]
+    if armed and (k[K.ON_DIRECTION] != 0.0 or k[K.DITHER] == 0.0):
         # the model's change over this cycle, as far as its sign is certain (certain_rates)
-        r0, r1, r2, r3 = certain_rates(0.5 * (p0 + x[P0]), 0.5 * (p1 + x[P0 + 1]), 0.5 * (p2 + x[P0 + 2]),
-                                       0.5 * (p3 + x[P0 + 3]), k[P_DELTA], x[XM1], x[XM2], x[V1], x[V2],
-                                       0.5 * (x[XS1] + x[XSP1]), 0.5 * (x[XS2] + x[XSP2]), pv)
+        r0, r1, r2, r3 = certain_rates(0.5 * (p0 + x[X.P]), 0.5 * (p1 + x[X.P + 1]), 0.5 * (p2 + x[X.P + 2]),
+                                       0.5 * (p3 + x[X.P + 3]), k[K.P_DELTA], x[X.XM1], x[X.XM2], x[X.V1], x[X.V2],
+                                       0.5 * (x[X.XS1] + x[X.XSP1]), 0.5 * (x[X.XS2] + x[X.XSP2]), pv)
         m = (r0 * Ts, r1 * Ts, r2 * Ts, r3 * Ts)
     else:
         m = (0.0, 0.0, 0.0, 0.0)
     p = (p0, p1, p2, p3)
-    if k[ON_STUCK] != 0.0 and (p0 == x[P0] or p1 == x[P0 + 1] or p2 == x[P0 + 2] or p3 == x[P0 + 3]):
-        n_rep = k[STUCK_N] - 1.0
-        dither = k[DITHER] != 0.0
+    if k[K.ON_STUCK] != 0.0 and (p0 == x[X.P] or p1 == x[X.P + 1] or p2 == x[X.P + 2] or p3 == x[X.P + 3]):
+        n_rep = k[K.STUCK_N] - 1.0
+        dither = k[K.DITHER] != 0.0
         for j in range(4):
-            if p[j] == x[P0 + j]:
-                if dither or (armed and abs(m[j]) >= k[STUCK_MIN]):
-                    n[SAME0 + j] += 1
-                    if n[SAME0 + j] >= n_rep and code == 0:
-                        code, out[3], out[4], out[5] = STUCK, j, p[j], n[SAME0 + j] + 1
+            if p[j] == x[X.P + j]:
+                if dither or (armed and abs(m[j]) >= k[K.STUCK_MIN]):
+                    n[N.SAME + j] += 1
+                    if n[N.SAME + j] >= n_rep and code == 0:
+                        code = Cause.PRESSURE_STUCK.value
+                        if not quiet:
+                            cv[0], cv[1], cv[2] = j, p[j], n[N.SAME + j] + 1
             else:
-                n[SAME0 + j] = 0
-        top = max(n[SAME0], n[SAME0 + 1], n[SAME0 + 2], n[SAME0 + 3])
-        if top > x[PK_STUCK] * n_rep:
-            x[PK_STUCK] = top / n_rep
-    elif k[ON_STUCK] != 0.0:
+                n[N.SAME + j] = 0
+        top = max(n[N.SAME], n[N.SAME + 1], n[N.SAME + 2], n[N.SAME + 3])
+        if top > x[X.PK_STUCK] * n_rep:
+            x[X.PK_STUCK] = top / n_rep
+    elif k[K.ON_STUCK] != 0.0:
         # no reading repeated (nearly every cycle: the noise dithers the ADC): every run ends,
         # and a top of 0 never raises the peak
         for j in range(4):
-            n[SAME0 + j] = 0
-    if not (armed and k[ON_DIRECTION] != 0.0):
+            n[N.SAME + j] = 0
+    if not (armed and k[K.ON_DIRECTION] != 0.0):
         return code
     # direction: rp[j W + i] holds the reading W cycles ago (or at the start of the history),
     # rm[j W + i] the model's change of that cycle; M and D span the same cycles
-    W = int(k[WINDOW])
-    if n[DIR_LIVE] == 0:
+    W = int(k[K.WINDOW])
+    if n[N.DIR_LIVE] == 0:
         for j in range(4):
             for i in range(W):
-                rp[j * W + i] = x[P0 + j]
+                rp[j * W + i] = x[X.P + j]
                 rm[j * W + i] = 0.0
-            x[SM0 + j] = 0.0
-            n[AG0 + j] = 0
-        n[SLOT] = 0
-        n[DIR_LIVE] = 1
-    i = n[SLOT]
-    n[SLOT] = i + 1 if i + 1 < W else 0
-    thr = k[DIR_THRESHOLD]
+            x[X.SM + j] = 0.0
+            n[N.AGAINST + j] = 0
+        n[N.SLOT] = 0
+        n[N.DIR_LIVE] = 1
+    i = n[N.SLOT]
+    n[N.SLOT] = i + 1 if i + 1 < W else 0
+    thr = k[K.DIR_THRESHOLD]
     for j in range(4):
         s = j * W + i
-        M = x[SM0 + j] + m[j] - rm[s]  # the model's change over the last W cycles
-        x[SM0 + j] = M
+        M = x[X.SM + j] + m[j] - rm[s]  # the model's change over the last W cycles
+        x[X.SM + j] = M
         D = p[j] - rp[s]  # the measured change over the same cycles
         rm[s] = m[j]
         rp[s] = p[j]
         if (M > thr and D < -thr) or (M < -thr and D > thr):
-            n[AG0 + j] += 1
-            if n[AG0 + j] >= k[DIR_CYCLES] and code == 0:
-                code, out[3], out[4], out[5], out[6] = DIRECTION, j, D, M, n[AG0 + j]
+            n[N.AGAINST + j] += 1
+            if n[N.AGAINST + j] >= k[K.DIR_CYCLES] and code == 0:
+                code = Cause.PRESSURE_DIRECTION.value
+                if not quiet:
+                    cv[0], cv[1], cv[2], cv[3] = j, D, M, n[N.AGAINST + j]
         else:
-            n[AG0 + j] = 0
-    top = max(n[AG0], n[AG0 + 1], n[AG0 + 2], n[AG0 + 3])
-    if top > x[PK_DIRECTION] * k[DIR_CYCLES]:
-        x[PK_DIRECTION] = top / k[DIR_CYCLES]
+            n[N.AGAINST + j] = 0
+    top = max(n[N.AGAINST], n[N.AGAINST + 1], n[N.AGAINST + 2], n[N.AGAINST + 3])
+    if top > x[X.PK_DIRECTION] * k[K.DIR_CYCLES]:
+        x[X.PK_DIRECTION] = top / k[K.DIR_CYCLES]
     return code
 
 
 @block
-def judge(x, n, k, rp, rm, out, pv, index, p0, p1, p2, p3, x1, x2, armed):
+def judge(x, n, k, rp, rm, cv, pv, index, p0, p1, p2, p3, x1, x2, armed):
     """The first cause code a sample that passed the plain checks shows (0: plausible); every
     detector's state is updated whatever an earlier one found."""
-    if not (n[HAVE_INDEX] != 0 and index == n[INDEX] + 1):
+    if not (n[N.HAVE_INDEX] != 0 and index == n[N.INDEX] + 1):
         forget(x, n)
-    n[HAVE_INDEX] = 1
-    n[INDEX] = index
-    code = encoders(x, n, k, out, x1, x2)
-    if n[HAVE_P] != 0 and (k[ON_STUCK] != 0.0 or k[ON_DIRECTION] != 0.0):  # switched off: no cost either
-        c = pressures(x, n, k, rp, rm, out, pv, p0, p1, p2, p3, armed)
+    n[N.HAVE_INDEX] = 1
+    n[N.INDEX] = index
+    code = encoders(x, n, k, cv, x1, x2)
+    if n[N.HAVE_P] != 0 and (k[K.ON_STUCK] != 0.0 or k[K.ON_DIRECTION] != 0.0):  # switched off: no cost either
+        c = pressures(x, n, k, rp, rm, cv, pv, p0, p1, p2, p3, armed, code != 0)
         if code == 0:
             code = c
-    x[P0] = p0
-    x[P0 + 1] = p1
-    x[P0 + 2] = p2
-    x[P0 + 3] = p3
-    n[HAVE_P] = 1
+    x[X.P] = p0
+    x[X.P + 1] = p1
+    x[X.P + 2] = p2
+    x[X.P + 3] = p3
+    n[N.HAVE_P] = 1
     return code
 
 
 class SensorChecks:
-    """The four detectors' limits and state (views of `mem`, the record the watchdog's compiled
-    check works on). The watchdog's compiled check runs the blocks above; these methods run the
-    same blocks in Python (`tick` every cycle, then `judge` for a sample that passed its plain
-    checks or `forget` for one that did not)."""
+    """The four detectors' limits, and views of their state in `mem` (the record the
+    watchdog's compiled step works on; pneuctl/runtime/watchdog.py runs the blocks above)."""
 
     def __init__(self, limits: Limits, P: ModelParams, Ts: float = DEFAULT_PERIOD,
                  floats: dict[str, int] | None = None, ints: dict[str, int] | None = None):
@@ -539,10 +590,6 @@ class SensorChecks:
         self.P = P
         self.Ts = Ts
         self.sensors = L.sensors
-        self.on_consistency = L.on["encoder_consistency"]
-        self.on_rate = L.on["encoder_rate"]
-        self.on_stuck = L.on["pressure_stuck"]
-        self.on_direction = L.on["pressure_direction"]
         self.tolerance = L.tolerance
         self.accel = L.accel
         self.rate_limit = L.rate_limit
@@ -555,96 +602,56 @@ class SensorChecks:
         self.mem = model_record(P, ints={**INTS, **(ints or {})}, **FLOATS, **(floats or {}))
         m = self.mem[0]
         self.x, self.n, self.k = m["CX"], m["CN"], m["CK"]
-        self.rp, self.rm, self.out = m["RP"], m["RM"], m["OUT"]
+        self.rp, self.rm, self.cv = m["RP"], m["RM"], m["CV"]
         self.pv = m["PV"]
         self.pv[:] = flatten(P)
         k = self.k
-        k[ON_CONSISTENCY], k[ON_RATE] = self.on_consistency, self.on_rate
-        k[ON_STUCK], k[ON_DIRECTION] = self.on_stuck, self.on_direction
-        k[TOLERANCE], k[RATE_LIMIT], k[DITHER] = L.tolerance, L.rate_limit, L.dither
-        k[STUCK_N], k[STUCK_MIN], k[WINDOW] = L.stuck_n, L.stuck_min_change, L.window
-        k[DIR_CYCLES], k[DIR_THRESHOLD] = L.dir_cycles, L.dir_threshold
+        k[K.ON_CONSISTENCY], k[K.ON_RATE] = L.on["encoder_consistency"], L.on["encoder_rate"]
+        k[K.ON_STUCK], k[K.ON_DIRECTION] = L.on["pressure_stuck"], L.on["pressure_direction"]
+        k[K.TOLERANCE], k[K.RATE_LIMIT], k[K.DITHER] = L.tolerance, L.rate_limit, L.dither
+        k[K.STUCK_N], k[K.STUCK_MIN], k[K.WINDOW] = L.stuck_n, L.stuck_min_change, L.window
+        k[K.DIR_CYCLES], k[K.DIR_THRESHOLD] = L.dir_cycles, L.dir_threshold
         # the model is evaluated at the mean of two readings +- this (noise sigma / sqrt 2)
-        k[P_DELTA] = DIRECTION_SIGMAS * L.sensors.pressure_noise / math.sqrt(2.0)
-        k[PERIOD_NS] = Ts * 1e9
-        k[TS] = Ts
+        k[K.P_DELTA] = DIRECTION_SIGMAS * L.sensors.pressure_noise / math.sqrt(2.0)
+        k[K.PERIOD_NS] = Ts * 1e9
+        k[K.TS] = Ts
         # the valve's spool over one cycle with the command held: the exact step the force
         # controller's Smith predictor uses, of the same model (hal.model.valve.spool_accel)
         (a, b, c), (d, e, f) = spool_step_matrices(P.w_spool, P.z_spool, Ts)
-        k[PHI:PHI + 6] = a, b, c, d, e, f
-        # the command the valves hold (its spool position is computed where the spool is
-        # stepped, so a report costs only these three stores)
-        self.u1 = self.u2 = P.u_center
-        self.armed = False  # a command has been reported: the valve state is known
+        k[K.PHI:K.PHI + 6] = a, b, c, d, e, f
+        # the valves hold their centre until the loop reports a command (ARMED)
+        self.x[X.U1] = self.x[X.U2] = P.u_center
         # compile (or load from numba's cache) now, never inside the first cycle
         certain_rates(2e5, 2e5, 2e5, 2e5, 1e3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.pv)
-        self.forget()
+        forget(self.x, self.n)
+        self.state = View(X, self.x)
+        self.counts = View(N, self.n)
 
     @property
     def peaks(self) -> dict[str, float]:
         """{detector: the largest statistic it saw / its limit} (1 = a fault): how close a run
         came to a false alarm (scripts/detector_stats.py)."""
         x = self.x
-        return {"encoder_consistency": float(x[PK_CONSISTENCY]), "encoder_rate": float(x[PK_RATE]),
-                "pressure_stuck": float(x[PK_STUCK]), "pressure_direction": float(x[PK_DIRECTION])}
+        return {"encoder_consistency": float(x[X.PK_CONSISTENCY]), "encoder_rate": float(x[X.PK_RATE]),
+                "pressure_stuck": float(x[X.PK_STUCK]), "pressure_direction": float(x[X.PK_DIRECTION])}
+
+    @property
+    def armed(self) -> bool:
+        """A command has been reported: the direction check knows what the valves do."""
+        return bool(self.n[N.ARMED])
 
     # read by tests: the spool model's positions, the direction windows' model change
     @property
     def _xs(self) -> list[float]:
-        return [float(self.x[XS1]), float(self.x[XS2])]
+        return [float(self.x[X.XS1]), float(self.x[X.XS2])]
 
     @property
     def _sum_m(self) -> list[float]:
-        return [float(v) for v in self.x[SM0:SM0 + 4]]
+        return [float(v) for v in self.x[X.SM:X.SM + 4]]
 
     @property
     def _dir_live(self) -> bool:
-        return bool(self.n[DIR_LIVE])
+        return bool(self.n[N.DIR_LIVE])
 
     def describe(self) -> list[str]:
         return self.limits.describe()
-
-    def commanded(self, u1: float, u2: float) -> None:
-        """The command the valves hold from now on (the loop reports each one it wrote)."""
-        if u1 - u1 == 0.0 and u2 - u2 == 0.0:  # a non-finite command is refused (and latched) elsewhere
-            self.u1 = u1
-            self.u2 = u2
-            self.armed = True
-
-    def tick(self, now_ns: int) -> None:
-        """Advance the spool model to this cycle's start (`tick`)."""
-        tick(self.x, self.n, self.k, self.P, now_ns, self.u1, self.u2)
-
-    def forget(self) -> None:
-        """No valid reference any more (a refused sample, a gap): every history restarts."""
-        forget(self.x, self.n)
-
-    def judge(self, s: SensorSample) -> str | None:
-        """The first cause this sample shows (None when plausible); every detector's state is
-        updated whatever an earlier one found."""
-        return self.cause_text(judge(self.x, self.n, self.k, self.rp, self.rm, self.out, self.pv, s.index, s.p11,
-                                     s.p12, s.p21, s.p22, s.x1, s.x2, self.armed))
-
-    def cause_text(self, code: int) -> str | None:
-        """The text of a detector's cause code, from the values it left in `out`."""
-        if code == 0:
-            return None
-        o = self.out
-        if code == RATE_X1 or code == RATE_X2:
-            lim = self.rate_limit
-            return (f"encoder_rate: {'x1' if code == RATE_X1 else 'x2'} moved {o[0] * 1e6:.1f} um in one cycle "
-                    f"after {o[1] * 1e6:.1f} um (growth limit {lim * 1e6:.1f} um at {self.accel:.4g} rad/s2)")
-        if code == CONSISTENCY:
-            tol = self.tolerance
-            return (f"encoder_consistency: x1 + x2 = {o[0] * 1e6:.1f} um beyond +-{tol * 1e6:.1f} um "
-                    f"(x1 = {o[1] * 1e3:.4f} mm, x2 = {o[2] * 1e3:.4f} mm)")
-        j = int(o[3])
-        if code == STUCK:
-            return (f"pressure_stuck: {_PRESSURES[j]} read {o[4] / 1e5:.5f} bar {int(o[5])} "
-                    f"times in a row (limit {self.stuck_n}; noise {self.sensors.pressure_noise:.3g} "
-                    f"Pa, ADC step {self.sensors.pressure_resolution:.3g} Pa)")
-        assert code == DIRECTION, code
-        thr = self.dir_threshold
-        return (f"pressure_direction: {_PRESSURES[j]} changed {o[4] / 1e3:+.1f} kPa over {self.window} cycles "
-                f"where the model predicts {o[5] / 1e3:+.1f} kPa, {int(o[6])} cycles in a row "
-                f"(limits {thr / 1e3:.3g} kPa, {self.dir_cycles} cycles)")

@@ -50,12 +50,28 @@ def calls(rec: dict, name: str) -> list[tuple]:
     return [(ops[o], ks[i], ss[i], sps[i], unified[i], causes[i]) for i, o in enumerate(op)]
 
 
+# where the frozen pre-change cycle keeps each control channel's value (its attributes)
+FROZEN_SOURCES = {
+    "t": "t", "state": "sup.state", "q": "est.q", "dq": "est.dq", "q_d": "q_d", "q_d2": "setpoints.q_d2",
+    "tau_m": "est.tau_m", "tau_ext_hat": "tau_ext_hat", "tau_d_f": "setpoints.tau_d_f", "tau_imp": "tau_imp",
+    "tau_trq": "tau_trq", "Gamma": "Gamma", "tau_d": "tau_d", "rho": "rho", "tank_energy": "tank.T",
+    "tank_power_in": "tank.power_in", "tank_power_out": "tank.power_out", "tank_limited": "tank.limited",
+    "d_imp": "setpoints.damping",
+    "k_imp": "setpoints.stiffness", "pid_enabled": "pid.enabled", "F_d1": "F_d1", "F_d2": "F_d2",
+    "F_t1": "est.F_t1", "F_t2": "est.F_t2", "u1": "cmd.u1", "u2": "cmd.u2"}
+
+
 def outputs(c) -> list[float]:
-    """Every telemetry control channel of cycle `c` after a call, in CONTROL_CHANNELS' order."""
+    """Every telemetry control channel of cycle `c` after a call, in CONTROL_CHANNELS' order:
+    today's cycle from its outputs, the frozen one from its attributes."""
+    out = getattr(c, "out", None)
     vals = []
     for ch in CONTROL_CHANNELS:
+        if out is not None:
+            vals.append(float(getattr(out, ch.name)))
+            continue
         v = c
-        for a in ch.source.split(".")[1:]:
+        for a in FROZEN_SOURCES[ch.name].split("."):
             v = getattr(v, a)
         vals.append(float(v))
     return vals

@@ -2,8 +2,10 @@
 through any watchdog (the parity test, tests/test_watchdog_parity.py; scripts/bench_watchdog.py).
 
 `record` runs a scenario (a dict as in a scenario file: faults of the SIL injector, commands)
-with a watchdog that logs every call the loop and the commands make on it, with copies of the
-sample's values (the loop reuses its sample object). `replay` makes the same calls on another
+and logs what the loop asked of its watchdog, as the watchdog's own calls: the commands'
+estops and resets at the cycle boundary, and per cycle the inputs of the loop's one step
+(the command the last write put on the valves, the sample with its read's error texts, the
+command the chain produced). `replay` makes the same calls on another
 watchdog and returns, per call, its result and every state the loop or a test reads.
 """
 
@@ -20,6 +22,8 @@ from pneuctl.config import Config
 from pneuctl.experiments.scenario import load_scenario
 from pneuctl.experiments.sim import run_scenario
 from pneuctl.runtime import session as session_module
+from pneuctl.runtime import step as step_module
+from pneuctl.runtime import watchdog as wdm
 from pneuctl.runtime.watchdog import Watchdog
 
 REPO = Path(__file__).resolve().parents[2]
@@ -32,34 +36,9 @@ def _sample(s: SensorSample | None) -> tuple | None:
 
 
 class _Recording(Watchdog):
+    """Logs what the commands ask of the watchdog at the cycle boundary."""
+
     log: list[Call]
-
-    @property
-    def ready(self) -> bool:
-        # never the loop's one compiled call (pneuctl.runtime.judged_step), which judges
-        # without check_sample: every sample goes through check_sample, logged (the two paths
-        # give the same results: tests/test_judged_step.py)
-        return False
-
-    def check_sample(self, s, lateness_ns, driver_error=None, transient=None, now_ns=0):  # type: ignore[no-untyped-def]
-        self.log.append(("sample", _sample(s), lateness_ns, driver_error, transient, now_ns))
-        return super().check_sample(s, lateness_ns, driver_error, transient, now_ns)
-
-    def check_command(self, cmd):  # type: ignore[no-untyped-def]
-        self.log.append(("command", cmd.u1, cmd.u2))
-        return super().check_command(cmd)
-
-    def commanded(self, cmd):  # type: ignore[no-untyped-def]
-        self.log.append(("commanded", cmd.u1, cmd.u2))
-        super().commanded(cmd)
-
-    def trip(self, cause):  # type: ignore[no-untyped-def]
-        self.log.append(("trip", cause))
-        return super().trip(cause)
-
-    def transient_error(self, what, now_ns):  # type: ignore[no-untyped-def]
-        self.log.append(("transient_error", what, now_ns))
-        return super().transient_error(what, now_ns)
 
     def estop(self, who=""):  # type: ignore[no-untyped-def]
         self.log.append(("estop", who))
@@ -70,6 +49,36 @@ class _Recording(Watchdog):
         return super().request_reset()
 
 
+def _logging_step(log: list[Call]) -> Callable[[Any, Any], Any]:
+    """step.compiled, logging every cycle's judgement as the watchdog's own calls: the command
+    the last write put on the valves, the sample (with the read's error texts), and the
+    command the cycle then produced (when the chain ran)."""
+    compiled = step_module.compiled
+
+    def make(wd: Any, cycle: Any) -> Any:
+        real = compiled(wd, cycle)
+        last: list[float] = []
+
+        def logged(wmem, cmem, events, status, index, valid, p11, p12, p21, p22, x1, x2, lateness_ns, now_ns,
+                   *rest):  # type: ignore[no-untyped-def]
+            if events & wdm.WROTE and last:
+                log.append(("commanded", last[0], last[1]))
+            err = wd.texts["driver"] if events & wdm.READ_ERROR else None
+            tr = wd.texts["transient"] if events & wdm.TRANSIENT and err is None else None
+            sample = (index, 0, 0, 0, p11, p12, p21, p22, x1, x2, valid, status)
+            log.append(("sample", sample, lateness_ns, err, tr, now_ns))
+            r = real(wmem, cmem, events, status, index, valid, p11, p12, p21, p22, x1, x2, lateness_ns, now_ns,
+                     *rest)
+            w, trans, u1, u2 = r
+            ran = not (w & wdm.CAUSE) and tr is None and wd.wn[wdm.WN.LATCHED] == 0
+            if ran:
+                log.append(("command", u1, u2))
+            last[:] = [u1, u2]
+            return r
+        return logged
+    return make
+
+
 def record(sc: dict[str, Any]) -> tuple[Config, list[Call]]:
     """(the run's config, every call its loop made on the watchdog) of scenario dict `sc`."""
     log: list[Call] = []
@@ -78,8 +87,9 @@ def record(sc: dict[str, Any]) -> tuple[Config, list[Call]]:
         pass
 
     Rec.log = log
-    saved = session_module.Watchdog
+    saved, saved_step = session_module.Watchdog, step_module.compiled
     session_module.Watchdog = Rec  # type: ignore[misc]
+    step_module.compiled = _logging_step(log)  # type: ignore[assignment]
     try:
         with tempfile.TemporaryDirectory() as d:
             path = Path(d) / f"{sc['name']}.yaml"
@@ -88,6 +98,7 @@ def record(sc: dict[str, Any]) -> tuple[Config, list[Call]]:
             run_scenario(ls, Path(d) / "run")
     finally:
         session_module.Watchdog = saved  # type: ignore[misc]
+        step_module.compiled = saved_step  # type: ignore[assignment]
     return ls.config, log
 
 
@@ -126,10 +137,6 @@ def replay(calls: list[Call], wd: Any, observe: Callable[[Any], tuple] = state) 
             r = wd.check_command(ValveCommand(c[1], c[2]))
         elif op == "commanded":
             r = wd.commanded(ValveCommand(c[1], c[2]))
-        elif op == "trip":
-            r = wd.trip(c[1])
-        elif op == "transient_error":
-            r = wd.transient_error(c[1], c[2])
         elif op == "estop":
             r = wd.estop(c[1])
         else:
