@@ -43,7 +43,7 @@ from hal.sil.config import SilConfig
 REPO_ROOT = Path(__file__).resolve().parent.parent
 
 # `pneuctl run` opens its operator socket under $XDG_RUNTIME_DIR by default
-# (pneuctl.runtime.opsocket): a private directory per test session, inherited by every
+# (pneuctl.operator.endpoint): a private directory per test session, inherited by every
 # subprocess, so the test runs of two checkouts on one machine never share a socket (a second
 # loop on a held socket refuses to start)
 os.environ["XDG_RUNTIME_DIR"] = tempfile.mkdtemp(prefix="pneuctl-test-run-")

@@ -1,15 +1,20 @@
 """The import rule between the packages (docs/design.md, "Layout"), checked on the source.
 
-    hal                 -> hal only (drivers know nothing about control)
-    pneuctl.control     -> hal, pneuctl.control
-    pneuctl.recording   -> hal, pneuctl.recording, pneuctl (the version)
-    pneuctl.commands    -> hal, pneuctl.commands, pneuctl.control
-    pneuctl.config      -> hal, pneuctl.control, the section schemas of pneuctl.runtime
-    pneuctl.runtime     -> all of the above, pneuctl.runtime
-    pneuctl.experiments -> all of the above, pneuctl.experiments
-    pneuctl.operator    -> hal, pneuctl (the version), pneuctl.config, pneuctl.runtime.opsocket, pneuctl.operator
-                           (a client never imports the loop)
-    pneuctl.cli         -> anything
+    hal                     -> hal only (drivers know nothing about control)
+    pneuctl.control         -> hal, pneuctl.control
+    pneuctl.recording       -> hal, pneuctl.recording, pneuctl (the version)
+    pneuctl.commands        -> hal, pneuctl.commands, pneuctl.control
+    pneuctl.config          -> hal, pneuctl.control, the section schemas of pneuctl.runtime
+    pneuctl.runtime         -> all of the above, pneuctl.startup, pneuctl.runtime
+    pneuctl.runtime.run     -> as pneuctl.runtime, and pneuctl.operator.endpoint and
+                               pneuctl.operator.server.process (`pneuctl run` starts the server)
+    pneuctl.experiments     -> all of the above, pneuctl.experiments
+    pneuctl.operator.server -> hal, pneuctl (the version), pneuctl.control, pneuctl.recording, pneuctl.commands,
+                               pneuctl.config, pneuctl.runtime, pneuctl.operator.endpoint, pneuctl.operator.server
+                               (the server's process may import the loop's code)
+    pneuctl.operator        -> hal, pneuctl (the version), pneuctl.config, pneuctl.operator but not
+                               pneuctl.operator.server (a client imports neither the loop nor its server)
+    pneuctl.cli             -> anything
 
 Imports inside functions count too: a lazy import is still a dependency.
 """
@@ -32,10 +37,20 @@ RULES: dict[str, set[str]] = {
     "pneuctl.config": BASE | {"pneuctl.control", "pneuctl.runtime.realtime", "pneuctl.runtime.watchdog",
                               "pneuctl.config"},
     "pneuctl.runtime": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                               "pneuctl.config", "pneuctl.runtime"},
+                               "pneuctl.config", "pneuctl.startup", "pneuctl.runtime"},
     "pneuctl.experiments": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
                                    "pneuctl.config", "pneuctl.runtime", "pneuctl.experiments"},
-    "pneuctl.operator": BASE | {"pneuctl", "pneuctl.config", "pneuctl.runtime.opsocket", "pneuctl.operator"},
+    "pneuctl.runtime.run": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
+                                   "pneuctl.config", "pneuctl.startup", "pneuctl.runtime", "pneuctl.operator.endpoint",
+                                   "pneuctl.operator.server.process"},
+    "pneuctl.operator.server": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
+                                       "pneuctl.config", "pneuctl.runtime", "pneuctl.operator.endpoint",
+                                       "pneuctl.operator.server"},
+    "pneuctl.operator": BASE | {"pneuctl", "pneuctl.config", "pneuctl.operator"},
+}
+# subtrees a layer may not import although an entry of its rule covers them
+EXCEPT: dict[str, set[str]] = {
+    "pneuctl.operator": {"pneuctl.operator.server"},
 }
 
 
@@ -60,15 +75,26 @@ def first_party_imports(path: Path) -> list[tuple[int, str]]:
         if isinstance(node, ast.Import):
             out += [(node.lineno, a.name) for a in node.names]
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
-            out.append((node.lineno, node.module))
+            # `from package import module` depends on that module, not only on the package
+            out += [(node.lineno, _submodule(node.module, a.name)) for a in node.names]
     return [(n, m) for n, m in out if m.split(".")[0] in ("hal", "pneuctl")]
 
 
-def allowed(target: str, rule: set[str]) -> bool:
-    """`pneuctl` in a rule allows the bare package (its version) only; any other entry its subtree."""
+def _submodule(module: str, name: str) -> str:
+    path = ROOT.joinpath(*module.split("."), name)
+    return f"{module}.{name}" if path.with_suffix(".py").is_file() or (path / "__init__.py").is_file() else module
+
+
+def _within(target: str, entries: set[str]) -> bool:
+    return any(target == r or target.startswith(r + ".") for r in entries)
+
+
+def allowed(target: str, rule: set[str], excepted: set[str] = frozenset()) -> bool:
+    """`pneuctl` in a rule allows the bare package (its version) only; any other entry its
+    subtree, but for the subtrees `excepted`."""
     if target == "pneuctl":
         return "pneuctl" in rule
-    return any(target == r or target.startswith(r + ".") for r in rule if r != "pneuctl")
+    return _within(target, rule - {"pneuctl"}) and not _within(target, excepted)
 
 
 SOURCES = sorted(p for d in ("hal", "pneuctl") for p in (ROOT / d).rglob("*.py"))
@@ -81,7 +107,8 @@ def test_imports_follow_the_layering_rule(path):
     if r is None:
         return  # pneuctl.cli and pneuctl/__init__: may import anything
     prefix, rule = r
-    bad = [f"line {n}: {target}" for n, target in first_party_imports(path) if not allowed(target, rule)]
+    bad = [f"line {n}: {target}" for n, target in first_party_imports(path)
+           if not allowed(target, rule, EXCEPT.get(prefix, set()))]
     assert not bad, f"{mod} ({prefix}) imports outside its layer: {'; '.join(bad)}"
 
 
@@ -92,6 +119,22 @@ def test_the_rule_catches_a_violation(tmp_path):
     assert not allowed("pneuctl", rule)
     assert allowed("pneuctl.control.observer", rule) and allowed("hal.model.params", rule)
     assert not allowed("pneuctl.runtime", RULES["hal"])
+    # a client may import what it shares with the server, never the server nor the loop
+    client = RULES["pneuctl.operator"], EXCEPT["pneuctl.operator"]
+    assert allowed("pneuctl.operator.endpoint", *client)
+    assert not allowed("pneuctl.operator.server", *client)
+    assert not allowed("pneuctl.operator.server.link", *client)
+    assert not allowed("pneuctl.runtime.loop", *client)
+    assert rule_for("pneuctl.operator.client")[0] == "pneuctl.operator"
+    assert rule_for("pneuctl.operator.server.link")[0] == "pneuctl.operator.server"
+    assert allowed("pneuctl.runtime.command_port", RULES["pneuctl.operator.server"])
+
+
+def test_an_import_of_a_module_from_its_package_counts_as_that_module(tmp_path):
+    f = tmp_path / "m.py"
+    f.write_text("from pneuctl.operator import server\nfrom pneuctl.operator.server import link, not_a_module\n")
+    assert [m for _, m in first_party_imports(f)] == ["pneuctl.operator.server", "pneuctl.operator.server.link",
+                                                     "pneuctl.operator.server"]
 
 
 def test_every_package_has_a_rule():

@@ -30,9 +30,9 @@ import pytest
 from hal.configfile import ConfigError
 from pneuctl.config import OperatorConfig
 from pneuctl.operator.client import Client, Unreachable
+from pneuctl.operator.endpoint import COMMAND, OBSERVE, Peer, access_level, claim
 from pneuctl.recording.events import read_events
 from pneuctl.recording.telemetry import load
-from pneuctl.runtime.opsocket import COMMAND, OBSERVE, Peer, access_level, claim
 
 REPO = Path(__file__).resolve().parent.parent
 PNEUCTL = str(Path(sys.executable).with_name("pneuctl"))

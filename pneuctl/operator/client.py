@@ -1,4 +1,4 @@
-"""A client of a running loop's operator socket (pneuctl.runtime.operator): JSON lines with ids.
+"""A client of a running loop's operator socket (pneuctl.operator.server): JSON lines with ids.
 
     with Client.connect(find_socket(socket=None, config="config/rig.yaml")) as c:
         reply = c.request("set torque 0.3")      # {"id": 1, "ok": True, "cycle": ..., "message": ...}
@@ -20,7 +20,7 @@ import socket
 from pathlib import Path
 from typing import Any
 
-from pneuctl.runtime.opsocket import runtime_dir, socket_path
+from pneuctl.operator.endpoint import runtime_dir, socket_path
 
 MAX_REPLY = 1 << 20  # bytes of one reply line (a status with events is ~3 KB)
 

@@ -8,11 +8,11 @@ real-time clock, the OS real-time settings, signal handling and a crash-safe rec
     DIR/config.json   the resolved config
     DIR/summary.json  written at the end
 
-The operator socket (pneuctl.runtime.opsocket, `operator:` in the config) is claimed before
+The operator socket (pneuctl.operator.endpoint, `operator:` in the config) is claimed before
 anything else starts, so a second loop on the same socket refuses to start with nothing left
-behind; the operator server process (pneuctl.runtime.operator) starts next, before the
+behind; the operator server process (pneuctl.operator.server) starts next, before the
 real-time settings (it must not inherit SCHED_FIFO or locked memory), and talks to the loop
-through a per-cycle hook (pneuctl.runtime.oplink). It is stopped after the loop has ended
+through a per-cycle hook (pneuctl.operator.server.link). It is stopped after the loop has ended
 (it answers what still waits and writes its last audit lines) and before the recording is
 closed.
 """
@@ -31,10 +31,10 @@ import numpy as np
 from hal.configfile import ConfigError
 from pneuctl import __version__
 from pneuctl.config import Config
+from pneuctl.operator.endpoint import Claim, claim, socket_path
+from pneuctl.operator.server import process as operator_server
 from pneuctl.recording.threads import switch_interval
-from pneuctl.runtime import operator
 from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopResult
-from pneuctl.runtime.opsocket import Claim, claim, socket_path
 from pneuctl.runtime.realtime import GcFreeze, RealtimeError, apply_realtime, release_realtime
 from pneuctl.runtime.session import Session, _other_cpus
 
@@ -118,13 +118,14 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
     rt = cfg.loop.realtime
     # the socket first: a second loop on it refuses to start before it touches anything
     op_claim: Claim | None = claim(socket_path(cfg, config_file), cfg.operator.group) if cfg.operator.enabled else None
-    server: operator.Running | None = None
+    server: operator_server.Running | None = None
     rec = Path(record) if record else None
     n = int(round(duration / Ts)) if duration else None
     keep = min(STATS_CYCLES, n or STATS_CYCLES)
     try:
         if op_claim is not None:  # before the real-time settings: the server runs at normal priority
-            server = operator.start(op_claim, cfg, record=rec, ring=keep, cpus=_other_cpus(cfg), chain=before_cycle)
+            server = operator_server.start(op_claim, cfg, record=rec, ring=keep, cpus=_other_cpus(cfg),
+                                           chain=before_cycle)
             before_cycle = server.link
         # then the OS settings, so that a refused requirement leaves nothing behind (no driver, no recording)
         report = apply_realtime(rt)

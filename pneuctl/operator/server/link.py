@@ -1,6 +1,6 @@
 """The link between the loop and its operator server process: shared memory and two pipes.
 
-    loop process (pneuctl run)                  operator server process (pneuctl.runtime.operator)
+    loop process (pneuctl run)                  operator server process (pneuctl.operator.server)
     LoopSide.__call__(k, t), every cycle  <---  commands: pipe, length-prefixed pickles, and a
       (the loop's before_cycle hook)            counter in shared memory that says "there is more"
       status every STATUS_EVERY cycles  --->    shared memory (seqlock), and the loop's own
@@ -8,7 +8,7 @@
       replies, loop events              --->    pipe, JSON lines (non-blocking: dropped and
                                                 counted when the server does not read)
 
-Why a process (DESIGN.md 7; docs/design.md has the measurements): a server thread in the
+Why a process (docs/design.md, "Operator interface", has the measurements): a server thread in the
 loop's process competes with the loop for the GIL on every request, whatever its priority;
 `scripts/bench_operator.py` measured the p99 wake latency under a flood at 2-5x the idle one
 with the server in a thread. In its own process the server parses, judges and formats

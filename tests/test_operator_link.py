@@ -1,4 +1,4 @@
-"""The loop's end of the operator link (pneuctl/runtime/oplink.py), in-process on a lockstep
+"""The loop's end of the operator link (pneuctl/operator/server/link.py), in-process on a lockstep
 loop: a command the server side writes is applied in the cycle whose hook read it, its reply
 comes back with that cycle; the status block (a seqlock in shared memory) holds the loop's
 values; the loop's wake-latency ring lives in the shared memory; a reply pipe nobody reads
@@ -11,14 +11,14 @@ from pathlib import Path
 
 from pneuctl import commands
 from pneuctl.config import load_config
-from pneuctl.runtime.oplink import STATUS_EVERY, LoopSide, ServerSide, shared_size
+from pneuctl.operator.server.link import STATUS_EVERY, LoopSide, ServerSide, shared_size
 from pneuctl.runtime.session import Session
 
 SIL = Path(__file__).resolve().parent.parent / "config" / "sil.yaml"
 
 
 def link_pair(ring: int):
-    fd = os.memfd_create("test-oplink")
+    fd = os.memfd_create("test-operator-link")
     os.ftruncate(fd, shared_size(ring))
     cmd_r, cmd_w = os.pipe()
     reply_r, reply_w = os.pipe()
@@ -112,7 +112,7 @@ def test_status_events_keep_transitions_and_commands_in_view_of_overrun_summarie
 
     from pneuctl.config import OperatorConfig
     from pneuctl.control.limits import JointLimits
-    from pneuctl.runtime.operator import OperatorServer
+    from pneuctl.operator.server.process import OperatorServer
 
     cfg = load_config(SIL)
     _, ss = link_pair(ring=100)

@@ -7,7 +7,7 @@
 
 `pneuctl run` starts it (`start`) before it takes its real-time settings, so it runs at
 normal priority, and hands it the listening socket, the shared memory and the two pipes of
-pneuctl.runtime.oplink (why a process and not a thread: that module's docstring and
+pneuctl.operator.server.link (why a process and not a thread: that module's docstring and
 docs/design.md, with the measurements). It ends when the loop's end of the pipes closes
 (the loop stopped, or its process died), after answering what still waits.
 
@@ -55,11 +55,11 @@ import numpy as np
 from pneuctl import commands
 from pneuctl.control.limits import JointLimits
 from pneuctl.control.supervisor import STATE_NAMES
+from pneuctl.operator.endpoint import COMMAND, Claim, Peer, access_level, peer_of
+from pneuctl.operator.server.link import LoopSide, ServerSide, shared_size
 from pneuctl.recording.console import ConsoleWriter
 from pneuctl.recording.events import JsonLines
 from pneuctl.recording.threads import thread_scheduling
-from pneuctl.runtime.oplink import LoopSide, ServerSide, shared_size
-from pneuctl.runtime.opsocket import COMMAND, Claim, Peer, access_level, peer_of
 
 MAX_ID = 64  # characters of a request id echoed back
 MAX_OUT = 1 << 20  # bytes of replies a client may leave unread before it is closed
@@ -506,7 +506,7 @@ def start(claim: Claim, cfg, *, record: Path | None, ring: int, cpus: list[int] 
                 "period": cfg.loop.period, "record": str(record) if record else None,
                 "events": str(record / "events.jsonl") if record else None, "loop_pid": os.getpid(), "cpus": cpus,
                 "started": time.monotonic()}
-        proc = subprocess.Popen([sys.executable, "-m", "pneuctl.runtime.operator", json.dumps(spec)],
+        proc = subprocess.Popen([sys.executable, "-m", "pneuctl.operator.server.process", json.dumps(spec)],
                                 pass_fds=(claim.sock.fileno(), fd_shm, cmd_w, reply_r), stdin=subprocess.DEVNULL)
         os.close(cmd_w)
         os.close(reply_r)
@@ -517,7 +517,7 @@ def start(claim: Claim, cfg, *, record: Path | None, ring: int, cpus: list[int] 
 
 
 def main(argv: list[str]) -> int:
-    """The server process: `python -m pneuctl.runtime.operator SPEC` (SPEC: JSON from `start`)."""
+    """The server process: `python -m pneuctl.operator.server.process SPEC` (SPEC: JSON from `start`)."""
     from pneuctl.config import OperatorConfig
 
     spec = json.loads(argv[1])
