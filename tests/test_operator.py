@@ -30,7 +30,8 @@ import pytest
 from hal.configfile import ConfigError
 from pneuctl.config import OperatorConfig
 from pneuctl.operator.client import Client, Unreachable
-from pneuctl.operator.endpoint import COMMAND, OBSERVE, Peer, access_level, claim
+from pneuctl.operator.endpoint import claim
+from pneuctl.operator.server.access import COMMAND, OBSERVE, Peer, access_level
 from pneuctl.recording.events import read_events
 from pneuctl.recording.telemetry import load
 

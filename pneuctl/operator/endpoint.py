@@ -1,4 +1,5 @@
-"""Where the operator socket is, who owns it, and who may use it (server and clients alike).
+"""Where the operator socket is and who owns it: what the loop that claims it and the clients
+that look for it share.
 
     path       `operator.socket`, else $XDG_RUNTIME_DIR/pneuctl/NAME.sock (NAME: the config's
                `name`, else the config file's stem), else /run/pneuctl-UID/NAME.sock when /run
@@ -11,10 +12,8 @@
                still answering is never taken; a stale one (nobody listening) is replaced.
                The socket is bound inside the private directory and chmod 0600 (0660 with a
                group) before anyone can reach it.
-    peers      SO_PEERCRED gives the connecting process's pid, uid and gid (the kernel's word,
-               not the client's); its supplementary groups are read from /proc/PID/status.
-               Two levels: `command` (the loop's own uid, `command_uids`, `command_gids`) and
-               `observe` (`observe_uids`, `observe_gids`: status and watch only).
+
+Who may use it once it is claimed is the server's to judge (pneuctl.operator.server.access).
 """
 
 from __future__ import annotations
@@ -26,14 +25,12 @@ import os
 import re
 import socket
 import stat
-import struct
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 from hal.configfile import ConfigError
 
-COMMAND, OBSERVE = "command", "observe"
 MAX_PATH = 107  # bytes of a Unix socket path (sun_path is 108, with the terminating NUL)
 
 
@@ -186,47 +183,3 @@ def _answers(path: Path) -> bool:
         return False
     finally:
         s.close()
-
-
-# --- peers -----------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class Peer:
-    pid: int
-    uid: int
-    gid: int
-    groups: tuple[int, ...] = ()  # supplementary groups, best effort
-
-    def __str__(self) -> str:
-        return f"uid {self.uid} gid {self.gid} pid {self.pid}"
-
-
-def peer_of(sock: socket.socket) -> Peer:
-    """The connecting process's credentials, from the kernel (SO_PEERCRED)."""
-    raw = sock.getsockopt(socket.SOL_SOCKET, socket.SO_PEERCRED, struct.calcsize("3i"))
-    pid, uid, gid = struct.unpack("3i", raw)
-    return Peer(pid, uid, gid, _groups(pid))
-
-
-def _groups(pid: int) -> tuple[int, ...]:
-    try:
-        with open(f"/proc/{pid}/status") as f:
-            for line in f:
-                if line.startswith("Groups:"):
-                    return tuple(int(g) for g in line.split()[1:])
-    except (OSError, ValueError):
-        pass
-    return ()
-
-
-def access_level(peer: Peer, op, owner_uid: int | None = None) -> str | None:
-    """COMMAND, OBSERVE or None (refused) for a peer under the config's `operator` section.
-    The loop's own user may always command; nobody else unless listed."""
-    owner = os.geteuid() if owner_uid is None else owner_uid
-    gids = {peer.gid, *peer.groups}
-    if peer.uid == owner or peer.uid in op.command_uids or gids & set(op.command_gids):
-        return COMMAND
-    if peer.uid in op.observe_uids or gids & set(op.observe_gids):
-        return OBSERVE
-    return None

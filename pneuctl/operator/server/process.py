@@ -55,7 +55,9 @@ import numpy as np
 from pneuctl import commands
 from pneuctl.control.limits import JointLimits
 from pneuctl.control.supervisor import STATE_NAMES
-from pneuctl.operator.endpoint import COMMAND, Claim, Peer, access_level, peer_of
+from pneuctl.operator.endpoint import Claim
+from pneuctl.operator.server import access
+from pneuctl.operator.server.access import COMMAND, Peer, access_level, peer_of
 from pneuctl.operator.server.link import LoopSide, ServerSide, shared_size
 from pneuctl.recording.console import ConsoleWriter
 from pneuctl.recording.events import JsonLines
@@ -200,8 +202,7 @@ class OperatorServer:
             return
         level = access_level(peer, self.op, owner_uid=os.geteuid())
         if level is None:
-            self._refuse_connection(sock, peer, f"access refused: uid {peer.uid} (gid {peer.gid}) may not use this "
-                                                f"loop (operator.command_uids/gids, observe_uids/gids)")
+            self._refuse_connection(sock, peer, access.refused(peer))
             return
         if len(self.clients) >= self.op.max_clients:
             self._refuse_connection(sock, peer, f"too many clients: {self.op.max_clients} are connected "
@@ -297,8 +298,7 @@ class OperatorServer:
             self._send(c, {"id": rid, "ok": True, "status": self.snapshot(events=bool(req.get("events", True)))})
             return
         if c.level != COMMAND:
-            self._refuse(c, rid, f"access refused: uid {c.peer.uid} may only observe (status, watch); "
-                                 f"{text.split()[0]} needs the command level (operator.command_uids/gids)", text)
+            self._refuse(c, rid, access.observe_only(c.peer, text), text)
             return
         st = self.link.status()
         if not st["running"]:
