@@ -112,7 +112,7 @@ def test_status_events_keep_transitions_and_commands_in_view_of_overrun_summarie
 
     from pneuctl.config import OperatorConfig
     from pneuctl.control.limits import JointLimits
-    from pneuctl.operator.server.process import OperatorServer
+    from pneuctl.operator.server.server import OperatorServer
 
     cfg = load_config(SIL)
     _, ss = link_pair(ring=100)
@@ -120,11 +120,11 @@ def test_status_events_keep_transitions_and_commands_in_view_of_overrun_summarie
     listen.bind(str(tmp_path / "s.sock"))
     server = OperatorServer(listen, ss, OperatorConfig(), JointLimits.from_config(cfg), period=4e-4, console=False)
     try:
-        server._remember({"t": 1.0, "event": "transition", "from": "TRACKING", "to": "CONTACT"})
+        server.status.recent.add({"t": 1.0, "event": "transition", "from": "TRACKING", "to": "CONTACT"})
         for i in range(20):
-            server._remember({"t": 2.0 + i, "event": "overruns", "missed_cycles": 3})
-            server._remember({"t": 2.0 + i, "event": "diagnostics", "lost_samples": 3 * i})
-        events = server.snapshot()["events"]
+            server.status.recent.add({"t": 2.0 + i, "event": "overruns", "missed_cycles": 3})
+            server.status.recent.add({"t": 2.0 + i, "event": "diagnostics", "lost_samples": 3 * i})
+        events = server.status.snapshot(clients=0)["events"]
         assert [e["event"] for e in events] == ["transition", "diagnostics"]
         assert events[1]["lost_samples"] == 57  # the latest
     finally:

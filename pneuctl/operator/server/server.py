@@ -1,0 +1,340 @@
+"""The operator server's event loop: accept, read, dispatch, flush and close, over the loop's
+Unix socket, for the loop behind the link.
+
+    request   {"id": 7, "command": "set torque 0.3"}            one line, at most operator.max_message bytes
+    reply     {"id": 7, "ok": true, "cycle": 123456, "message": "desired contact torque 0.3 N m"}
+              {"id": 7, "ok": false, "cycle": 123456, "error": "torque: must be in [-0.522, 0.522] N m, ..."}
+              {"id": 8, "ok": true, "status": {...}}            for {"command": "status"}
+
+Commands are parsed here with the joint's limits (pneuctl.commands), so a bad one never
+reaches the loop; a good one goes through the link into the loop's command port, and its
+reply carries the cycle the loop took it at, or the loop's reason for refusing it. `status`
+is answered here (pneuctl.operator.server.status).
+
+Bounded everything a client can make it do: the line length (longer lines are refused
+after reading at most max_message + 1 bytes, and the connection is closed), clients at once,
+requests per second per client (pneuctl.operator.server.ratelimit), idle connections, unread
+replies (a client that does not read is closed). A client error never reaches the loop.
+Every command handled and every refusal is audited (pneuctl.operator.server.audit).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import selectors
+import socket
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+from pneuctl import commands
+from pneuctl.control.limits import JointLimits
+from pneuctl.operator.server import access, audit, ratelimit
+from pneuctl.operator.server.access import COMMAND, Peer, access_level, peer_of
+from pneuctl.operator.server.link import ServerSide
+from pneuctl.operator.server.ratelimit import TokenBucket
+from pneuctl.operator.server.status import StatusView
+
+MAX_ID = 64  # characters of a request id echoed back
+MAX_OUT = 1 << 20  # bytes of replies a client may leave unread before it is closed
+
+
+@dataclass
+class Client:
+    sock: socket.socket
+    peer: Peer
+    level: str
+    bucket: TokenBucket
+    buf: bytearray = field(default_factory=bytearray)
+    out: bytearray = field(default_factory=bytearray)
+    last: float = 0.0  # monotonic time of the last request
+    closing: bool = False
+
+
+class OperatorServer:
+    """Serve the listening socket `listen` for the loop behind `link` until the loop is gone."""
+
+    def __init__(self, listen: socket.socket, link: ServerSide, op, limits: JointLimits, *, period: float,
+                 record: str | None = None, events: str | None = None, loop_pid: int = 0, console: bool = True,
+                 started: float | None = None):
+        self.listen = listen
+        self.link = link
+        self.op = op
+        self.limits = limits
+        self.clients: dict[int, Client] = {}
+        self.waiting: dict[int, tuple[Client, Any, str, float]] = {}  # token -> (client, id, text, deadline)
+        self.sel = selectors.DefaultSelector()
+        # CLOCK_MONOTONIC is the machine's: the loop process's start, not this process's (its
+        # imports take seconds on a busy machine)
+        self.status = StatusView(link, period=period, record=record, loop_pid=loop_pid,
+                                 started=time.monotonic() if started is None else started)
+        self.trail = audit.AuditTrail(events, console)
+        self.requests = 0
+        self.refused = 0
+        self.loop_gone = False
+        self._stop = False
+
+    def stop(self, *_: Any) -> None:
+        self._stop = True
+
+    # --- the serving loop -----------------------------------------------------------------------
+    def serve(self) -> None:
+        sel = self.sel
+        self.listen.setblocking(False)
+        os.set_blocking(self.link.reply_r, False)
+        sel.register(self.listen, selectors.EVENT_READ, "listen")
+        sel.register(self.link.reply_r, selectors.EVENT_READ, "link")
+        try:
+            while not self._stop and not self.loop_gone:
+                for key, mask in sel.select(self._timeout()):
+                    if key.data == "listen":
+                        self._accept()
+                    elif key.data == "link":
+                        self._from_loop()
+                    else:
+                        c = key.data
+                        if mask & selectors.EVENT_READ:
+                            self._read(c)
+                        if mask & selectors.EVENT_WRITE and not c.closing:
+                            self._flush(c)
+                self._housekeeping()
+        finally:
+            self._answer_all("the loop stopped before it took the command")
+            for c in list(self.clients.values()):
+                self._flush(c)
+                self._close(c)
+            sel.close()
+            self.trail.close()
+
+    def _timeout(self) -> float:
+        now = time.monotonic()
+        t = 1.0
+        for c in self.clients.values():
+            t = min(t, c.last + self.op.idle_timeout - now)
+        for _, _, _, deadline in self.waiting.values():
+            t = min(t, deadline - now)
+        return max(0.005, t)
+
+    def _from_loop(self) -> None:
+        msgs = self.link.messages()
+        if msgs is None:  # EOF: the loop ended (or its process died)
+            self.loop_gone = True
+            return
+        for m in msgs:
+            if "event" in m:
+                self.status.recent.add(m["event"])
+                continue
+            w = self.waiting.pop(m["token"], None)
+            if w is None:
+                continue
+            c, rid, text, _ = w
+            self._audit("command", c.peer, command=text, accepted=m["ok"], message=m["message"], request_id=rid,
+                        cycle=m["cycle"], console=m["ok"])
+            out: dict = {"id": rid, "ok": m["ok"], "cycle": m["cycle"]}
+            out["message" if m["ok"] else "error"] = m["message"]
+            self._send(c, out)
+
+    def _answer_all(self, why: str) -> None:
+        for token in list(self.waiting):
+            c, rid, text, _ = self.waiting.pop(token)
+            self._audit("command", c.peer, command=text, accepted=False, message=why, request_id=rid, cycle=None)
+            self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
+
+    def _accept(self) -> None:
+        try:
+            sock, _ = self.listen.accept()
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            return  # e.g. EMFILE: the client sees its connection refused
+        sock.setblocking(False)
+        try:
+            peer = peer_of(sock)
+        except OSError:
+            sock.close()
+            return
+        level = access_level(peer, self.op, owner_uid=os.geteuid())
+        if level is None:
+            self._refuse_connection(sock, peer, access.refused(peer))
+            return
+        if len(self.clients) >= self.op.max_clients:
+            self._refuse_connection(sock, peer, f"too many clients: {self.op.max_clients} are connected "
+                                                f"(operator.max_clients)")
+            return
+        now = time.monotonic()
+        c = Client(sock, peer, level, TokenBucket(float(self.op.burst), now), last=now)
+        self.clients[sock.fileno()] = c
+        self.sel.register(sock, selectors.EVENT_READ, c)
+
+    def _refuse_connection(self, sock: socket.socket, peer: Peer, why: str) -> None:
+        self.refused += 1
+        self._audit("operator refused", peer, why=why)
+        try:
+            sock.send(_line({"id": None, "ok": False, "error": why}))
+        except OSError:
+            pass
+        sock.close()
+
+    def _read(self, c: Client) -> None:
+        limit = self.op.max_message
+        try:
+            data = c.sock.recv(limit + 1)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            self._close(c)
+            return
+        buf = c.buf
+        buf += data
+        while not c.closing:
+            i = buf.find(b"\n")
+            if i < 0:
+                if len(buf) > limit:  # a line longer than the limit: refused without reading the rest
+                    self._too_long(c, len(buf))
+                return
+            if i > limit:
+                self._too_long(c, i)
+                return
+            line = bytes(buf[:i])
+            del buf[:i + 1]
+            self._request(c, line)
+
+    def _too_long(self, c: Client, n: int) -> None:
+        why = f"request: longer than {self.op.max_message} bytes (got {n}{'+' if n > self.op.max_message else ''}); " \
+              f"connection closed"
+        self.refused += 1
+        self._audit("operator refused", c.peer, why=why)
+        self._send(c, {"id": None, "ok": False, "error": why})
+        self._flush(c)
+        self._close(c)
+
+    def _request(self, c: Client, line: bytes) -> None:
+        self.requests += 1
+        now = time.monotonic()
+        c.last = now
+        op = self.op
+        if not c.bucket.take(now, op.rate, op.burst):
+            self.refused += 1
+            self._send(c, ratelimit.REFUSED)
+            return
+        rid: Any = None
+        try:
+            req = json.loads(line)
+            if not isinstance(req, dict):
+                raise ValueError("not a JSON object")
+            rid = req.get("id")
+            if not (rid is None or isinstance(rid, int) and not isinstance(rid, bool) or isinstance(rid, str)):
+                rid = None
+                raise ValueError("id must be a number or a string")
+            if isinstance(rid, str) and len(rid) > MAX_ID:
+                rid = rid[:MAX_ID]
+                raise ValueError(f"id longer than {MAX_ID} characters")
+            text = req.get("command")
+            if not isinstance(text, str):
+                raise ValueError('needs "command": a string, e.g. {"id": 1, "command": "status"}')
+        except (ValueError, RecursionError) as e:  # json.JSONDecodeError is a ValueError
+            self._refuse(c, rid, f"request: {str(e)[:120]}", line[:80].decode(errors="replace"))
+            return
+        try:
+            cmd = commands.parse(text, self.limits)
+        except commands.CommandError as e:
+            self._refuse(c, rid, str(e), text)
+            return
+        if isinstance(cmd, commands.Status):
+            self._send(c, {"id": rid, "ok": True,
+                           "status": self.status.snapshot(len(self.clients), events=bool(req.get("events", True)))})
+            return
+        if c.level != COMMAND:
+            self._refuse(c, rid, access.observe_only(c.peer, text), text)
+            return
+        st = self.link.status()
+        if not st["running"]:
+            self._refuse(c, rid, "the loop is not running yet" if st["seq"] == 0 else "the loop has stopped", text)
+            return
+        p = c.peer
+        token = self.link.submit(cmd, text, f"operator uid {p.uid} pid {p.pid}",
+                                 {"uid": p.uid, "gid": p.gid, "pid": p.pid, "request_id": rid})
+        if token is None:
+            self._refuse(c, rid, "the loop is not taking commands now (its queue is full); try again", text)
+            return
+        self.waiting[token] = (c, rid, text, now + op.reply_timeout)
+
+    def _refuse(self, c: Client, rid: Any, why: str, text: str) -> None:
+        self.refused += 1
+        self._audit("command", c.peer, command=text[:commands.ECHO * 2], accepted=False, message=why,
+                    request_id=rid, cycle=None)
+        self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
+
+    def _housekeeping(self) -> None:
+        now = time.monotonic()
+        late = [tok for tok, w in self.waiting.items() if now >= w[3]]
+        for tok in late:
+            c, rid, text, _ = self.waiting.pop(tok)
+            why = f"the loop did not take the command within {self.op.reply_timeout:g} s"
+            self._audit("command", c.peer, command=text, accepted=False, message=why, request_id=rid, cycle=None)
+            self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
+        for c in list(self.clients.values()):
+            if c.bucket.log_due(now):
+                self._audit("operator refused", c.peer, why=c.bucket.why(self.op.rate))
+                c.bucket.logged_at(now)
+            busy = any(w[0] is c for w in self.waiting.values())
+            if not busy and now - c.last > self.op.idle_timeout:
+                self._send(c, {"id": None, "ok": False, "error": f"idle for {self.op.idle_timeout:g} s: closed"})
+                self._flush(c)
+                self._close(c)
+
+    # --- output ---------------------------------------------------------------------------------
+    def _send(self, c: Client, msg: dict | bytes) -> None:
+        if c.closing:
+            return
+        c.out += msg if isinstance(msg, bytes) else _line(msg)
+        if len(c.out) > MAX_OUT:  # it does not read its replies
+            self._close(c)
+            return
+        self._flush(c)
+
+    def _flush(self, c: Client) -> None:
+        if not c.out or c.closing:
+            return
+        try:
+            n = c.sock.send(c.out)
+            del c.out[:n]
+        except (BlockingIOError, InterruptedError):
+            pass
+        except OSError:
+            self._close(c)
+            return
+        try:
+            self.sel.modify(c.sock, selectors.EVENT_READ | (selectors.EVENT_WRITE if c.out else 0), c)
+        except (KeyError, ValueError, OSError):
+            pass
+
+    def _close(self, c: Client) -> None:
+        if c.closing:
+            return
+        c.closing = True
+        try:
+            self.sel.unregister(c.sock)
+        except (KeyError, ValueError, OSError):
+            pass
+        self.clients.pop(c.sock.fileno(), None)
+        c.sock.close()
+        if c.bucket.limited:
+            self._audit("operator refused", c.peer, why=c.bucket.why(self.op.rate))
+
+    def _audit(self, event: str, peer: Peer, console: bool = False, **kw: Any) -> None:
+        """One line into the audit trail (the loop's time on it), and into the recent events."""
+        try:
+            t = self.link.status()["t"]
+        except RuntimeError:
+            t = None
+        e = audit.entry(event, peer, t, **kw)
+        self.status.recent.add(e)
+        self.trail.write(e, console)
+
+
+def _line(msg: dict) -> bytes:
+    return (json.dumps(msg, separators=(",", ":"), default=str) + "\n").encode()
