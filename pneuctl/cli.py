@@ -275,22 +275,25 @@ def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | Non
     DIR/report.md (the table paper vs pneuctl, every number computed from the runs'
     telemetry), its figures beside it (PNG) and each run in DIR/runs/CHAIN/SCENARIO/.
     """
-    from pneuctl.experiments import reproduce as rep
+    from pneuctl.experiments.reproduce import reproduce
+    from pneuctl.experiments.reproduce.jobs import RunFailed
+    from pneuctl.experiments.reproduce.outdir import check_out_dir
+    from pneuctl.experiments.reproduce.report import check_readme, render_results, update_readme
 
     if readme and quick:
         _fail(["reproduce: --readme takes the full results; drop --quick"])
     try:
         if readme:
-            rep.check_readme(readme)
-        rep.check_out_dir(Path(out_dir), overwrite)
-        results = rep.reproduce(out_dir, quick=quick, jobs=jobs, overwrite=overwrite, echo=click.echo)
+            check_readme(readme)
+        check_out_dir(Path(out_dir), overwrite)
+        results = reproduce(out_dir, quick=quick, jobs=jobs, overwrite=overwrite, echo=click.echo)
     except ConfigError as e:
         _fail(e.lines)
-    except rep.RunFailed as e:
+    except RunFailed as e:
         click.echo(f"pneuctl reproduce: {e}; no report written", err=True)
         raise SystemExit(1) from e
     if readme:
-        rep.update_readme(readme, rep.render_results(results))
+        update_readme(readme, render_results(results))
         click.echo(f"{readme}: results block updated")
 
 

@@ -19,7 +19,7 @@ from click.testing import CliRunner
 
 from hal.configfile import ConfigError
 from pneuctl.cli import main
-from pneuctl.experiments import reproduce as rep
+from pneuctl.experiments.reproduce import chains, figures, jobs, report, results
 from pneuctl.experiments.scenario import load_scenario
 from pneuctl.experiments.sim import compute_metrics
 from pneuctl.recording.telemetry import load
@@ -79,7 +79,7 @@ def recomputed(out: Path, chain: str, scenario: str) -> tuple[dict, dict]:
     d = out / "runs" / chain / scenario
     tel = load(d).cycles()
     events = [json.loads(line) for line in (d / "events.jsonl").read_text().splitlines()]
-    ls = rep.load_chain_scenario(rep.SCENARIO_DIR / f"{scenario}.yaml", rep.CHAINS[chain])
+    ls = chains.load_chain_scenario(chains.SCENARIO_DIR / f"{scenario}.yaml", chains.CHAINS[chain])
     m = compute_metrics(ls, tel, events)
     m["T_l"] = ls.config.controller.tank.lower
     return m, tel.meta
@@ -87,11 +87,11 @@ def recomputed(out: Path, chain: str, scenario: str) -> tuple[dict, dict]:
 
 def test_progress_and_report_written(quick):
     out, output = quick
-    assert f"reproduce: {2 * len(rep.QUICK)} runs (2 chains)" in output
-    assert output.count("simulated in") == 2 * len(rep.QUICK)
+    assert f"reproduce: {2 * len(chains.QUICK)} runs (2 chains)" in output
+    assert output.count("simulated in") == 2 * len(chains.QUICK)
     assert (out / "report.md").is_file()
-    for chain in rep.CHAINS:
-        for name in rep.QUICK:
+    for chain in chains.CHAINS:
+        for name in chains.QUICK:
             assert (out / "runs" / chain / name / "telemetry").is_file()
 
 
@@ -112,7 +112,7 @@ def test_every_table_number_is_the_metric_of_the_written_telemetry(quick):
         assert cell.startswith("yes" if recomputed(out, chain, "contact-loss")[0]["rho_zero_before_pid_off"]
                                else "no")
         # the passivity row: the largest balance error over the chain's runs
-        ms = [recomputed(out, chain, name)[0] for name in rep.QUICK]
+        ms = [recomputed(out, chain, name)[0] for name in chains.QUICK]
         cell = rows[("all", "tank_balance_error_J")][col]
         (text,) = NUMBER.findall(cell)
         assert abs(float(text) - max(m["tank_balance_error_J"] for m in ms)) <= printed_tolerance(text)
@@ -122,7 +122,7 @@ def test_every_table_number_is_the_metric_of_the_written_telemetry(quick):
 def test_the_chains_ran_as_labelled(quick):
     """The telemetry headers say which controller ran: the paper chain with every addition off."""
     out, _ = quick
-    for name in rep.QUICK:
+    for name in chains.QUICK:
         _, paper = recomputed(out, "paper", name)
         _, shipped = recomputed(out, "shipped", name)
         pc, sc = paper["config"]["controller"], shipped["config"]["controller"]
@@ -139,9 +139,9 @@ def test_the_chains_ran_as_labelled(quick):
 def test_figures_are_pngs(quick):
     out, _ = quick
     text = (out / "report.md").read_text()
-    figures = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
-    assert set(figures) == {rep.FIG_TRACKING, rep.FIG_RESPONSE, rep.FIG_LOSS, rep.FIG_STEP}
-    for f in figures:
+    shown = re.findall(r"!\[[^]]*\]\(([^)]+)\)", text)
+    assert set(shown) == {figures.FIG_TRACKING, figures.FIG_RESPONSE, figures.FIG_LOSS, figures.FIG_STEP}
+    for f in shown:
         assert (out / f).read_bytes()[:8] == PNG, f
     words = " ".join(text.split())  # the report's paragraphs are wrapped
     assert "`pneuctl reproduce --quick`: short runs, one frequency, NOT the full results" in words
@@ -168,26 +168,26 @@ def test_readme_needs_the_full_results_and_its_markers(tmp_path):
 
 def test_update_readme_replaces_only_the_block(tmp_path):
     p = tmp_path / "README.md"
-    p.write_text(f"head\n{rep.MARK_BEGIN}\nold table\n{rep.MARK_END}\ntail\n")
-    rep.update_readme(p, "new block\n")
-    assert p.read_text() == f"head\n{rep.MARK_BEGIN}\nnew block\n{rep.MARK_END}\ntail\n"
-    rep.update_readme(p, "new block\n")
-    assert p.read_text() == f"head\n{rep.MARK_BEGIN}\nnew block\n{rep.MARK_END}\ntail\n"
-    p.write_text(f"{rep.MARK_END}\n{rep.MARK_BEGIN}\n")
+    p.write_text(f"head\n{report.MARK_BEGIN}\nold table\n{report.MARK_END}\ntail\n")
+    report.update_readme(p, "new block\n")
+    assert p.read_text() == f"head\n{report.MARK_BEGIN}\nnew block\n{report.MARK_END}\ntail\n"
+    report.update_readme(p, "new block\n")
+    assert p.read_text() == f"head\n{report.MARK_BEGIN}\nnew block\n{report.MARK_END}\ntail\n"
+    p.write_text(f"{report.MARK_END}\n{report.MARK_BEGIN}\n")
     with pytest.raises(ConfigError):
-        rep.update_readme(p, "x\n")
+        report.update_readme(p, "x\n")
 
 
 def test_readme_holds_the_generated_table():
     """The README's results block is the generator's: every row of the full table, with the
     paper's values and sources as the code states them, and a measured cell for both chains."""
     text = (REPO / "README.md").read_text()
-    rep.check_readme(REPO / "README.md", text)
-    block = text.split(rep.MARK_BEGIN, 1)[1].split(rep.MARK_END, 1)[0]
+    report.check_readme(REPO / "README.md", text)
+    block = text.split(report.MARK_BEGIN, 1)[1].split(report.MARK_END, 1)[0]
     assert "--quick" not in block
     rows = table_rows(block)
     expected = [(r.scenario, re.search(r"`([^`]+)`", r.metric).group(1), r.metric, r.paper, r.source)
-                for r in rep.ROWS]
+                for r in results.ROWS]
     assert list(rows) == [(s, k) for s, k, *_ in expected]
     for s, k, metric, paper, source in expected:
         cells = rows[(s, k)]
@@ -196,22 +196,22 @@ def test_readme_holds_the_generated_table():
 
 
 def test_load_chain_scenario_merges_and_validates():
-    f = rep.SCENARIO_DIR / "torque-sine-2hz.yaml"
+    f = chains.SCENARIO_DIR / "torque-sine-2hz.yaml"
     plain = load_scenario(f)
-    assert rep.load_chain_scenario(f, {}).config == plain.config
-    paper = rep.load_chain_scenario(f, rep.PAPER_CHAIN)
+    assert chains.load_chain_scenario(f, {}).config == plain.config
+    paper = chains.load_chain_scenario(f, chains.PAPER_CHAIN)
     assert paper.config.controller.force.spool_model is False
     assert paper.config.controller.impedance == plain.config.controller.impedance  # the scenario's own
     assert paper.scenario.overrides["controller"]["impedance"] == plain.scenario.overrides["controller"]["impedance"]
     with pytest.raises(ConfigError):
-        rep.load_chain_scenario(f, {"controller": {"force": {"integral_gain": -1.0}}})
+        chains.load_chain_scenario(f, {"controller": {"force": {"integral_gain": -1.0}}})
 
 
 def test_a_failing_run_is_one_line_and_no_report(tmp_path, monkeypatch):
     def diverge(job):
         raise RuntimeError("plant diverged at 1.2 s")
 
-    monkeypatch.setattr(rep, "run_job", diverge)
+    monkeypatch.setattr(jobs, "run_job", diverge)
     res = CliRunner().invoke(main, ["reproduce", "--quick", "--jobs", "1", "--out", str(tmp_path)])
     assert res.exit_code == 1
     last = res.output.strip().splitlines()[-1]
