@@ -386,78 +386,30 @@ def emulate_can(config_file: str, duration: float | None, interface: str | None,
     faults from can.emulator.faults are injected. Start it before `pneuctl run --config FILE`
     (over interface pneuctl-unix it serves the socket the loop connects to).
     """
-    import signal
-
-    from hal.can.config import CanConfig
-    from hal.can.frames import LayoutError, build_layouts
-    from hal.configfile import problem_lines
-    from hal.model.params import ModelParams
-    from hal.sil.config import SilConfig, plant_problems
-    from hal.sil.plant import Plant
+    from hal.can.serve import BusUnavailable, Emulation, serve
     from pneuctl.config import load_tree_and_config
 
     try:
         tree, cfg = load_tree_and_config(config_file)
+        em = Emulation.from_config(cfg, tree, config_file, interface=interface, channel=channel)
     except ConfigError as e:
         _fail(e.lines)
-    section = getattr(cfg, "can", None) or CanConfig()
-    over = {k: v for k, v in (("interface", interface), ("channel", channel)) if v is not None}
-    if over:
-        section = CanConfig.model_validate({**section.model_dump(), **over})
-    if section.interface == "virtual":
-        _fail([f"{config_file}: can.interface: virtual lives inside one process; for two processes use "
-               f"pneuctl-unix (a Unix socket) or socketcan (vcan0), or driver: can-emulated for one"])
-    sil = cfg.sil or SilConfig()
-    problems = plant_problems(cfg.plant, sil)
-    if problems:
-        _fail(problem_lines(tree, problems))
-    try:
-        layouts = build_layouts(section, section.dbc_path())
-    except LayoutError as e:
-        _fail([f"{config_file}: can.{path}: {msg}" for path, msg in e.problems])
-    import can
-
-    from hal.can.emulator import DeviceEmulator
-
-    kw: dict = {"fd": section.fd, "bitrate": section.bitrate, **section.options}
-    if section.interface == "pneuctl-unix":
-        kw["serve"] = True  # the node side listens; the loop connects
-    try:
-        bus = can.Bus(interface=section.interface, channel=section.channel, **kw)
-    except (can.CanError, OSError, ValueError, NotImplementedError) as e:
-        _fail([f"emulate-can: cannot open {section.interface}:{section.channel} ({e})"])
-    import os
-
-    sched = "normal scheduling"
-    if priority:
-        try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-            sched = f"SCHED_FIFO priority {priority}"
-        except (PermissionError, OSError) as e:
-            sched = f"normal scheduling (SCHED_FIFO {priority} refused: {e.strerror or e})"
-    stop: list[str] = []
-
-    def on_signal(signum, frame) -> None:
-        stop.append(signal.Signals(signum).name)
-
-    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
 
     def say(line: str) -> None:
         click.echo(line)
         sys.stdout.flush()  # a person or a test reads these as they happen
 
-    emu = DeviceEmulator(section, layouts, Plant(ModelParams.from_config(cfg.plant), sil), bus,
-                         cfg.plant.valve.safe_command, echo=say)
-    say(f"emulate-can: sensor and valve nodes on {section.interface}:{section.channel} ({layouts.version}), "
-        f"command timeout {section.valve_node.command_timeout * 1e3:g} ms, {len(section.emulator.faults)} faults "
-        f"to inject, {sched}; waiting for the loop")
+    def ready(scheduling: str) -> None:
+        section = em.section
+        say(f"emulate-can: sensor and valve nodes on {section.interface}:{section.channel} ({em.layouts.version}), "
+            f"command timeout {section.valve_node.command_timeout * 1e3:g} ms, {len(section.emulator.faults)} faults "
+            f"to inject, {scheduling}; waiting for the loop")
+
     try:
-        emu.run_realtime(duration, should_stop=lambda: bool(stop))
-    finally:
-        for sig, h in old.items():
-            signal.signal(sig, h)
-        bus.shutdown()
-    say(f"emulate-can: stopped ({stop[0] if stop else 'duration'}): {emu.summary()}")
+        served = serve(em, duration, priority, echo=say, ready=ready)
+    except BusUnavailable as e:
+        _fail([f"emulate-can: {e}"])
+    say(f"emulate-can: stopped ({served.stopped_by}): {served.summary}")
 
 
 @main.command("export")
