@@ -14,7 +14,7 @@ cycle counter (one status request at each boundary).
 From the recording's per-cycle `wake_latency_ns` and `overrun` (cycles skipped) columns it
 prints, per window, the p99 of the wake-up latency and the missed cycles; then the median
 over windows of each window's p99, for idle and for flood; the missed cycles in idle and in
-flood windows; and last `p99 with commands / p99 idle: X` (the issue's target: X <= 1.2).
+flood windows; and last `p99 with commands / p99 idle: X` (the target: X <= 1.2).
 These VMs are noisy: figures vary from run to run; nothing here is asserted.
 
     .venv/bin/python scripts/bench_operator.py [--windows 10] [--seconds 2] [--rate 100]
