@@ -7,13 +7,16 @@ from hal.contract import (
                           Capabilities,
                           ConfigCheck,
                           CycleInfo,
+                          DoctorCheck,
                           Driver,
                           DriverError,
                           GroundTruth,
                           LifecycleError,
                           LifecycleState,
+                          SensorNoise,
                           SensorSample,
                           SensorStatus,
+                          Simulation,
                           TransientDriverError,
                           ValveCommand,
 )
@@ -21,6 +24,6 @@ from hal.registry import DriverSpec
 from hal.registry import available as available_drivers
 from hal.registry import create as create_driver
 
-__all__ = ["Capabilities", "ConfigCheck", "CycleInfo", "Driver", "DriverError", "DriverSpec", "GroundTruth",
-           "LifecycleError", "LifecycleState", "SensorSample", "SensorStatus", "TransientDriverError",
-           "ValveCommand", "available_drivers", "create_driver"]
+__all__ = ["Capabilities", "ConfigCheck", "CycleInfo", "DoctorCheck", "Driver", "DriverError", "DriverSpec",
+           "GroundTruth", "LifecycleError", "LifecycleState", "SensorNoise", "SensorSample", "SensorStatus",
+           "Simulation", "TransientDriverError", "ValveCommand", "available_drivers", "create_driver"]

@@ -1,4 +1,4 @@
-"""The driver contract (v2) that every I/O backend (sil, can, daqmx, a lab's own) implements.
+"""The driver contract (v3) that every I/O backend (sil, can, daqmx, a lab's own) implements.
 
 Modelled on ros2_control's hardware components (an explicit lifecycle; `read(time, period)`
 and `write(time, period)`; an `on_error` transition), python-can's `BusABC` (every blocking
@@ -29,8 +29,15 @@ by the runtime: whether its read paces the loop and at what hardware period, the
 its sample times, whether its outputs reach the safe command without the host, and whether
 it knows the ground truth (SIL).
 
+What the runtime needs to know about a driver beyond its I/O also comes from the driver,
+never from its name (v3): the sensors it reads (`sensor_noise`, which the watchdog's
+plausibility limits are derived from), the checks `pneuctl doctor` runs for it (`doctor`),
+and, for a driver that simulates the plant, what a scenario does to that plant
+(`simulation`). Each has a default that declares nothing, so a v2 driver runs unchanged.
+
 A driver is found by name through `hal.registry` (a `DriverSpec` per driver: its class, its
-config section and that section's schema); see docs/drivers.md for how to write one.
+config section and that section's schema, and whether it simulates the plant); see
+docs/drivers.md for how to write one.
 """
 
 from __future__ import annotations
@@ -38,7 +45,9 @@ from __future__ import annotations
 import enum
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field, fields
-from typing import Any, ClassVar, Literal
+from typing import Any, ClassVar, Literal, Protocol
+
+CONTRACT_VERSION = 3  # docs/drivers.md and docs/design.md ("Driver contract") say what each version added
 
 
 class SensorStatus(enum.IntFlag):
@@ -171,6 +180,49 @@ class Capabilities:
     ground_truth: bool = False  # truth() knows the simulated plant's true state
 
 
+@dataclass(frozen=True, slots=True)
+class SensorNoise:
+    """What a driver's sensors are, as far as the watchdog's plausibility checks care: the
+    resolution and white noise of the pressure and position readings. The checks derive
+    their limits from it (how many identical readings are implausible, how far two encoders
+    may disagree); `watchdog.sensors` in a config overrides it field by field."""
+
+    pressure_resolution: float  # Pa per ADC step
+    pressure_noise: float  # Pa, standard deviation per sample
+    encoder_resolution: float  # m per count
+    encoder_noise: float  # m, standard deviation before quantisation
+
+
+class Simulation(Protocol):
+    """What a scenario does to a simulated plant (`Driver.simulation`): environment events.
+
+    Injected sensor and driver faults are not here: they are part of the simulation's config
+    section (`sil.faults`), so they are in the recorded config and in `check-config`'s summary;
+    a simulated driver either injects them or refuses them in `from_config`."""
+
+    def set_contact(self, angle: float, stiffness: float | None = None, damping: float | None = None) -> None:
+        """Place the environment contact at `angle` (rad); None keeps the config's stiffness / damping."""
+
+    def remove_contact(self) -> None:
+        """Take the contact away (a contact loss)."""
+
+
+DoctorStatus = Literal["PASS", "WARN", "FAIL"]
+
+
+@dataclass(frozen=True)
+class DoctorCheck:
+    """One line of `pneuctl doctor`: a FAIL makes its exit status non-zero; `todo` says what to do."""
+
+    status: DoctorStatus
+    name: str
+    text: str
+    todo: str = ""
+
+    def line(self) -> str:
+        return f"{self.status}  {self.name:<11} {self.text}" + (f"; do: {self.todo}" if self.todo else "")
+
+
 @dataclass
 class ConfigCheck:
     """What `Driver.check_config` found: errors as (dotted path in the section, message), and
@@ -221,6 +273,19 @@ class Driver(ABC):
         """Checks of the driver's config section beyond its schema (e.g. a bus-load budget),
         and lines for the summary of `pneuctl check-config`. Must not touch hardware."""
         return ConfigCheck()
+
+    @classmethod
+    def sensor_noise(cls, section: Any) -> SensorNoise | None:
+        """The sensors this driver reads, from its config section (None: not known here; then
+        the simulation's, for a simulated driver, else the shipped sensors). v3."""
+        return None
+
+    @classmethod
+    def doctor(cls, config: Any) -> list[DoctorCheck] | None:
+        """`pneuctl doctor`'s checks of this machine for the driver (the runtime, the devices and
+        channels the validated root `config` names), one DoctorCheck each. May open and close
+        the hardware, never write to it. None: the driver declares no checks. v3."""
+        return None
 
     # --- lifecycle -------------------------------------------------------------------
     def _require(self, *states: LifecycleState) -> None:
@@ -327,4 +392,10 @@ class Driver(ABC):
 
     def truth(self) -> GroundTruth | None:
         """Ground truth at the last read when capabilities.ground_truth; None otherwise."""
+        return None
+
+    @property
+    def simulation(self) -> Simulation | None:
+        """The simulated plant a scenario's environment events act on, for a driver whose spec
+        is `simulated`; None otherwise. Valid from construction on. v3."""
         return None
