@@ -1,12 +1,14 @@
 """The root config schema and `load_config`: one validated, typed object per run.
 
-Sections owned by `hal` (the physical `plant`, and each driver's own section: `sil`, later
-`can`, `daqmx`, or a lab's driver from an installed package) are defined there; this module
-composes them with the runtime's own sections. A driver's section and its schema come from
-its `hal.registry.DriverSpec`, so adding a driver edits no file here: `config_model()` adds
-the sections of every registered driver, and after validation the selected driver's
-`check_config` hook adds its own checks (e.g. sil's RK4 step against the loop period) and
-summary lines.
+The root config names no driver. The sections owned by `hal` (the physical `plant`; the
+plant simulation's `sil:`, which every simulated driver reads; each driver's own section:
+`can`, `daqmx`, or a lab's driver from an installed package) are defined there, and this module
+composes them with the runtime's own sections, whose schemas live in `pneuctl.schema`. Every
+driver section comes from `hal.registry` (`sections`: the simulation's and each
+`DriverSpec`'s), so adding a driver edits no file here; after validation the registry adds the
+checks of the selected driver's sections (`check_start`: e.g. that the simulated plant starts
+stable; `check_config`: e.g. sil's RK4 step against the loop period, a CAN bus-load budget) and
+their summary lines.
 """
 
 from __future__ import annotations
@@ -31,8 +33,6 @@ from hal.configfile import (
     validate,
 )
 from hal.model.params import ModelParams, PlantConfig, Strict, plausible
-from hal.model.stability import RK4_LIMIT, modes
-from hal.sil.config import SilConfig, plant_problems
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.control.limits import JointLimits, LimitError, LimitsConfig
 from pneuctl.runtime.realtime import RealtimeConfig
@@ -80,14 +80,16 @@ class OperatorConfig(Strict):
 
 
 class Config(Strict):
-    """A whole run: which driver, the loop, the physical joint, and the driver's own section."""
+    """A whole run: which driver, the loop, the physical joint, the controller and the runtime.
+
+    The sections of the drivers (the simulation's `sil:`, a driver's own) are added by
+    `config_model()`, from the registry; load configs through it (`load_config`)."""
 
     name: str | None = Field(None, description="a name for this rig or run, shown in logs")
     description: str | None = None
     driver: str = Field(description="I/O backend: a registered driver (hal.registry), e.g. sil")
     loop: LoopConfig = LoopConfig()
     plant: PlantConfig = PlantConfig()
-    sil: SilConfig | None = None
     controller: ControllerConfig = ControllerConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
     watchdog: WatchdogConfig = WatchdogConfig()
@@ -104,13 +106,12 @@ class Config(Strict):
         return v
 
     @model_validator(mode="after")
-    def _driver_section(self):
-        # the selected driver's section defaults to its schema's defaults when not given
-        spec = registry.specs()[self.driver]
-        if spec.section and getattr(self, spec.section, None) is None:
-            model = spec.load_model()
-            if model is not None:
-                object.__setattr__(self, spec.section, model())
+    def _driver_sections(self):
+        # the selected driver's sections default to their schemas' defaults when not given
+        models = registry.sections()
+        for section in registry.sections_of(self.driver):
+            if getattr(self, section, None) is None and models.get(section) is not None:
+                object.__setattr__(self, section, models[section]())
         return self
 
     @property
@@ -118,6 +119,12 @@ class Config(Strict):
         """The validated config section of the selected driver (None if it has none)."""
         spec = registry.specs()[self.driver]
         return getattr(self, spec.section, None) if spec.section else None
+
+    @property
+    def simulation(self):
+        """The plant simulation's section when the driver is simulated (None otherwise)."""
+        sim = registry.simulation(self.driver)
+        return getattr(self, sim.section, None) if sim is not None else None
 
     @model_validator(mode="after")
     def _controller_model(self):
@@ -127,23 +134,11 @@ class Config(Strict):
     @model_validator(mode="after")
     def _can_start(self):
         """Cross-field checks, so that every config that validates can start and run."""
-        problems: list = []
         P = self.model
         C = self.controller_model  # the watchdog's limits come from the controller's copy
         wd = self.watchdog
-        sil = self.driver_section
-        if isinstance(sil, SilConfig):  # the driver runs the simulated plant: it must start and stay stable
-            problems += plant_problems(self.plant, sil, (wd.pressure_min, "watchdog.pressure_min"))
-            sn = sil.sensors
-            if C.P_sup + wd.pressure_margin > sn.pressure_max:
-                problems.append(([("watchdog", "pressure_margin"), ("sil", "sensors", "pressure_max")],
-                                 f"the watchdog's upper pressure limit p_supply + pressure_margin = "
-                                 f"{C.P_sup + wd.pressure_margin:g} Pa is above what the sensors read "
-                                 f"({sn.pressure_max:g} Pa): it could never trip"))
-            if wd.pressure_min <= sn.pressure_min:
-                problems.append(([("watchdog", "pressure_min"), ("sil", "sensors", "pressure_min")],
-                                 f"the watchdog's lower pressure limit {wd.pressure_min:g} Pa is not above what "
-                                 f"the sensors read ({sn.pressure_min:g} Pa): it could never trip"))
+        # the driver's sections against the rest (a simulated plant must start and stay stable)
+        problems: list = registry.check_start(self.driver, self)
         if wd.pressure_min >= P.P_atm:
             problems.append(([("watchdog", "pressure_min"), ("plant", "gas", "p_atm")],
                              f"must be below the ambient p_atm = {P.P_atm:g} Pa, or a vented chamber is a fault "
@@ -214,24 +209,20 @@ class Config(Strict):
 
 @lru_cache(maxsize=1)
 def config_model() -> type[Config]:
-    """Config with a section for every registered driver that has one (plug-ins included)."""
-    extra = {}
-    for spec in registry.specs().values():
-        if spec.section and spec.section not in Config.model_fields:
-            model = spec.load_model()
-            if model is not None:
-                extra[spec.section] = (model | None, None)
+    """Config with the section of every registered driver (plug-ins included) and the plant
+    simulation's."""
+    extra = {name: (model | None, None) for name, model in registry.sections().items()
+             if name not in Config.model_fields}
     return create_model("Config", __base__=Config, **extra) if extra else Config
 
 
 def check_driver(cfg: Config, tree: ConfigTree) -> list[str]:
-    """The selected driver's own checks of its section; one error line each (file blamed as
-    for validation errors). Returns the driver's summary lines."""
-    spec = registry.specs()[cfg.driver]
-    chk = registry.check_config(cfg.driver, cfg.driver_section, cfg.loop.period)
+    """The checks of the selected driver's sections (the simulation's, its own); one error line
+    each (file blamed as for validation errors). Returns their summary lines."""
+    chk = registry.check_config(cfg.driver, cfg)
     lines = []
     for path, msg in chk.errors:
-        loc = ((spec.section,) if spec.section else ()) + tuple(path.split(".") if path else ())
+        loc = tuple(path.split(".") if path else ())
         origin = tree.origin(loc)
         lines.append(f"{origin[0] if origin else tree.file}: {'.'.join(loc) or 'driver'}: {msg}")
     if lines:
@@ -323,14 +314,6 @@ def summary(cfg: Config, tree: ConfigTree) -> list[str]:
     ]
     lines += JointLimits.from_config(cfg).lines()
     lines += check_driver(cfg, tree)
-    s = cfg.driver_section
-    if isinstance(s, SilConfig):
-        c = s.contact
-        free = max(modes(P, 0.0, 0.0), key=lambda m: m.lam)
-        touch = max(modes(P, c.stiffness, c.damping), key=lambda m: m.lam)
-        lines.append(f"stability   |lambda h| <= {free.lam * s.step:.2g} ({free.name.removeprefix('the ')}), "
-                     f"{touch.lam * s.step:.2g} in contact (k_c {c.stiffness:g}, d_c {c.damping:g}); "
-                     f"RK4 needs < {RK4_LIMIT}")
     # the sensor plausibility limits derived from this config (pneuctl/runtime/plausibility.py)
     lim = plausibility_limits(cfg.watchdog, cfg.controller_model, Ts, sensor_model_of(cfg))
     lines += [f"watchdog    {line}" for line in lim.describe()]

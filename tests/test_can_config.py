@@ -119,10 +119,16 @@ def test_a_dbc_that_does_not_match_the_config_is_refused(tmp_path, what, old, ne
     assert any(f"can.{path}: " in ln and words in ln for ln in e.value.lines)
 
 
-def test_the_lockstep_driver_refuses_a_mismatched_dbc_at_start(tmp_path):
-    cfg = load_config(_config(tmp_path, _dbc(tmp_path, *MISMATCHES[0][1:3])))
+def test_the_lockstep_driver_refuses_a_mismatched_dbc_when_loaded_and_at_start(tmp_path):
+    """can-emulated's own section is can: (as the can driver's), so check-config checks it too."""
+    f = _config(tmp_path, _dbc(tmp_path, *MISMATCHES[0][1:3]))
     with pytest.raises(ConfigError) as e:
-        Session.open(cfg, realtime=False)
+        load_config(f)
+    assert any(ln.startswith(f"{f}: can.frames.sensor: ") and "has no signal P21" in ln for ln in e.value.lines)
+    cfg = load_config(_config(tmp_path, DBC))
+    bad = cfg.model_copy(update={"can": cfg.can.model_copy(update={"dbc": str(_dbc(tmp_path, *MISMATCHES[0][1:3]))})})
+    with pytest.raises(ConfigError) as e:
+        Session.open(bad, realtime=False)
     assert any("has no signal P21" in ln for ln in e.value.lines)
 
 

@@ -418,11 +418,43 @@ def test_a_broken_plug_in_only_breaks_the_configs_that_use_it(lab, tmp_path):
     assert "driver: must be one of" in str(e.value)
 
 
-def test_the_sil_drivers_own_checks_and_summary(cfg):
-    chk = registry.check_config("sil", cfg.sil, 4e-4)
+def test_the_simulation_sections_checks_and_summary(cfg):
+    chk = registry.check_config("sil", cfg)
     assert chk.errors == [] and chk.summary[0].startswith("sil         RK4 step 10 us (40 per cycle), seed 1")
-    bad = registry.check_config("sil", cfg.sil.model_copy(update={"step": 3e-5}), 4e-4)
-    assert bad.errors and bad.errors[0][0] == "step"
+    assert chk.summary[1].startswith("stability   |lambda h| <= 0.24")
+    bad = registry.check_config("sil", cfg.model_copy(update={"sil": cfg.sil.model_copy(update={"step": 3e-5})}))
+    assert bad.errors and bad.errors[0][0] == "sil.step"
+
+
+@pytest.mark.parametrize("name", ["sil", "daqmx-sim", "can-emulated"])
+def test_every_simulated_driver_reads_the_one_simulation_section(name):
+    """Not its own section: the plant simulation's, because its spec says `simulated`."""
+    s = registry.spec(name)
+    assert s.simulated and registry.simulation(name) is registry.SIMULATION
+    assert s.section != registry.SIMULATION.section
+    assert registry.sections_of(name)[0] == "sil"
+    assert registry.sections()["sil"] is registry.SIMULATION.load_model()
+    assert registry.simulation("can") is None and "sil" not in registry.sections_of("can")
+
+
+def test_a_plug_in_may_not_take_the_simulation_section_as_its_own(monkeypatch):
+    spec = registry.DriverSpec("thief", f"{__name__}:LabDriver", section="sil")
+
+    class EP:
+        name = "thief"
+        value = "thief:SPEC"
+
+        def load(self):
+            return spec
+
+    monkeypatch.setattr(registry.metadata, "entry_points", lambda group: [EP()])
+    registry.specs.cache_clear()
+    try:
+        assert "thief" not in registry.available()
+        with pytest.raises(ConfigError, match="names sil: as its own section, which is the plant simulation's"):
+            registry.spec("thief")
+    finally:
+        registry.specs.cache_clear()
 
 
 def test_no_driver_name_tests_in_the_runtime():

@@ -10,7 +10,7 @@ every call each copy must equal its slot.
 
 from __future__ import annotations
 
-from pneuctl.config import Config
+from pneuctl.config import config_model
 from pneuctl.control import estimation as es
 from pneuctl.control import supervisor as sv
 from pneuctl.control import tank as tk
@@ -30,7 +30,7 @@ def _copies(c: ControlCycle) -> tuple:
 
 def test_telemetry_copies_follow_the_state_on_every_path():
     rec, configs = parity.load()
-    cycle = ControlCycle.from_config(Config.model_validate(configs["contact-loss"]))
+    cycle = ControlCycle.from_config(config_model().model_validate(configs["contact-loss"]))
     seq = parity.calls(rec, "injected")
     ops = {op for op, *_ in seq}
     assert {"step", "fault_step", "enter_fault", "leave_fault"} <= ops, ops

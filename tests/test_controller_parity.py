@@ -19,7 +19,7 @@ import json
 import numpy as np
 import pytest
 
-from pneuctl.config import Config
+from pneuctl.config import config_model
 from pneuctl.control.cycle import ControlCycle, safe_command_of
 from pneuctl.runtime.channels import CONTROL_CHANNELS
 from tests.reference import parity
@@ -30,7 +30,7 @@ REC, CONFIGS = parity.load()
 
 
 def _cycle(cls, name: str):
-    cfg = Config.model_validate(CONFIGS["contact-loss" if name == "injected" else name])
+    cfg = config_model().model_validate(CONFIGS["contact-loss" if name == "injected" else name])
     return cls(cfg.controller_model, cfg.controller, cfg.supervisor, cfg.loop.period, safe_command_of(cfg.plant))
 
 

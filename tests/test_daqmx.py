@@ -538,7 +538,7 @@ def test_a_watchdog_timeout_shorter_than_two_cycles_is_a_config_error(rig_cfg):
 def test_the_registry_knows_both_drivers(sim_cfg):
     assert registry.spec("daqmx").load_model() is DaqmxConfig
     s = registry.spec("daqmx-sim")
-    assert s.simulated and s.section == "sil"
+    assert s.simulated and s.section == "daqmx" and registry.simulation("daqmx-sim") is registry.SIMULATION
     assert isinstance(hal.create_driver("daqmx-sim", sim_cfg), SimulatedDaqmxDriver)
 
 

@@ -26,7 +26,7 @@ from pneuctl.experiments.sim import ScenarioScript
 from pneuctl.runtime import plausibility
 from pneuctl.runtime.plausibility import SensorModel, repeat_probability
 from pneuctl.runtime.session import Session
-from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig, plausibility_limits
+from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig, plausibility_limits, sensor_model_of
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"
@@ -108,12 +108,13 @@ def test_repeat_probability_matches_a_simulated_sensor():
 
 
 def test_limits_follow_the_sensor_model(tmp_path):
-    noisy = SensorModel.resolve(None, SensorConfig(encoder_noise=1e-6, pressure_noise=200.0))
+    noisy = SensorModel.resolve(None, SensorConfig(encoder_noise=1e-6, pressure_noise=200.0).noise())
     lim = plausibility_limits(WatchdogConfig(), P, Ts, noisy)
     assert lim.tolerance == pytest.approx(3e-6 + 6 * math.sqrt(2) * 1e-6)
     assert lim.rate_limit == pytest.approx(P.r * lim.accel * Ts ** 2 + 2e-6 + 6 * math.sqrt(6) * 1e-6)
     assert lim.stuck_n > 6  # less noise per ADC step: repeats are likelier, more of them are needed
-    quiet = plausibility_limits(WatchdogConfig(), P, Ts, SensorModel.resolve(None, SensorConfig(pressure_noise=0.0)))
+    quiet = plausibility_limits(WatchdogConfig(), P, Ts,
+                                SensorModel.resolve(None, SensorConfig(pressure_noise=0.0).noise()))
     assert not quiet.dither and quiet.stuck_n == 4
     # sil.sensors is what the watchdog of a SIL run assumes; watchdog.sensors wins over it
     f = tmp_path / "c.yaml"
@@ -122,6 +123,25 @@ def test_limits_follow_the_sensor_model(tmp_path):
     f.write_text(f"extends: {SIL_YAML}\nsil: {{sensors: {{encoder_noise: 1.0e-6}}}}\n"
                  "watchdog: {sensors: {encoder_noise: 0.0}, encoder_consistency: {stretch: 2.0e-6}}\n")
     assert Watchdog.from_config(load_config(f)).checks.limits.tolerance == pytest.approx(5e-6)
+
+
+def test_the_shipped_sensors_are_the_simulated_plants_defaults():
+    assert SensorConfig().noise() == plausibility.SHIPPED_SENSORS
+    assert SensorModel.resolve(None) == SensorModel.resolve(None, SensorConfig().noise())
+
+
+@pytest.mark.parametrize("base, driver, noise", [("sil.yaml", "sil", 200.0), ("rig-sim.yaml", "daqmx-sim", 200.0),
+                                                 ("can-emulated.yaml", "can-emulated", 200.0),
+                                                 ("can-sil.yaml", "can", 1000.0)])
+def test_the_sensors_come_from_the_driver_not_from_a_section_name(tmp_path, base, driver, noise):
+    """Every simulated driver declares the simulation's sil.sensors; the can driver declares
+    none, so a sil: section beside it (the emulator's plant) is not its sensors."""
+    f = tmp_path / "c.yaml"
+    f.write_text(f"extends: {SIL_YAML.parent / base}\nsil: {{sensors: {{pressure_noise: 200.0}}}}\n")
+    cfg = load_config(f)
+    assert cfg.driver == driver
+    assert sensor_model_of(cfg).pressure_noise == noise
+    assert sensor_model_of(cfg).pressure_resolution == plausibility.SHIPPED_SENSORS.pressure_resolution
 
 
 def test_bad_settings_are_one_line_config_errors(tmp_path):
@@ -216,7 +236,7 @@ def test_stuck_after_n_bit_identical_readings():
 def test_stuck_without_dither_counts_only_while_the_valve_moves_the_chamber():
     """Noise below two ADC steps: a closed chamber may read the same value for long; a repeat
     counts only while the model's flow changes the chamber by two ADC steps per cycle."""
-    quiet = SensorModel.resolve(None, SensorConfig(pressure_noise=0.0))
+    quiet = SensorModel.resolve(None, SensorConfig(pressure_noise=0.0).noise())
     wd = Watchdog(WatchdogConfig(), P, Ts, quiet)
     f = Feed(wd, ValveCommand(10.0, 5.0))  # valve 1 fully open: rod side from supply, bore side to exhaust
     f.p = [3.0e5, P.P_sup, 2.0e5, 4.0e5]  # the rod side is at supply already: no flow into it

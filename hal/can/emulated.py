@@ -16,10 +16,10 @@ points where a real node would act, single-threaded and deterministic:
 
 So in lockstep the plant and the valves run exactly as with `sil`, and the only differences
 are the CAN ones: the sample read in cycle k is the one taken at cycle k-1's command (one cycle
-old) and the frames' quantisation. Its config section is `sil:` (the emulator's plant; every
-SIL plant check applies); the CAN frames come from the config's `can:` section (checked at
-start). The emulator's time runs on the loop's simulated ns in lockstep and on the monotonic
-clock in real time.
+old) and the frames' quantisation. Its own section is the config's `can:` (the frames, checked
+as the can driver's); being simulated, it reads the plant simulation's section (`sil:`, the
+emulator's plant, with every check of the simulated plant). The emulator's time runs on the
+loop's simulated ns in lockstep and on the monotonic clock in real time.
 """
 
 from __future__ import annotations
@@ -34,9 +34,8 @@ from hal.can.emulator import DeviceEmulator
 from hal.configfile import ConfigError
 from hal.contract import Capabilities, ConfigCheck, CycleInfo, GroundTruth, SensorSample, ValveCommand
 from hal.model.params import ModelParams
-from hal.sil.config import SilConfig
-from hal.sil.driver import SilDriver
 from hal.sil.plant import Plant
+from hal.sil.simulation import section_of
 
 
 class CanEmulatedDriver(CanDriver):
@@ -53,7 +52,7 @@ class CanEmulatedDriver(CanDriver):
 
     @classmethod
     def from_config(cls, config: Any) -> CanEmulatedDriver:
-        sil = getattr(config, "sil", None) or SilConfig()
+        sil = section_of(config)
         if sil.faults:
             raise ConfigError("sil.faults: the can-emulated driver injects bus faults (can.emulator.faults), not "
                               "the sil driver's sensor faults; move them or use driver: sil")
@@ -66,9 +65,9 @@ class CanEmulatedDriver(CanDriver):
 
     @classmethod
     def check_config(cls, section: Any, period: float) -> ConfigCheck:
-        out = SilDriver.check_config(section, period)
+        out = super().check_config(section, period)
         out.summary.append("can-emulated the can driver against its device emulator in this process (python-can "
-                           "virtual bus); the can: section's frames and bus load are checked at start")
+                           "virtual bus)")
         return out
 
     @property

@@ -53,8 +53,8 @@ from hal.daqmx.config import DaqmxConfig, device_of
 from hal.daqmx.driver import DaqmxDriver, import_nidaqmx
 from hal.daqmx.scaling import EncoderScale, PressureScale
 from hal.model.params import ModelParams
-from hal.sil.config import SilConfig
 from hal.sil.plant import Plant
+from hal.sil.simulation import section_of
 
 TIMEBASE_HZ = 100e6  # sample clock timebase of an X series device: rates are 100 MHz / N
 PRODUCT = "Simulated PCIe-6363 (pneuctl)"
@@ -709,10 +709,10 @@ with contextlib.suppress(ConfigError):  # without nidaqmx the module still impor
 class SimulatedDaqmxDriver(DaqmxDriver):
     """The `daqmx` driver on a SimulatedDevice: the whole nidaqmx path, the SIL plant behind it.
 
-    Registered as `driver: daqmx-sim` (a simulated driver: scenarios run on it, their
-    environment events act on `.plant`). Its config section is `sil:` (the plant's initial
-    state, sensors, contact, seed: so every scenario and check of the SIL plant applies), and it
-    reads the rig's channels and scaling from the `daqmx:` section beside it.
+    Registered as `driver: daqmx-sim`, a simulated driver: it reads the plant simulation's
+    section (`sil:`: the plant's initial state, sensors, contact, seed; so every scenario and
+    check of the simulated plant applies), scenarios run on it (their environment events act on
+    `.plant`), and its own section is the rig's `daqmx:` (channels and scaling), as for `daqmx`.
     """
 
     name = "daqmx-sim"
@@ -735,7 +735,7 @@ class SimulatedDaqmxDriver(DaqmxDriver):
         chk = DaqmxDriver.check_config(section, config.loop.period)
         if chk.errors:
             raise ConfigError([f"daqmx.{p}: {m}" for p, m in chk.errors])
-        sil = getattr(config, "sil", None) or SilConfig()
+        sil = section_of(config)
         if sil.faults:
             raise ConfigError("sil.faults: the daqmx-sim driver does not inject the sil driver's faults (its "
                               "device simulates late reads and the watchdog instead); run them with driver: sil")
@@ -743,12 +743,6 @@ class SimulatedDaqmxDriver(DaqmxDriver):
         plant = Plant(P, sil)
         dev = SimulatedDevice(plant, section, config.loop.period, P.P_atm, **{**cls.device_options, **device_options})
         return cls(section, config.loop.period, P.P_atm, dev)
-
-    @classmethod
-    def check_config(cls, section: Any, period: float) -> Any:
-        from hal.sil.driver import SilDriver
-
-        return SilDriver.check_config(section, period)
 
     @property
     def capabilities(self) -> Capabilities:

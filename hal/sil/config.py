@@ -7,6 +7,7 @@ from typing import Annotated
 
 from pydantic import Field, model_validator
 
+from hal.contract import SensorNoise
 from hal.model.params import ModelParams, PlantConfig, Strict, plausible
 from hal.sil.faults import FaultEvent
 
@@ -51,6 +52,13 @@ class SensorConfig(Strict):
             raise ValueError(f"pressure_max must be above pressure_min "
                              f"(got {self.pressure_max} <= {self.pressure_min})")
         return self
+
+    def noise(self) -> SensorNoise:
+        """These sensors as the watchdog's plausibility checks see them (one ADC step of the
+        pressure range, the noise, the encoder count)."""
+        lsb = (self.pressure_max - self.pressure_min) / (2 ** self.pressure_bits - 1)
+        return SensorNoise(float(lsb), float(self.pressure_noise), float(self.encoder_resolution),
+                           float(self.encoder_noise))
 
 
 class ContactConfig(Strict):

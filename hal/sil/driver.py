@@ -13,14 +13,13 @@ steps.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
-from hal.contract import Capabilities, ConfigCheck, CycleInfo, Driver, GroundTruth, SensorSample, ValveCommand
+from hal.contract import Capabilities, CycleInfo, Driver, GroundTruth, SensorSample, ValveCommand
 from hal.model.params import ModelParams
-from hal.sil.config import SilConfig
 from hal.sil.faults import FaultInjector
 from hal.sil.plant import Plant
+from hal.sil.simulation import section_of
 
 _CAPABILITIES = Capabilities(paces_loop=False, period=None, timebase="simulated", hardware_safe_state=False,
                              ground_truth=True)
@@ -43,23 +42,8 @@ class SilDriver(Driver):
 
     @classmethod
     def from_config(cls, config: Any) -> SilDriver:
-        sil = getattr(config, "sil", None) or SilConfig()
-        return cls(Plant(ModelParams.from_config(config.plant), sil), config.loop.period)
-
-    @classmethod
-    def check_config(cls, section: Any, period: float) -> ConfigCheck:
-        sil = section or SilConfig()
-        out = ConfigCheck()
-        n = period / sil.step
-        if abs(n - round(n)) > 1e-6 * n:
-            out.errors.append(("step", f"must divide loop.period into whole sub-steps (got {sil.step} into "
-                                       f"{period}: {n:.3f})"))
-        c = sil.contact
-        contact = (f"contact at {math.degrees(c.q_c):.2f} deg (k {c.stiffness:g}, d {c.damping:g})"
-                   if c.enabled else "no contact at start")
-        out.summary.append(f"sil         RK4 step {sil.step * 1e6:g} us ({round(n)} per cycle), seed {sil.seed}, "
-                           f"{contact}" + (f", {len(sil.faults)} injected faults" if sil.faults else ""))
-        return out
+        # no section of its own: the plant simulation's (hal.sil.simulation), as every simulated driver
+        return cls(Plant(ModelParams.from_config(config.plant), section_of(config)), config.loop.period)
 
     @property
     def capabilities(self) -> Capabilities:

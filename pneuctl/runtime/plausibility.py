@@ -50,17 +50,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated
 
 from pydantic import Field
 
-from hal.contract import SensorSample
+from hal.contract import SensorNoise, SensorSample
 from hal.model.dynamics import chamber_pressure_rates
 from hal.model.flat import N_FLAT, flatten, unflatten
 from hal.model.jit import jit, jit_outer
 from hal.model.params import ModelParams, Strict, plausible
 from hal.model.valve import spool_command
-from hal.sil.config import SensorConfig
 from pneuctl.control.force_control import spool_step_matrices
 from pneuctl.control.jit import block, model_record
 
@@ -75,8 +74,9 @@ _TENTH_OF_STROKE = "a tenth of the stroke: beyond that the check would never fir
 
 
 class SensorAssumptions(Strict):
-    """The sensors the detectors assume. Fields left out come from the driver's own sensor
-    model when it has one (`sil.sensors`), otherwise from the shipped sensors (DESIGN 5)."""
+    """The sensors the detectors assume. Fields left out come from the sensors the driver
+    declares when it does (`Driver.sensor_noise`; a simulated driver: `sil.sensors`), otherwise
+    from the shipped sensors (DESIGN 5)."""
 
     pressure_resolution: Annotated[float | None, plausible(None, 1.0e4, "0.1 bar per ADC step is a 7-bit "
                                    "converter on a 10 bar sensor")] = Field(
@@ -126,27 +126,26 @@ class PressureDirectionConfig(Strict):
         "steps; at most 10 bar")
 
 
+# the shipped sensors (DESIGN 5): 16 bits over 0 .. 10 bar abs, 0.1 % of that as noise, 1 um
+# encoders; the defaults of the simulated plant's `sil.sensors` (a test keeps the two equal)
+SHIPPED_SENSORS = SensorNoise(pressure_resolution=(1.0e6 - 0.0) / (2 ** 16 - 1), pressure_noise=1000.0,
+                              encoder_resolution=1.0e-6, encoder_noise=0.0)
+
+
 @dataclass(frozen=True)
-class SensorModel:
+class SensorModel(SensorNoise):
     """Resolved sensor assumptions (every field a number)."""
 
-    pressure_resolution: float
-    pressure_noise: float
-    encoder_resolution: float
-    encoder_noise: float
-
     @classmethod
-    def resolve(cls, given: SensorAssumptions | None, driver_sensors: Any = None) -> SensorModel:
-        """Fields of `given` win; then the driver's sensor model (a hal.sil SensorConfig), then
-        the shipped sensors."""
-        base = driver_sensors if isinstance(driver_sensors, SensorConfig) else SensorConfig()
-        lsb = (base.pressure_max - base.pressure_min) / (2 ** base.pressure_bits - 1)
+    def resolve(cls, given: SensorAssumptions | None, driver_sensors: SensorNoise | None = None) -> SensorModel:
+        """Fields of `given` win; then the sensors the driver declares, then the shipped sensors."""
+        base = driver_sensors or SHIPPED_SENSORS
         g = given or SensorAssumptions()
 
         def pick(v: float | None, default: float) -> float:
             return float(default if v is None else v)
 
-        return cls(pick(g.pressure_resolution, lsb), pick(g.pressure_noise, base.pressure_noise),
+        return cls(pick(g.pressure_resolution, base.pressure_resolution), pick(g.pressure_noise, base.pressure_noise),
                    pick(g.encoder_resolution, base.encoder_resolution), pick(g.encoder_noise, base.encoder_noise))
 
 

@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from pydantic import Field
 
+from hal import registry
 from hal.contract import ALL_VALID, CHANNEL_BIT, SensorSample, SensorStatus, ValveCommand
 from hal.model.params import ModelParams, Strict
 from pneuctl.control.jit import block, cache_dir, cached, entry_point
@@ -211,8 +212,9 @@ def plausibility_limits(cfg: WatchdogConfig, P: ModelParams, period: float,
 
 
 def sensor_model_of(cfg: Config) -> SensorModel:
-    """`watchdog.sensors` over the driver's own sensor model (`sil.sensors`) over the shipped one."""
-    return SensorModel.resolve(cfg.watchdog.sensors, getattr(cfg.driver_section, "sensors", None))
+    """`watchdog.sensors` over the sensors the driver declares (`sil.sensors` for a simulated
+    one) over the shipped ones."""
+    return SensorModel.resolve(cfg.watchdog.sensors, registry.sensor_noise(cfg.driver, cfg))
 
 
 class Watchdog:
