@@ -14,7 +14,11 @@ from types import SimpleNamespace
 
 import pytest
 
+from hal import registry
+from hal.can import doctor as can_doctor
+from hal.contract import DoctorCheck
 from hal.daqmx.simulated import SimulatedDaqmxDriver
+from hal.sil.driver import SilDriver
 from pneuctl.config import load_config
 from pneuctl.runtime import doctor
 from pneuctl.runtime.realtime import RealtimeConfig
@@ -121,11 +125,33 @@ def test_daqmx_checks_on_the_simulated_device_name_each_missing_channel(monkeypa
 def test_can_checks_on_python_cans_virtual_bus():
     section = SimpleNamespace(interface="virtual", channel="pneuctl-doctor-test", fd=True, bitrate=1_000_000,
                               data_bitrate=5_000_000)
-    checks = doctor.can_checks(section)
+    checks = can_doctor.checks(section)
     assert checks[0].status == "PASS" and "opens: protocol" in checks[0].text and "state ACTIVE" in checks[0].text
     assert all(c.status != "FAIL" for c in checks)
-    bad = doctor.can_checks(SimpleNamespace(interface="no-such-interface", channel="x"))
+    bad = can_doctor.checks(SimpleNamespace(interface="no-such-interface", channel="x"))
     assert bad[0].status == "FAIL" and "cannot open" in bad[0].text
+
+
+def test_the_driver_checks_are_what_the_driver_declares(monkeypatch):
+    """doctor.py knows no driver: the can driver's checks come from CanDriver.doctor, and a
+    driver that declares none gets one line, PASS for a simulated plant."""
+    cfg = load_config(REPO / "config" / "can-sil.yaml")
+    assert cfg.driver == "can"
+    seen = []
+    monkeypatch.setattr(can_doctor, "checks", lambda section: seen.append(section) or [
+        DoctorCheck("PASS", "can", "declared by the driver")])
+    assert [c.line() for c in doctor.driver_checks(cfg)] == ["PASS  can         declared by the driver"]
+    assert seen == [cfg.can]
+    sil = load_config(REPO / "config" / "sil.yaml")
+    assert registry.doctor("sil", sil) is None
+    assert [c.line() for c in doctor.driver_checks(sil)] == [
+        "PASS  driver      sil: the simulated plant, no hardware to check"]
+    emulated = load_config(REPO / "config" / "can-emulated.yaml")
+    assert [c.status for c in doctor.driver_checks(emulated)] == ["PASS"]  # no interface: its bus is in-process
+    monkeypatch.setattr(SilDriver, "doctor", classmethod(lambda cls, config: [
+        DoctorCheck("FAIL", "plant", f"{config.sil.step:g} s step", "a real check would say what to do")]))
+    assert [c.line() for c in doctor.driver_checks(sil)] == [
+        "FAIL  plant       1e-05 s step; do: a real check would say what to do"]
 
 
 def test_doctor_on_this_machine_reports_no_ni_runtime_and_the_kernel():

@@ -56,6 +56,7 @@ from hal.contract import (
     Capabilities,
     ConfigCheck,
     CycleInfo,
+    DoctorCheck,
     Driver,
     DriverError,
     SensorSample,
@@ -183,6 +184,12 @@ class CanDriver(Driver):
     def check_config(cls, section: Any, period: float) -> ConfigCheck:
         errors, summary, _ = check_section(section or CanConfig(), period)
         return ConfigCheck(errors=errors, summary=summary)
+
+    @classmethod
+    def doctor(cls, config: Any) -> list[DoctorCheck] | None:
+        from hal.can.doctor import checks
+
+        return checks(getattr(config, "can", None) or CanConfig())
 
     @property
     def capabilities(self) -> Capabilities:

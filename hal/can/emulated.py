@@ -32,7 +32,7 @@ from hal.can.config import CanConfig
 from hal.can.driver import CanDriver, check_section
 from hal.can.emulator import DeviceEmulator
 from hal.configfile import ConfigError
-from hal.contract import Capabilities, ConfigCheck, CycleInfo, GroundTruth, SensorSample, ValveCommand
+from hal.contract import Capabilities, ConfigCheck, CycleInfo, DoctorCheck, GroundTruth, SensorSample, ValveCommand
 from hal.model.params import ModelParams
 from hal.sil.plant import Plant
 from hal.sil.simulation import section_of
@@ -69,6 +69,10 @@ class CanEmulatedDriver(CanDriver):
         out.summary.append("can-emulated the can driver against its device emulator in this process (python-can "
                            "virtual bus)")
         return out
+
+    @classmethod
+    def doctor(cls, config: Any) -> list[DoctorCheck] | None:
+        return None  # its bus is python-can's virtual one in this process: no interface to check
 
     @property
     def capabilities(self) -> Capabilities:

@@ -65,6 +65,7 @@ from hal.contract import (
     Channel,
     ConfigCheck,
     CycleInfo,
+    DoctorCheck,
     Driver,
     DriverError,
     SensorSample,
@@ -280,6 +281,12 @@ class DaqmxDriver(Driver):
             f"{', '.join(cfg.valve_channels)} {cfg.valves.range[0]:g}..{cfg.valves.range[1]:g} V; watchdog "
             f"{wd.use}" + (f" ({wd.timeout * 1e3:g} ms on {cfg.watchdog_device})" if wd.use != "off" else ""))
         return out
+
+    @classmethod
+    def doctor(cls, config: Any) -> list[DoctorCheck] | None:
+        from hal.daqmx.doctor import checks
+
+        return checks(config)
 
     @property
     def capabilities(self) -> Capabilities:

@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from hal.configfile import ConfigError
-from hal.contract import Capabilities, CycleInfo, GroundTruth, SensorSample
+from hal.contract import Capabilities, CycleInfo, DoctorCheck, GroundTruth, SensorSample
 from hal.daqmx.config import DaqmxConfig, device_of
 from hal.daqmx.driver import DaqmxDriver, import_nidaqmx
 from hal.daqmx.scaling import EncoderScale, PressureScale
@@ -743,6 +743,12 @@ class SimulatedDaqmxDriver(DaqmxDriver):
         plant = Plant(P, sil)
         dev = SimulatedDevice(plant, section, config.loop.period, P.P_atm, **{**cls.device_options, **device_options})
         return cls(section, config.loop.period, P.P_atm, dev)
+
+    @classmethod
+    def doctor(cls, config: Any) -> list[DoctorCheck] | None:
+        from hal.daqmx.doctor import checks
+
+        return checks(config, simulated=True)
 
     @property
     def capabilities(self) -> Capabilities:

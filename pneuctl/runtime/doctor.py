@@ -7,11 +7,11 @@
 Checks: the kernel's preemption model, this user's real-time priority and locked-memory
 limits (against the config's loop.realtime), the CPU frequency governor and isolated CPUs,
 a short latency test of the loop's own sleep-then-spin clock (`RealtimeClock`) at the
-configured period with a verdict against the config's lateness limits, and the config's
-driver: for daqmx the NI-DAQmx runtime and every device and channel the config names (the
-same checks the driver makes at start), for CAN what python-can itself can tell (the
-interface opens, its protocol: classic or FD, its state). A failed check makes the exit
-status non-zero. The latency test prints what it measured; it judges, it never asserts.
+configured period with a verdict against the config's lateness limits, and whatever the
+config's driver declares (`Driver.doctor`: for daqmx the NI-DAQmx runtime and every device and
+channel the config names, hal/daqmx/doctor.py; for CAN what python-can itself can tell,
+hal/can/doctor.py). A failed check makes the exit status non-zero. The latency test prints
+what it measured; it judges, it never asserts.
 """
 
 from __future__ import annotations
@@ -20,12 +20,12 @@ import os
 import platform
 import resource
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from hal.contract import DoctorCheck as Check
 from pneuctl.runtime import realtime as rt_module
 from pneuctl.runtime.clock import RealtimeClock
 from pneuctl.runtime.realtime import (
@@ -41,17 +41,6 @@ from pneuctl.runtime.realtime import (
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 INF = resource.RLIM_INFINITY
-
-
-@dataclass
-class Check:
-    status: str
-    name: str
-    text: str
-    todo: str = ""
-
-    def line(self) -> str:
-        return f"{self.status}  {self.name:<11} {self.text}" + (f"; do: {self.todo}" if self.todo else "")
 
 
 # --- the machine --------------------------------------------------------------------------------
@@ -210,119 +199,15 @@ def latency(period: float, rt: RealtimeConfig, late_after: float, late_max: floa
 # --- the driver -----------------------------------------------------------------------------------
 
 
-def daqmx_checks(cfg: Any, simulated: bool = False) -> list[Check]:
-    from hal.daqmx.driver import DaqmxSetupError, daq_text, hardware_findings, import_nidaqmx
-
-    try:
-        nx = import_nidaqmx()
-    except DaqmxSetupError as e:
-        return [Check(FAIL, "nidaqmx", str(e).removeprefix("daqmx: "), "pip install 'pneuctl[daqmx]'")]
-    out = [Check(PASS, "nidaqmx", f"package {getattr(nx, '__version__', '')} installed".replace("  ", " "))]
-    scope: Any = None
-    if simulated:
-        from hal.daqmx.simulated import SimulatedDaqmxDriver
-
-        scope = SimulatedDaqmxDriver.from_config(cfg).device.installed()
-        out.append(Check(PASS, "daqmx", "driver daqmx-sim: the checks below ask the SIMULATED device "
-                         "(hal/daqmx/simulated.py)"))
-    try:
-        if scope is not None:
-            scope.__enter__()
-        try:
-            system = nx.system.System.local()
-            v = system.driver_version
-        except nx.errors.DaqNotFoundError as e:
-            out.append(Check(FAIL, "daqmx", f"no NI-DAQmx runtime on this machine ({type(e).__name__})",
-                             "install NI-DAQmx for Linux (NI's repository packages ni-daqmx), reboot, list the "
-                             "devices with nilsdev"))
-            return out
-        except nx.errors.DaqError as e:
-            out.append(Check(FAIL, "daqmx", f"the NI-DAQmx runtime does not answer ({daq_text(e)})",
-                             "check the installation with nilsdev / NI MAX"))
-            return out
-        names = list(system.devices.device_names)
-        out.append(Check(PASS, "daqmx", f"NI-DAQmx {v.major_version}.{v.minor_version}.{v.update_version}, "
-                         f"devices: {', '.join(names) or 'none'}"))
-        for f in hardware_findings(nx, system, cfg.daqmx, cfg.loop.period):
-            status = {"pass": PASS, "warn": WARN, "fail": FAIL}[f.status]
-            where = f.path if f.path.startswith("loop") else f"daqmx.{f.path}"
-            out.append(Check(status, "daqmx", f"{where}: {f.text}",
-                             "" if status == PASS else "fix the name in the config or the device in NI MAX"))
-        if cfg.daqmx.watchdog.use != "off":
-            out.append(Check(PASS, "daqmx", f"watchdog {cfg.daqmx.watchdog.use}: armed and checked at start (a "
-                             f"watchdog task here would reserve {cfg.daqmx.watchdog_device})"))
-    finally:
-        if scope is not None:
-            scope.__exit__(None, None, None)
-    return out
-
-
-def can_checks(section: Any) -> list[Check]:
-    """What python-can itself can tell about the configured interface (opened and closed, never
-    written to): that it opens, its protocol (classic CAN or FD) against the config, its state."""
-    try:
-        import can
-    except ImportError as e:
-        return [Check(FAIL, "can", f"python-can is not installed ({e})", "pip install python-can")]
-
-    def get(*names: str) -> Any:
-        return next((getattr(section, n) for n in names if getattr(section, n, None) is not None), None)
-
-    interface = get("interface", "bustype")
-    channel = get("channel")
-    fd = get("fd")
-    bitrate = get("bitrate", "nominal_bitrate")
-    data_bitrate = get("data_bitrate")
-    if interface is None:
-        return [Check(WARN, "can", "the can: section names no interface: nothing to check",
-                      "set can.interface (socketcan, virtual, ...)")]
-    out = []
-    kw: dict[str, Any] = {"interface": interface, "channel": channel}
-    if fd is not None:
-        kw["fd"] = bool(fd)
-    if bitrate is not None:
-        kw["bitrate"] = bitrate
-    if data_bitrate is not None:
-        kw["data_bitrate"] = data_bitrate
-    try:
-        bus = can.Bus(**kw)
-    except Exception as e:
-        return [Check(FAIL, "can", f"python-can cannot open {interface} {channel}: {type(e).__name__}: {e}",
-                      "check the interface (ip -details link show; for SocketCAN: ip link set CHANNEL up type "
-                      "can bitrate ... dbitrate ... fd on)")]
-    try:
-        proto = getattr(getattr(bus, "protocol", None), "name", "unknown")
-        state = getattr(getattr(bus, "state", None), "name", "unknown")
-        out.append(Check(PASS, "can", f"{interface} {channel} opens: protocol {proto}, state {state}"))
-        # python-can's virtual bus carries FD frames whatever protocol it reports
-        if fd and interface != "virtual" and proto not in ("CAN_FD", "CAN_FD_NON_ISO", "unknown"):
-            out.append(Check(FAIL, "can", f"the config asks for CAN FD but {channel} is {proto}",
-                             "enable FD on the interface (SocketCAN: ... type can fd on dbitrate ...)"))
-        if state not in ("ACTIVE", "unknown"):
-            out.append(Check(WARN, "can", f"bus state {state}", "check termination and the other nodes"))
-        if bitrate is not None:
-            out.append(Check(WARN if interface == "socketcan" else PASS, "can",
-                             f"bitrate {bitrate}" + (f", data bitrate {data_bitrate}" if data_bitrate else "") +
-                             (": set by the OS for SocketCAN, python-can cannot read it back" if interface ==
-                              "socketcan" else ": passed to the interface"),
-                             "ip -details link show " + str(channel) if interface == "socketcan" else ""))
-    finally:
-        bus.shutdown()
-    return out
-
-
 def driver_checks(cfg: Any) -> list[Check]:
+    """The checks the config's driver declares (`Driver.doctor`: e.g. the NI-DAQmx runtime and
+    channels, the CAN interface); a driver that declares none gets one line saying so."""
     from hal import registry
 
-    spec = registry.spec(cfg.driver)
-    cls = spec.load_driver()
-    from hal.daqmx.driver import DaqmxDriver
-
-    if issubclass(cls, DaqmxDriver):  # by what the driver is, not by its name
-        return daqmx_checks(cfg, simulated=spec.simulated)
-    if spec.section == "can":  # the CAN driver's section (being written): what python-can can tell
-        return can_checks(cfg.driver_section)
-    if spec.simulated:
+    checks = registry.doctor(cfg.driver, cfg)
+    if checks is not None:
+        return list(checks)
+    if registry.spec(cfg.driver).simulated:
         return [Check(PASS, "driver", f"{cfg.driver}: the simulated plant, no hardware to check")]
     return [Check(WARN, "driver", f"{cfg.driver}: pneuctl doctor has no checks for this driver",
                   "check its hardware with its own tools")]
