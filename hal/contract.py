@@ -201,7 +201,7 @@ class Simulation(Protocol):
     a simulated driver either injects them or refuses them in `from_config`."""
 
     def set_contact(self, angle: float, stiffness: float | None = None, damping: float | None = None) -> None:
-        """Place the environment contact at `angle` (rad); None keeps the config's stiffness / damping."""
+        """Place (or move) the contact at `angle` rad; None keeps the stiffness / damping it had."""
 
     def remove_contact(self) -> None:
         """Take the contact away (a contact loss)."""

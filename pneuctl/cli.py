@@ -138,7 +138,7 @@ def check_config(file: str) -> None:
             sc = ls.scenario
             tree, cfg = ls.config_tree, ls.config
             click.echo("ok")
-            click.echo(f"  scenario    {sc.name}: {sc.duration:g} s, seed {cfg.sil.seed}, {len(sc.environment)} "
+            click.echo(f"  scenario    {sc.name}: {sc.duration:g} s, seed {cfg.simulation.seed}, {len(sc.environment)} "
                        f"environment events, {len(sc.commands)} commands, {len(sc.faults)} faults, "
                        f"metrics {sc.metrics.kind}")
         else:
@@ -219,7 +219,7 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
         _fail(e.lines)
     _check_duration(duration, ls.config.loop.period, ls.scenario.duration)
     T = duration or ls.scenario.duration
-    click.echo(f"scenario {ls.scenario.name}: {T:g} s, seed {ls.config.sil.seed}, -> {out_dir}")
+    click.echo(f"scenario {ls.scenario.name}: {T:g} s, seed {ls.config.simulation.seed}, -> {out_dir}")
     try:
         with click.progressbar(length=int(round(T / ls.config.loop.period)), label="simulating",
                                file=sys.stderr) as bar:

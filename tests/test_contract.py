@@ -465,6 +465,36 @@ def test_no_driver_name_tests_in_the_runtime():
         text = p.read_text()
         assert not re.search(r"""driver\s*[!=]=\s*["']""", text), p
         assert "truth() is not None" not in text, p
+        assert not re.search(r"driver\.plant\b", text), p  # a simulated plant only through Driver.simulation
+
+
+@pytest.mark.parametrize("name", ["sil", "daqmx-sim", "can-emulated"])
+def test_a_simulated_driver_gives_its_plant_to_scenarios(name):
+    cfg = load_config(REPO / "config" / {"sil": "sil.yaml", "daqmx-sim": "rig-sim.yaml",
+                                         "can-emulated": "can-emulated.yaml"}[name])
+    drv = hal.create_driver(name, cfg)
+    try:
+        sim = drv.simulation
+        assert sim is not None and sim is drv.plant
+        sim.set_contact(0.1, 20.0)
+        assert drv.plant.contact.angle == 0.1 and drv.plant.contact.stiffness == 20.0
+        sim.remove_contact()
+        assert drv.plant.contact is None
+    finally:
+        drv.close()
+
+
+def test_a_scenario_refuses_a_simulated_spec_whose_driver_gives_no_simulation(monkeypatch, tmp_path):
+    from hal.sil.driver import SilDriver
+    from pneuctl.experiments.scenario import load_scenario
+    from pneuctl.experiments.sim import run_scenario
+
+    ls = load_scenario(REPO / "config" / "scenarios" / "contact-loss.yaml")
+    monkeypatch.setattr(SilDriver, "simulation", property(lambda self: None))
+    with pytest.raises(ConfigError) as e:
+        run_scenario(ls, tmp_path / "r", duration=0.01)
+    assert str(e.value) == ("driver sil: its spec says simulated, but the driver gives no simulation "
+                            "(Driver.simulation) for the scenario's environment events")
 
 
 def test_cycle_info_and_sample_copy_are_complete():

@@ -32,7 +32,16 @@ from hal.can.config import CanConfig
 from hal.can.driver import CanDriver, check_section
 from hal.can.emulator import DeviceEmulator
 from hal.configfile import ConfigError
-from hal.contract import Capabilities, ConfigCheck, CycleInfo, DoctorCheck, GroundTruth, SensorSample, ValveCommand
+from hal.contract import (
+    Capabilities,
+    ConfigCheck,
+    CycleInfo,
+    DoctorCheck,
+    GroundTruth,
+    SensorSample,
+    Simulation,
+    ValveCommand,
+)
 from hal.model.params import ModelParams
 from hal.sil.plant import Plant
 from hal.sil.simulation import section_of
@@ -130,3 +139,8 @@ class CanEmulatedDriver(CanDriver):
 
     def truth(self) -> GroundTruth:
         return self.plant.truth(self._truth)
+
+    @property
+    def simulation(self) -> Simulation:
+        return self.plant
+

@@ -48,7 +48,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from hal.configfile import ConfigError
-from hal.contract import Capabilities, CycleInfo, DoctorCheck, GroundTruth, SensorSample
+from hal.contract import Capabilities, CycleInfo, DoctorCheck, GroundTruth, SensorSample, Simulation
 from hal.daqmx.config import DaqmxConfig, device_of
 from hal.daqmx.driver import DaqmxDriver, import_nidaqmx
 from hal.daqmx.scaling import EncoderScale, PressureScale
@@ -775,6 +775,10 @@ class SimulatedDaqmxDriver(DaqmxDriver):
 
     def truth(self) -> GroundTruth:
         return self.plant.truth(self._truth)
+
+    @property
+    def simulation(self) -> Simulation:
+        return self.plant
 
 
 __all__ = ["SimulatedDaqmxDriver", "SimulatedDevice", "SimulatedInterpreter"]

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from hal.contract import Capabilities, CycleInfo, Driver, GroundTruth, SensorSample, ValveCommand
+from hal.contract import Capabilities, CycleInfo, Driver, GroundTruth, SensorSample, Simulation, ValveCommand
 from hal.model.params import ModelParams
 from hal.sil.faults import FaultInjector
 from hal.sil.plant import Plant
@@ -109,6 +109,10 @@ class SilDriver(Driver):
 
     def truth(self) -> GroundTruth:
         return self.plant.truth(self._truth)
+
+    @property
+    def simulation(self) -> Simulation:
+        return self.plant
 
     def diagnostics(self) -> dict[str, int | float | str]:
         return {"lost_samples": self._lost}

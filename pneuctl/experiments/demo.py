@@ -23,14 +23,17 @@ def _program(t: float) -> tuple[float, float, str]:
 
 def run_demo(cfg: Config, duration: float, echo: Callable[[str], None]) -> None:
     driver = hal.create_driver(cfg.driver, cfg)
-    plant = driver.plant
-    contact = cfg.sil.contact.q_c
+    plant = driver.simulation
+    assert plant is not None, "the demo needs a simulated driver (the CLI checks the spec)"
+    sil = cfg.simulation
+    contact = sil.contact.q_c
     Ts = cfg.loop.period
-    echo(f"SIL demo: {cfg.name or 'sil'}, plant RK4 at {cfg.sil.step * 1e6:g} us, loop {Ts * 1e3:g} ms, "
+    echo(f"SIL demo: {cfg.name or 'sil'}, plant RK4 at {sil.step * 1e6:g} us, loop {Ts * 1e3:g} ms, "
          f"contact placed at {math.degrees(contact):.2f} deg")
     echo(f"{'t s':>6} {'u1 V':>5} {'u2 V':>5} {'q deg':>8} {'p11':>6} {'p12':>6} {'p21':>6} {'p22':>6} "
          f"{'F_t1 N':>7} {'F_t2 N':>7} {'tau_c Nm':>9}  (pressures in bar abs)")
     plant.set_contact(contact)
+    placed = True
     cmd = ValveCommand()
     phase = ""
     driver.configure(safe_command_of(cfg.plant))
@@ -43,8 +46,9 @@ def run_demo(cfg: Config, duration: float, echo: Callable[[str], None]) -> None:
             info.index = k
             s = driver.read(info)
             t = k * Ts
-            if t >= 0.7 and plant.contact is not None:
+            if t >= 0.7 and placed:
                 plant.remove_contact()
+                placed = False
             cmd.u1, cmd.u2, what = _program(t)
             driver.write(cmd, info)
             if what != phase:

@@ -110,7 +110,7 @@ def run_job(job: Job) -> dict[str, Any]:
     v = ls.config.plant.valve
     return {"metrics": run.metrics, "tank_lower_J": ls.config.controller.tank.lower,
             "valve_cfA_mm2": v.discharge_coefficient * v.area_max * 1e6,
-            "seed": ls.config.sil.seed, "simulated_s": job.duration or ls.scenario.duration,
+            "seed": ls.config.simulation.seed, "simulated_s": job.duration or ls.scenario.duration,
             "wall_s": time.perf_counter() - t0, "figures": figures}
 
 

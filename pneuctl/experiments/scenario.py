@@ -190,12 +190,13 @@ def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedSce
     ctree = load_tree(base)
     refuse_scenario_files(ctree, sim_hint=False)
     data = deep_merge(ctree.data, sc.overrides)
+    sim = registry.SIMULATION.section  # the faults and the seed are the plant simulation's
     if sc.faults:
-        sil = dict(data.get("sil") or {})
-        sil["faults"] = list(sil.get("faults") or []) + [f.model_dump() for f in sc.faults]
-        data = deep_merge(data, {"sil": sil})
+        section = dict(data.get(sim) or {})
+        section["faults"] = list(section.get("faults") or []) + [f.model_dump() for f in sc.faults]
+        data = deep_merge(data, {sim: section})
     if seed is not None or sc.seed is not None:
-        data = deep_merge(data, {"sil": {"seed": seed if seed is not None else sc.seed}})
+        data = deep_merge(data, {sim: {"seed": seed if seed is not None else sc.seed}})
     for k in _paths(sc.overrides):
         ctree.origins[k] = (display_path(Path(path)), tree.origin(("overrides",) + k)[1]
                             if tree.origin(("overrides",) + k) else 0)
@@ -281,12 +282,12 @@ def _environment_problems(sc: Scenario, cfg: Config, tree: ConfigTree, ctree: Co
             key = "contact_angle" if e.contact_angle is not None else "contact_angle_deg"
             lines += problem_lines(tree, [(("environment", i, key), f"the contact must lie within the stroke, "
                                            f"|q_c| <= {P.q_limit:.4g} rad (got {e.angle:.4g} rad)")])
-        c = cfg.sil.contact
+        c = cfg.simulation.contact
         k = e.stiffness if e.stiffness is not None else c.stiffness
         d = e.damping if e.damping is not None else c.damping
-        for locs, msg in step_problems(P, cfg.sil.step, k, d):
+        for locs, msg in step_problems(P, cfg.simulation.step, k, d):
             own = [("environment", i, loc[-1]) for loc in locs
-                   if loc[:2] == ("sil", "contact") and getattr(e, loc[-1]) is not None]
+                   if loc[:2] == (registry.SIMULATION.section, "contact") and getattr(e, loc[-1]) is not None]
             if own:
                 lines += problem_lines(tree, [(own, msg)])
             else:  # the config's contact, or its step, placed by this event

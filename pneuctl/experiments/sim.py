@@ -1,8 +1,8 @@
 """Run a scenario in SIL lockstep: the session `pneuctl run` uses, with a lockstep clock and scripted events.
 
-The scenario's environment events act on the simulated plant from the loop's per-cycle
-hook; its operator commands go through the loop's command port, exactly as an operator's
-will, and take effect at the same cycle boundary.
+The scenario's environment events act on the simulated plant (the driver's `simulation`,
+hal/contract.py) from the loop's per-cycle hook; its operator commands go through the loop's
+command port, exactly as an operator's will, and take effect at the same cycle boundary.
 """
 
 from __future__ import annotations
@@ -12,6 +12,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from hal.configfile import ConfigError
+from hal.contract import Simulation
 from pneuctl import commands
 from pneuctl.control.limits import JointLimits
 from pneuctl.control.supervisor import State
@@ -32,8 +34,8 @@ class SimRun:
 
 
 class ScenarioScript:
-    """The loop's per-cycle hook for a scenario: environment events on the plant, timed
-    commands into the command port, in the order of their cycles."""
+    """The loop's per-cycle hook for a scenario: environment events on the simulated plant
+    (`Driver.simulation`), timed commands into the command port, in the order of their cycles."""
 
     def __init__(self, ls: LoadedScenario, Ts: float, limits: JointLimits):
         sc = ls.scenario
@@ -47,9 +49,16 @@ class ScenarioScript:
         self.timeline = timeline
         self.next = 0
         self.session: Session | None = None
+        self.simulation: Simulation | None = None
 
     def attach(self, session: Session) -> None:
+        assert session.driver is not None
+        sim = session.driver.simulation
+        if sim is None:  # a spec that says simulated of a driver that gives no simulation
+            raise ConfigError(f"driver {session.cfg.driver}: its spec says simulated, but the driver gives no "
+                              f"simulation (Driver.simulation) for the scenario's environment events")
         self.session = session
+        self.simulation = sim
 
     def __call__(self, k: int, t: float) -> None:
         session = self.session
@@ -59,15 +68,15 @@ class ScenarioScript:
         if i >= len(tl) or tl[i][0] > k:
             return
         loop = session.loop
-        plant = session.driver.plant  # type: ignore[union-attr]
+        sim = self.simulation
         while i < len(tl) and tl[i][0] <= k:
             _, _, kind, what = tl[i]
             if kind == "env":
                 if what.remove_contact:
-                    plant.remove_contact()
+                    sim.remove_contact()
                     loop.event(t, "contact removed")
                 else:
-                    plant.set_contact(what.angle, what.stiffness, what.damping)
+                    sim.set_contact(what.angle, what.stiffness, what.damping)
                     loop.event(t, "contact placed", angle_rad=what.angle)
             else:
                 cmd, text = what
