@@ -35,8 +35,8 @@ from hal.configfile import (
 from hal.model.params import ModelParams, PlantConfig, Strict, plausible
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.control.limits import JointLimits, LimitError, LimitsConfig
-from pneuctl.runtime.realtime import RealtimeConfig
-from pneuctl.runtime.watchdog import WatchdogConfig, plausibility_limits, sensor_model_of
+from pneuctl.schema.realtime import RealtimeConfig
+from pneuctl.schema.watchdog import WatchdogConfig, plausibility_limits, sensor_model_of
 
 __all__ = ["Config", "ConfigError", "LoopConfig", "OperatorConfig", "config_model", "load_config"]
 
@@ -89,7 +89,9 @@ class Config(Strict):
     description: str | None = None
     driver: str = Field(description="I/O backend: a registered driver (hal.registry), e.g. sil")
     loop: LoopConfig = LoopConfig()
-    plant: PlantConfig = PlantConfig()
+    # a factory, not an instance: building one derives the model (numba's fit of Psi), which
+    # importing this module must not do
+    plant: PlantConfig = Field(default_factory=PlantConfig)
     controller: ControllerConfig = ControllerConfig()
     supervisor: SupervisorConfig = SupervisorConfig()
     watchdog: WatchdogConfig = WatchdogConfig()
@@ -314,7 +316,7 @@ def summary(cfg: Config, tree: ConfigTree) -> list[str]:
     ]
     lines += JointLimits.from_config(cfg).lines()
     lines += check_driver(cfg, tree)
-    # the sensor plausibility limits derived from this config (pneuctl/runtime/plausibility.py)
+    # the sensor plausibility limits derived from this config (pneuctl/schema/plausibility.py)
     lim = plausibility_limits(cfg.watchdog, cfg.controller_model, Ts, sensor_model_of(cfg))
     lines += [f"watchdog    {line}" for line in lim.describe()]
     return lines

@@ -21,7 +21,7 @@ from hal.daqmx.simulated import SimulatedDaqmxDriver
 from hal.sil.driver import SilDriver
 from pneuctl.config import load_config
 from pneuctl.runtime import doctor
-from pneuctl.runtime.realtime import RealtimeConfig
+from pneuctl.schema.realtime import RealtimeConfig
 
 REPO = Path(__file__).resolve().parent.parent
 LINE = re.compile(r"^(PASS|WARN|FAIL)  \S+ +\S.*$")

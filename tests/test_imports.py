@@ -34,3 +34,18 @@ def test_sim_start_up_imports_neither_scipy_nor_rich_and_both_import_afterwards(
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
     assert p.returncode == 0, p.stderr
     assert p.stdout.split() == ["[]", "ok"]
+
+
+def test_importing_the_config_schema_imports_no_runtime_and_no_numba():
+    """pneuctl.config (the root schema, check-config, the operator's client) stands apart from
+    the runtime: no pneuctl.runtime module, and numba not even imported, so no dispatcher is
+    built. Then loading a config still works in the same process."""
+    code = ("import sys\n"
+            "import pneuctl.config\n"
+            "print(sorted(m for m in sys.modules if m.startswith('pneuctl.runtime')))\n"
+            "print('numba' in sys.modules)\n"
+            "cfg = pneuctl.config.load_config('config/sil.yaml')\n"
+            "print(cfg.driver, cfg.watchdog.pressure_stuck.enabled)\n")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stdout.splitlines() == ["[]", "False", "sil True"]

@@ -4,7 +4,9 @@
     pneuctl.control     -> hal, pneuctl.control
     pneuctl.recording   -> hal, pneuctl.recording, pneuctl (the version)
     pneuctl.commands    -> hal, pneuctl.commands, pneuctl.control
-    pneuctl.config      -> hal, pneuctl.control, the section schemas of pneuctl.runtime
+    pneuctl.schema      -> hal.contract, hal.configfile, hal.model.params, hal.registry, pneuctl.schema
+                           (the runtime's section schemas: no numba, no runtime)
+    pneuctl.config      -> hal, pneuctl.control, pneuctl.schema, pneuctl.config (no runtime)
     pneuctl.runtime     -> all of the above, pneuctl.runtime
     pneuctl.experiments -> all of the above, pneuctl.experiments
     pneuctl.operator    -> hal, pneuctl (the version), pneuctl.config, pneuctl.runtime.opsocket, pneuctl.operator
@@ -29,12 +31,12 @@ RULES: dict[str, set[str]] = {
     "pneuctl.control": BASE | {"pneuctl.control"},
     "pneuctl.recording": BASE | {"pneuctl.recording", "pneuctl"},
     "pneuctl.commands": BASE | {"pneuctl.commands", "pneuctl.control"},
-    "pneuctl.config": BASE | {"pneuctl.control", "pneuctl.runtime.realtime", "pneuctl.runtime.watchdog",
-                              "pneuctl.config"},
+    "pneuctl.schema": {"hal.contract", "hal.configfile", "hal.model.params", "hal.registry", "pneuctl.schema"},
+    "pneuctl.config": BASE | {"pneuctl.control", "pneuctl.schema", "pneuctl.config"},
     "pneuctl.runtime": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                               "pneuctl.config", "pneuctl.runtime"},
+                               "pneuctl.schema", "pneuctl.config", "pneuctl.runtime"},
     "pneuctl.experiments": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                                   "pneuctl.config", "pneuctl.runtime", "pneuctl.experiments"},
+                                   "pneuctl.schema", "pneuctl.config", "pneuctl.runtime", "pneuctl.experiments"},
     "pneuctl.operator": BASE | {"pneuctl", "pneuctl.config", "pneuctl.runtime.opsocket", "pneuctl.operator"},
 }
 
@@ -92,6 +94,14 @@ def test_the_rule_catches_a_violation(tmp_path):
     assert not allowed("pneuctl", rule)
     assert allowed("pneuctl.control.observer", rule) and allowed("hal.model.params", rule)
     assert not allowed("pneuctl.runtime", RULES["hal"])
+
+
+def test_the_config_schema_imports_no_runtime():
+    assert not allowed("pneuctl.runtime.watchdog", RULES["pneuctl.config"])
+    assert not allowed("pneuctl.runtime.plausibility", RULES["pneuctl.schema"])
+    assert not allowed("hal.sil.plant", RULES["pneuctl.schema"])  # numba
+    assert not allowed("hal.model.jit", RULES["pneuctl.schema"])
+    assert allowed("pneuctl.schema.watchdog", RULES["pneuctl.config"])
 
 
 def test_every_package_has_a_rule():

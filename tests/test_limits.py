@@ -121,7 +121,8 @@ def test_the_measured_angle_leaving_the_soft_limits_latches_a_fault(tmp_path):
 
     from hal.model.params import ModelParams, PlantConfig
     from pneuctl.experiments.sim import run_scenario
-    from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig
+    from pneuctl.runtime.watchdog import Watchdog
+    from pneuctl.schema.watchdog import WatchdogConfig
 
     lim = JointLimits.from_config(load_config(SIL_YAML))
     P = ModelParams.from_config(PlantConfig())

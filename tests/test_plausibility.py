@@ -24,9 +24,11 @@ from pneuctl.config import ConfigError, load_config
 from pneuctl.experiments.scenario import load_scenario
 from pneuctl.experiments.sim import ScenarioScript
 from pneuctl.runtime import plausibility
-from pneuctl.runtime.plausibility import SensorModel, repeat_probability
 from pneuctl.runtime.session import Session
-from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig, plausibility_limits, sensor_model_of
+from pneuctl.runtime.watchdog import Watchdog
+from pneuctl.schema import plausibility as derived
+from pneuctl.schema.plausibility import SensorModel, repeat_probability
+from pneuctl.schema.watchdog import WatchdogConfig, plausibility_limits, sensor_model_of
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"
@@ -88,7 +90,7 @@ def test_limits_derived_from_the_shipped_config():
 
 def test_stuck_cycles_meet_the_false_alarm_target():
     sm = SensorModel.resolve(None)
-    n = plausibility.stuck_cycles(plausibility.PressureStuckConfig(), sm, Ts)
+    n = derived.stuck_cycles(derived.PressureStuckConfig(), sm, Ts)
     per_hour = 4 * 3600 / Ts
     assert repeat_probability(n, sm) * per_hour < 1e-3 <= repeat_probability(n - 1, sm) * per_hour
 
@@ -126,7 +128,7 @@ def test_limits_follow_the_sensor_model(tmp_path):
 
 
 def test_the_shipped_sensors_are_the_simulated_plants_defaults():
-    assert SensorConfig().noise() == plausibility.SHIPPED_SENSORS
+    assert SensorConfig().noise() == derived.SHIPPED_SENSORS
     assert SensorModel.resolve(None) == SensorModel.resolve(None, SensorConfig().noise())
 
 
@@ -141,7 +143,7 @@ def test_the_sensors_come_from_the_driver_not_from_a_section_name(tmp_path, base
     cfg = load_config(f)
     assert cfg.driver == driver
     assert sensor_model_of(cfg).pressure_noise == noise
-    assert sensor_model_of(cfg).pressure_resolution == plausibility.SHIPPED_SENSORS.pressure_resolution
+    assert sensor_model_of(cfg).pressure_resolution == derived.SHIPPED_SENSORS.pressure_resolution
 
 
 def test_bad_settings_are_one_line_config_errors(tmp_path):

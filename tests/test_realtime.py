@@ -19,8 +19,9 @@ import pneuctl.runtime.realtime as rt
 from pneuctl.config import load_config
 from pneuctl.recording.telemetry import load
 from pneuctl.runtime.clock import RealtimeClock
-from pneuctl.runtime.realtime import GcFreeze, RealtimeConfig, RealtimeError, apply_realtime
+from pneuctl.runtime.realtime import GcFreeze, RealtimeError, apply_realtime
 from pneuctl.runtime.run import run
+from pneuctl.schema.realtime import RealtimeConfig
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"
@@ -283,7 +284,8 @@ def test_require_affinity_with_one_existing_and_one_missing_cpu():
 
     missing = max(os.sched_getaffinity(0)) + 64
     code = ("import os\n"
-            "from pneuctl.runtime.realtime import RealtimeConfig, RealtimeError, apply_realtime\n"
+            "from pneuctl.runtime.realtime import RealtimeError, apply_realtime\n"
+            "from pneuctl.schema.realtime import RealtimeConfig\n"
             "try:\n"
             f"    r = apply_realtime(RealtimeConfig(priority=0, lock_memory=False, cpus=[0, {missing}], "
             "require=['affinity']))\n"

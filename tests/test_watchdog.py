@@ -21,7 +21,8 @@ from pneuctl.control.supervisor import State
 from pneuctl.experiments.scenario import load_scenario
 from pneuctl.experiments.sim import run_scenario
 from pneuctl.recording.telemetry import load
-from pneuctl.runtime.watchdog import Watchdog, WatchdogConfig
+from pneuctl.runtime.watchdog import Watchdog
+from pneuctl.schema.watchdog import WatchdogConfig
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"

@@ -94,7 +94,7 @@ def _frozen_from_its_cache():
     watchdog's logic; so a subprocess fills the cache first."""
     subprocess.run([sys.executable, "-c", "from tests.reference.watchdog_pre.watchdog import Watchdog; "
                     "from hal.model.params import PlantConfig, ModelParams; "
-                    "from pneuctl.runtime.watchdog import WatchdogConfig; "
+                    "from pneuctl.schema.watchdog import WatchdogConfig; "
                     "Watchdog(WatchdogConfig(), ModelParams.from_config(PlantConfig()))"],
                    cwd=wc.REPO, check=True)
 

@@ -31,13 +31,13 @@ from pneuctl.runtime.clock import RealtimeClock
 from pneuctl.runtime.realtime import (
     CAP_IPC_LOCK,
     CAP_SYS_NICE,
-    RealtimeConfig,
     apply_realtime,
     has_capability,
     memlock_limits,
     release_realtime,
     rtprio_limits,
 )
+from pneuctl.schema.realtime import RealtimeConfig
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 INF = resource.RLIM_INFINITY
@@ -216,7 +216,7 @@ def driver_checks(cfg: Any) -> list[Check]:
 def run_checks(cfg: Any | None, seconds: float = 2.0, echo: Callable[[str], None] = print) -> list[Check]:
     """Every check, each line echoed as soon as it is known (the latency test takes `seconds`)."""
     from pneuctl.config import LoopConfig
-    from pneuctl.runtime.watchdog import WatchdogConfig
+    from pneuctl.schema.watchdog import WatchdogConfig
 
     loop = cfg.loop if cfg is not None else LoopConfig()
     wd = cfg.watchdog if cfg is not None else WatchdogConfig()

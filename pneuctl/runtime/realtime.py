@@ -23,29 +23,10 @@ import os
 import resource
 import struct
 from dataclasses import dataclass, field
-from typing import Literal
 
-from pydantic import Field
+from pneuctl.schema.realtime import RealtimeConfig, Requirement
 
-from hal.model.params import Strict
-
-Requirement = Literal["sched_fifo", "affinity", "lock_memory", "timer_slack", "cpu_dma_latency"]
 PM_QOS_DEVICE = "/dev/cpu_dma_latency"
-
-
-class RealtimeConfig(Strict):
-    priority: int = Field(80, ge=0, le=99, description="SCHED_FIFO priority; 0 keeps normal scheduling")
-    cpus: list[int] = Field([], description="CPU affinity of the loop process; [] = any CPU")
-    lock_memory: bool = Field(True, description="mlockall(MCL_CURRENT | MCL_FUTURE): no page faults in the loop")
-    freeze_gc: bool = Field(True, description="gc.freeze() and gc.disable() while the loop runs")
-    timer_slack_ns: int = Field(1, ge=1, description="prctl(PR_SET_TIMERSLACK): how late the kernel may wake us")
-    spin_time: float = Field(2.0e-4, ge=0, le=0.01,
-                             description="stop sleeping this long before a deadline, then spin, s")
-    cpu_dma_latency: int | None = Field(0, ge=0, le=1_000_000,
-                                        description="PM QoS request held while the loop runs, us: the longest "
-                                        "any CPU may take to wake from idle (0: no CPU halts; null: the "
-                                        "system's own setting)")
-    require: list[Requirement] = Field([], description="settings without which the loop refuses to start")
 
 
 class RealtimeError(RuntimeError):

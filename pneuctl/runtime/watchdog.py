@@ -36,61 +36,24 @@ from __future__ import annotations
 import math
 from collections import deque
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Literal
+from typing import TYPE_CHECKING, Any
 
-from pydantic import Field
-
-from hal import registry
 from hal.contract import ALL_VALID, CHANNEL_BIT, SensorSample, SensorStatus, ValveCommand
-from hal.model.params import ModelParams, Strict
+from hal.model.params import ModelParams
 from pneuctl.control.jit import block, cache_dir, cached, entry_point
 from pneuctl.control.limits import JointLimits
 from pneuctl.runtime import plausibility as pl
-from pneuctl.runtime.plausibility import (
-    DEFAULT_PERIOD,
-    EncoderConsistencyConfig,
-    EncoderRateConfig,
-    Limits,
-    PressureDirectionConfig,
-    PressureStuckConfig,
-    SensorAssumptions,
-    SensorChecks,
-    SensorModel,
-)
+from pneuctl.runtime.plausibility import SensorChecks
+
+# the watchdog's config section and the derivation of the detectors' limits (pure Python, no
+# numba: the root config and check-config use them without the runtime)
+from pneuctl.schema.plausibility import DEFAULT_PERIOD, SensorModel
+from pneuctl.schema.watchdog import WatchdogConfig, plausibility_limits, sensor_model_of
 
 if TYPE_CHECKING:
     from pneuctl.config import Config
 
 ESTOP = "estop"  # the cause text of an operator's emergency stop (a prefix: the requester may follow)
-
-
-class WatchdogConfig(Strict):
-    stale_cycles: int = Field(3, ge=1, description="consecutive samples with a repeated sequence number")
-    pressure_min: float = Field(0.5e5, ge=0, description="lowest plausible chamber pressure, Pa abs")
-    pressure_margin: float = Field(0.5e5, ge=0, description="highest plausible pressure above supply, Pa")
-    stroke_margin: float = Field(0.0, ge=0, description="allowed piston travel beyond +-L/2, m")
-    late_after: float = Field(2.0e-4, gt=0, description="a cycle starting this much after its deadline is late, s")
-    late_cycles: int = Field(25, ge=1, description="fault after this many consecutive late cycles")
-    late_max: float = Field(5.0e-3, gt=0, description="fault on one cycle later than this, s")
-    clear_cycles: int = Field(25, ge=1, description="a reset clears only after this many clean cycles")
-    transient_cycles: int = Field(3, ge=1, description="fault after this many consecutive cycles with a "
-                                  "transient driver error (a lost or late frame)")
-    transient_max: int = Field(25, ge=1, description="fault after this many transient driver errors within "
-                               "transient_window")
-    transient_window: float = Field(1.0, gt=0, description="window of transient_max, s")
-    on_fault: Literal["stop", "hold"] = Field("stop", description="stop the run after a fault (once stop_delay "
-                                              "of it is recorded), or hold in FAULT until a reset")
-    stop_delay: float = Field(0.5, ge=0, description="s of FAULT recorded before a run stops on a fault")
-    soft_limit: bool = Field(True, description="a fault when the measured angle leaves the joint's soft angle "
-                             "limits (pneuctl/control/limits.py), so no end stop is reached under control")
-    # analytic redundancy of the sensors (pneuctl/runtime/plausibility.py; docs/design.md)
-    sensors: SensorAssumptions = Field(SensorAssumptions(), description="the sensors the plausibility checks "
-                                       "assume; left out: the driver's sensor model (sil.sensors) or the "
-                                       "shipped sensors")
-    encoder_consistency: EncoderConsistencyConfig = EncoderConsistencyConfig()
-    encoder_rate: EncoderRateConfig = EncoderRateConfig()
-    pressure_stuck: PressureStuckConfig = PressureStuckConfig()
-    pressure_direction: PressureDirectionConfig = PressureDirectionConfig()
 
 
 # plain ints: constants of the compiled step (and `IntFlag & IntFlag` costs ~0.5 us in Python)
@@ -201,20 +164,6 @@ def sample(mem, mode, status, index, valid, p11, p12, p21, p22, x1, x2, lateness
 # the compiled check: cached under a hash of every source it inlines (these two files, the
 # control blocks' and the model's)
 sample_step = cached(sample, cache_dir("watchdog", Path(__file__).resolve(), Path(pl.__file__).resolve()))
-
-
-def plausibility_limits(cfg: WatchdogConfig, P: ModelParams, period: float,
-                        sensors: SensorModel | None = None) -> Limits:
-    """The derived limits of the sensor plausibility checks of this watchdog config."""
-    sm = sensors or SensorModel.resolve(cfg.sensors)
-    return Limits.derive(cfg.encoder_consistency, cfg.encoder_rate, cfg.pressure_stuck, cfg.pressure_direction,
-                         P, period, sm)
-
-
-def sensor_model_of(cfg: Config) -> SensorModel:
-    """`watchdog.sensors` over the sensors the driver declares (`sil.sensors` for a simulated
-    one) over the shipped ones."""
-    return SensorModel.resolve(cfg.watchdog.sensors, registry.sensor_noise(cfg.driver, cfg))
 
 
 class Watchdog:
