@@ -265,8 +265,9 @@ class Driver(ABC):
     @classmethod
     @abstractmethod
     def from_config(cls, config: Any) -> Driver:
-        """Build the driver from the validated root config (`.loop.period`, `.plant`, and the
-        driver's own section as an attribute named after `DriverSpec.section`)."""
+        """Build the driver from the validated root config (`.loop.period`, `.plant`, the
+        driver's own section as an attribute named after `DriverSpec.section`, and for a
+        simulated driver the plant simulation's, `hal.registry.SIMULATION.section`)."""
 
     @classmethod
     def check_config(cls, section: Any, period: float) -> ConfigCheck:

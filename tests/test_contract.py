@@ -1,7 +1,8 @@
-"""Driver contract v2 (hal/contract.py) and how the loop keeps it: lifecycle and cleanup, error
+"""Driver contract v3 (hal/contract.py) and how the loop keeps it: lifecycle and cleanup, error
 classes, capabilities checked at start, the loop's own copy of the sample, transient errors
-by policy, faults the hardware holds (clear_fault), diagnostics in the event log, and the
-registry of DriverSpecs with plug-ins and their own config checks."""
+by policy, faults the hardware holds (clear_fault), diagnostics in the event log, the
+registry of DriverSpecs with plug-ins and their own config checks, the one plant-simulation
+section every simulated driver reads, and the simulation scenarios act on."""
 
 from __future__ import annotations
 

@@ -1,9 +1,9 @@
 """`can-emulated`: the `can` driver against its device emulator in this process, for lockstep.
 
 Why a driver of its own rather than a flag of `can`: scenarios (`pneuctl sim`) need a driver
-that simulates the plant (`DriverSpec.simulated`) and exposes it (`.plant`) so the scenario's
-environment events reach it, and a spec's `simulated` is a property of the driver, not of a
-config value. This driver *is* the `can` driver (every frame goes through python-can's
+that simulates the plant (`DriverSpec.simulated`) and gives it to them (`Driver.simulation`) so
+the scenario's environment events reach it, and a spec's `simulated` is a property of the
+driver, not of a config value. This driver *is* the `can` driver (every frame goes through python-can's
 `virtual` interface, packed and unpacked by the same layouts, judged by the same code); it
 only adds the emulator on the other end of a private virtual channel and runs it at the
 points where a real node would act, single-threaded and deterministic:

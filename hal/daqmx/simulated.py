@@ -712,7 +712,8 @@ class SimulatedDaqmxDriver(DaqmxDriver):
     Registered as `driver: daqmx-sim`, a simulated driver: it reads the plant simulation's
     section (`sil:`: the plant's initial state, sensors, contact, seed; so every scenario and
     check of the simulated plant applies), scenarios run on it (their environment events act on
-    `.plant`), and its own section is the rig's `daqmx:` (channels and scaling), as for `daqmx`.
+    its plant, `simulation`), and its own section is the rig's `daqmx:` (channels and scaling),
+    as for `daqmx`.
     """
 
     name = "daqmx-sim"
