@@ -345,8 +345,8 @@ def doctor_cmd(config_file: str | None, seconds: float) -> None:
 
     The kernel's preemption model, this user's rtprio and memlock limits, the CPU governor and
     isolated CPUs, a short latency test of the loop's own clock at the configured period, and
-    the config's driver (NI-DAQmx runtime, devices and channels; or the CAN interface). Exit
-    status 1 when a check fails, 2 when the config is invalid.
+    the checks the config's driver declares (NI-DAQmx: runtime, devices and channels; CAN: the
+    interface). Exit status 1 when a check fails, 2 when the config is invalid.
     """
     from pneuctl.config import load_config
     from pneuctl.runtime.doctor import FAIL, run_checks
