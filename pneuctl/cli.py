@@ -138,7 +138,7 @@ def check_config(file: str) -> None:
             sc = ls.scenario
             tree, cfg = ls.config_tree, ls.config
             click.echo("ok")
-            click.echo(f"  scenario    {sc.name}: {sc.duration:g} s, seed {cfg.sil.seed}, {len(sc.environment)} "
+            click.echo(f"  scenario    {sc.name}: {sc.duration:g} s, seed {cfg.simulation.seed}, {len(sc.environment)} "
                        f"environment events, {len(sc.commands)} commands, {len(sc.faults)} faults, "
                        f"metrics {sc.metrics.kind}")
         else:
@@ -219,7 +219,7 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
         _fail(e.lines)
     _check_duration(duration, ls.config.loop.period, ls.scenario.duration)
     T = duration or ls.scenario.duration
-    click.echo(f"scenario {ls.scenario.name}: {T:g} s, seed {ls.config.sil.seed}, -> {out_dir}")
+    click.echo(f"scenario {ls.scenario.name}: {T:g} s, seed {ls.config.simulation.seed}, -> {out_dir}")
     try:
         with click.progressbar(length=int(round(T / ls.config.loop.period)), label="simulating",
                                file=sys.stderr) as bar:
@@ -348,8 +348,8 @@ def doctor_cmd(config_file: str | None, seconds: float) -> None:
 
     The kernel's preemption model, this user's rtprio and memlock limits, the CPU governor and
     isolated CPUs, a short latency test of the loop's own clock at the configured period, and
-    the config's driver (NI-DAQmx runtime, devices and channels; or the CAN interface). Exit
-    status 1 when a check fails, 2 when the config is invalid.
+    the checks the config's driver declares (NI-DAQmx: runtime, devices and channels; CAN: the
+    interface). Exit status 1 when a check fails, 2 when the config is invalid.
     """
     from pneuctl.config import load_config
     from pneuctl.runtime.doctor import FAIL, run_checks

@@ -1,7 +1,8 @@
-"""Driver contract v2 (hal/contract.py) and how the loop keeps it: lifecycle and cleanup, error
+"""Driver contract v3 (hal/contract.py) and how the loop keeps it: lifecycle and cleanup, error
 classes, capabilities checked at start, the loop's own copy of the sample, transient errors
-by policy, faults the hardware holds (clear_fault), diagnostics in the event log, and the
-registry of DriverSpecs with plug-ins and their own config checks."""
+by policy, faults the hardware holds (clear_fault), diagnostics in the event log, the
+registry of DriverSpecs with plug-ins and their own config checks, the one plant-simulation
+section every simulated driver reads, and the simulation scenarios act on."""
 
 from __future__ import annotations
 
@@ -418,11 +419,43 @@ def test_a_broken_plug_in_only_breaks_the_configs_that_use_it(lab, tmp_path):
     assert "driver: must be one of" in str(e.value)
 
 
-def test_the_sil_drivers_own_checks_and_summary(cfg):
-    chk = registry.check_config("sil", cfg.sil, 4e-4)
+def test_the_simulation_sections_checks_and_summary(cfg):
+    chk = registry.check_config("sil", cfg)
     assert chk.errors == [] and chk.summary[0].startswith("sil         RK4 step 10 us (40 per cycle), seed 1")
-    bad = registry.check_config("sil", cfg.sil.model_copy(update={"step": 3e-5}), 4e-4)
-    assert bad.errors and bad.errors[0][0] == "step"
+    assert chk.summary[1].startswith("stability   |lambda h| <= 0.24")
+    bad = registry.check_config("sil", cfg.model_copy(update={"sil": cfg.sil.model_copy(update={"step": 3e-5})}))
+    assert bad.errors and bad.errors[0][0] == "sil.step"
+
+
+@pytest.mark.parametrize("name", ["sil", "daqmx-sim", "can-emulated"])
+def test_every_simulated_driver_reads_the_one_simulation_section(name):
+    """Not its own section: the plant simulation's, because its spec says `simulated`."""
+    s = registry.spec(name)
+    assert s.simulated and registry.simulation(name) is registry.SIMULATION
+    assert s.section != registry.SIMULATION.section
+    assert registry.sections_of(name)[0] == "sil"
+    assert registry.sections()["sil"] is registry.SIMULATION.load_model()
+    assert registry.simulation("can") is None and "sil" not in registry.sections_of("can")
+
+
+def test_a_plug_in_may_not_take_the_simulation_section_as_its_own(monkeypatch):
+    spec = registry.DriverSpec("thief", f"{__name__}:LabDriver", section="sil")
+
+    class EP:
+        name = "thief"
+        value = "thief:SPEC"
+
+        def load(self):
+            return spec
+
+    monkeypatch.setattr(registry.metadata, "entry_points", lambda group: [EP()])
+    registry.specs.cache_clear()
+    try:
+        assert "thief" not in registry.available()
+        with pytest.raises(ConfigError, match="names sil: as its own section, which is the plant simulation's"):
+            registry.spec("thief")
+    finally:
+        registry.specs.cache_clear()
 
 
 def test_no_driver_name_tests_in_the_runtime():
@@ -433,6 +466,36 @@ def test_no_driver_name_tests_in_the_runtime():
         text = p.read_text()
         assert not re.search(r"""driver\s*[!=]=\s*["']""", text), p
         assert "truth() is not None" not in text, p
+        assert not re.search(r"driver\.plant\b", text), p  # a simulated plant only through Driver.simulation
+
+
+@pytest.mark.parametrize("name", ["sil", "daqmx-sim", "can-emulated"])
+def test_a_simulated_driver_gives_its_plant_to_scenarios(name):
+    cfg = load_config(REPO / "config" / {"sil": "sil.yaml", "daqmx-sim": "rig-sim.yaml",
+                                         "can-emulated": "can-emulated.yaml"}[name])
+    drv = hal.create_driver(name, cfg)
+    try:
+        sim = drv.simulation
+        assert sim is not None and sim is drv.plant
+        sim.set_contact(0.1, 20.0)
+        assert drv.plant.contact.angle == 0.1 and drv.plant.contact.stiffness == 20.0
+        sim.remove_contact()
+        assert drv.plant.contact is None
+    finally:
+        drv.close()
+
+
+def test_a_scenario_refuses_a_simulated_spec_whose_driver_gives_no_simulation(monkeypatch, tmp_path):
+    from hal.sil.driver import SilDriver
+    from pneuctl.experiments.scenario import load_scenario
+    from pneuctl.experiments.sim import run_scenario
+
+    ls = load_scenario(REPO / "config" / "scenarios" / "contact-loss.yaml")
+    monkeypatch.setattr(SilDriver, "simulation", property(lambda self: None))
+    with pytest.raises(ConfigError) as e:
+        run_scenario(ls, tmp_path / "r", duration=0.01)
+    assert str(e.value) == ("driver sil: its spec says simulated, but the driver gives no simulation "
+                            "(Driver.simulation) for the scenario's environment events")
 
 
 def test_cycle_info_and_sample_copy_are_complete():

@@ -10,7 +10,7 @@ supervisor's slot (and the supervisor's Python `state`, which names the transiti
 
 from __future__ import annotations
 
-from pneuctl.config import Config
+from pneuctl.config import config_model
 from pneuctl.control import estimation as es
 from pneuctl.control import supervisor as sv
 from pneuctl.control import tank as tk
@@ -30,7 +30,7 @@ def _follows(c: ControlCycle) -> tuple:
 
 def test_outputs_follow_the_state_in_every_mode():
     rec, configs = parity.load()
-    cycle = ControlCycle.from_config(Config.model_validate(configs["contact-loss"]))
+    cycle = ControlCycle.from_config(config_model().model_validate(configs["contact-loss"]))
     seq = parity.calls(rec, "injected")
     ops = {op for op, *_ in seq}
     assert {"step", "hold_step", "fault_step", "enter_fault", "leave_fault"} <= ops, ops

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pneuctl.config import Config
+from pneuctl.config import config_model
 from pneuctl.control.cycle import ControlCycle, safe_command_of
 from pneuctl.runtime.channels import CONTROL_CHANNELS
 from tests.reference import parity
@@ -29,7 +29,7 @@ VISITS = {"contact-loss": {"CONTACT", "HOLD", "REALIGN"}, "fault-reset": {"FAULT
 
 
 def _run(cls, name: str) -> tuple[np.ndarray, list]:
-    cfg = Config.model_validate(CONFIGS["contact-loss" if name == "injected" else name])
+    cfg = config_model().model_validate(CONFIGS["contact-loss" if name == "injected" else name])
     cycle = cls(cfg.controller_model, cfg.controller, cfg.supervisor, cfg.loop.period, safe_command_of(cfg.plant))
     out = parity.replay(cycle, parity.calls(REC, name), parity.outputs)
     return out, [list(t) for t in cycle.sup.transitions]

@@ -4,14 +4,16 @@
     pneuctl.control         -> hal, pneuctl.control
     pneuctl.recording       -> hal, pneuctl.recording, pneuctl (the version)
     pneuctl.commands        -> hal, pneuctl.commands, pneuctl.control
-    pneuctl.config          -> hal, pneuctl.control, the section schemas of pneuctl.runtime
+    pneuctl.schema          -> hal.contract, hal.configfile, hal.model.params, hal.registry, pneuctl.schema
+                               (the runtime's section schemas: no numba, no runtime)
+    pneuctl.config          -> hal, pneuctl.control, pneuctl.schema, pneuctl.config (no runtime)
     pneuctl.runtime         -> all of the above, pneuctl.startup, pneuctl.runtime
     pneuctl.runtime.run     -> as pneuctl.runtime, and pneuctl.operator.endpoint and
                                pneuctl.operator.server.process (`pneuctl run` starts the server)
     pneuctl.experiments     -> all of the above, pneuctl.experiments
     pneuctl.operator.server -> hal, pneuctl (the version), pneuctl.control, pneuctl.recording, pneuctl.commands,
-                               pneuctl.config, pneuctl.runtime, pneuctl.operator.endpoint, pneuctl.operator.server
-                               (the server's process may import the loop's code)
+                               pneuctl.schema, pneuctl.config, pneuctl.runtime, pneuctl.operator.endpoint,
+                               pneuctl.operator.server (the server's process may import the loop's code)
     pneuctl.operator        -> hal, pneuctl (the version), pneuctl.config, pneuctl.operator but not
                                pneuctl.operator.server (a client imports neither the loop nor its server)
     pneuctl.cli             -> anything
@@ -34,18 +36,18 @@ RULES: dict[str, set[str]] = {
     "pneuctl.control": BASE | {"pneuctl.control"},
     "pneuctl.recording": BASE | {"pneuctl.recording", "pneuctl"},
     "pneuctl.commands": BASE | {"pneuctl.commands", "pneuctl.control"},
-    "pneuctl.config": BASE | {"pneuctl.control", "pneuctl.runtime.realtime", "pneuctl.runtime.watchdog",
-                              "pneuctl.config"},
+    "pneuctl.schema": {"hal.contract", "hal.configfile", "hal.model.params", "hal.registry", "pneuctl.schema"},
+    "pneuctl.config": BASE | {"pneuctl.control", "pneuctl.schema", "pneuctl.config"},
     "pneuctl.runtime": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                               "pneuctl.config", "pneuctl.startup", "pneuctl.runtime"},
+                               "pneuctl.schema", "pneuctl.config", "pneuctl.startup", "pneuctl.runtime"},
     "pneuctl.experiments": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                                   "pneuctl.config", "pneuctl.runtime", "pneuctl.experiments"},
+                                   "pneuctl.schema", "pneuctl.config", "pneuctl.runtime", "pneuctl.experiments"},
     "pneuctl.runtime.run": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                                   "pneuctl.config", "pneuctl.startup", "pneuctl.runtime", "pneuctl.operator.endpoint",
-                                   "pneuctl.operator.server.process"},
+                                   "pneuctl.schema", "pneuctl.config", "pneuctl.startup", "pneuctl.runtime",
+                                   "pneuctl.operator.endpoint", "pneuctl.operator.server.process"},
     "pneuctl.operator.server": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                                       "pneuctl.config", "pneuctl.runtime", "pneuctl.operator.endpoint",
-                                       "pneuctl.operator.server"},
+                                       "pneuctl.schema", "pneuctl.config", "pneuctl.runtime",
+                                       "pneuctl.operator.endpoint", "pneuctl.operator.server"},
     "pneuctl.operator": BASE | {"pneuctl", "pneuctl.config", "pneuctl.operator"},
 }
 # subtrees a layer may not import although an entry of its rule covers them
@@ -135,6 +137,14 @@ def test_an_import_of_a_module_from_its_package_counts_as_that_module(tmp_path):
     f.write_text("from pneuctl.operator import server\nfrom pneuctl.operator.server import link, not_a_module\n")
     assert [m for _, m in first_party_imports(f)] == ["pneuctl.operator.server", "pneuctl.operator.server.link",
                                                      "pneuctl.operator.server"]
+
+
+def test_the_config_schema_imports_no_runtime():
+    assert not allowed("pneuctl.runtime.watchdog", RULES["pneuctl.config"])
+    assert not allowed("pneuctl.runtime.plausibility", RULES["pneuctl.schema"])
+    assert not allowed("hal.sil.plant", RULES["pneuctl.schema"])  # numba
+    assert not allowed("hal.model.jit", RULES["pneuctl.schema"])
+    assert allowed("pneuctl.schema.watchdog", RULES["pneuctl.config"])
 
 
 def test_every_package_has_a_rule():

@@ -1,9 +1,9 @@
 """`can-emulated`: the `can` driver against its device emulator in this process, for lockstep.
 
 Why a driver of its own rather than a flag of `can`: scenarios (`pneuctl sim`) need a driver
-that simulates the plant (`DriverSpec.simulated`) and exposes it (`.plant`) so the scenario's
-environment events reach it, and a spec's `simulated` is a property of the driver, not of a
-config value. This driver *is* the `can` driver (every frame goes through python-can's
+that simulates the plant (`DriverSpec.simulated`) and gives it to them (`Driver.simulation`) so
+the scenario's environment events reach it, and a spec's `simulated` is a property of the
+driver, not of a config value. This driver *is* the `can` driver (every frame goes through python-can's
 `virtual` interface, packed and unpacked by the same layouts, judged by the same code); it
 only adds the emulator on the other end of a private virtual channel and runs it at the
 points where a real node would act, single-threaded and deterministic:
@@ -16,10 +16,10 @@ points where a real node would act, single-threaded and deterministic:
 
 So in lockstep the plant and the valves run exactly as with `sil`, and the only differences
 are the CAN ones: the sample read in cycle k is the one taken at cycle k-1's command (one cycle
-old) and the frames' quantisation. Its config section is `sil:` (the emulator's plant; every
-SIL plant check applies); the CAN frames come from the config's `can:` section (checked at
-start). The emulator's time runs on the loop's simulated ns in lockstep and on the monotonic
-clock in real time.
+old) and the frames' quantisation. Its own section is the config's `can:` (the frames, checked
+as the can driver's); being simulated, it reads the plant simulation's section (`sil:`, the
+emulator's plant, with every check of the simulated plant). The emulator's time runs on the
+loop's simulated ns in lockstep and on the monotonic clock in real time.
 """
 
 from __future__ import annotations
@@ -32,11 +32,19 @@ from hal.can.config import CanConfig
 from hal.can.driver import CanDriver, check_section
 from hal.can.emulator import DeviceEmulator
 from hal.configfile import ConfigError
-from hal.contract import Capabilities, ConfigCheck, CycleInfo, GroundTruth, SensorSample, ValveCommand
+from hal.contract import (
+    Capabilities,
+    ConfigCheck,
+    CycleInfo,
+    DoctorCheck,
+    GroundTruth,
+    SensorSample,
+    Simulation,
+    ValveCommand,
+)
 from hal.model.params import ModelParams
-from hal.sil.config import SilConfig
-from hal.sil.driver import SilDriver
 from hal.sil.plant import Plant
+from hal.sil.simulation import section_of
 
 
 class CanEmulatedDriver(CanDriver):
@@ -53,7 +61,7 @@ class CanEmulatedDriver(CanDriver):
 
     @classmethod
     def from_config(cls, config: Any) -> CanEmulatedDriver:
-        sil = getattr(config, "sil", None) or SilConfig()
+        sil = section_of(config)
         if sil.faults:
             raise ConfigError("sil.faults: the can-emulated driver injects bus faults (can.emulator.faults), not "
                               "the sil driver's sensor faults; move them or use driver: sil")
@@ -66,10 +74,14 @@ class CanEmulatedDriver(CanDriver):
 
     @classmethod
     def check_config(cls, section: Any, period: float) -> ConfigCheck:
-        out = SilDriver.check_config(section, period)
+        out = super().check_config(section, period)
         out.summary.append("can-emulated the can driver against its device emulator in this process (python-can "
-                           "virtual bus); the can: section's frames and bus load are checked at start")
+                           "virtual bus)")
         return out
+
+    @classmethod
+    def doctor(cls, config: Any) -> list[DoctorCheck] | None:
+        return None  # its bus is python-can's virtual one in this process: no interface to check
 
     @property
     def capabilities(self) -> Capabilities:
@@ -127,3 +139,8 @@ class CanEmulatedDriver(CanDriver):
 
     def truth(self) -> GroundTruth:
         return self.plant.truth(self._truth)
+
+    @property
+    def simulation(self) -> Simulation:
+        return self.plant
+
