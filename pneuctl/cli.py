@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from hal.configfile import ConfigError
-from pneuctl import startup
+from pneuctl.system import startup
 
 EXIT_USAGE = 2
 
@@ -205,7 +205,7 @@ class _Progress:
 @click.option("--overwrite", is_flag=True, help="replace a recording already in --out (default: refuse)")
 def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: float | None, overwrite: bool) -> None:
     """Run SCENARIO in SIL (lockstep, faster than real time); write telemetry, metrics, figures."""
-    startup.hold()  # no garbage collection until the session is open (pneuctl/startup.py)
+    startup.hold()  # no garbage collection until the session is open (pneuctl/system/startup.py)
     import json
 
     from pneuctl.experiments.scenario import load_scenario
@@ -307,11 +307,11 @@ def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | Non
 @click.option("--overwrite", is_flag=True, help="replace a recording already in --record (default: refuse)")
 def run_cmd(config_file: str, duration: float | None, record_dir: str | None, overwrite: bool) -> None:
     """Run the control loop in real time until Ctrl-C, SIGTERM, the duration or a fault."""
-    startup.hold()  # no garbage collection until the session is open (pneuctl/startup.py)
+    startup.hold()  # no garbage collection until the session is open (pneuctl/system/startup.py)
     from pneuctl.config import load_config
     from pneuctl.recording.directory import refuse_if_recorded
-    from pneuctl.runtime.realtime import RealtimeError
     from pneuctl.runtime.run import run
+    from pneuctl.system.realtime import RealtimeError
 
     try:
         cfg = load_config(config_file)
@@ -352,7 +352,7 @@ def doctor_cmd(config_file: str | None, seconds: float) -> None:
     interface). Exit status 1 when a check fails, 2 when the config is invalid.
     """
     from pneuctl.config import load_config
-    from pneuctl.runtime.doctor import FAIL, run_checks
+    from pneuctl.diagnostics.doctor import FAIL, run_checks
 
     cfg = None
     if config_file:

@@ -29,8 +29,8 @@ from hal.contract import ALL_VALID  # noqa: E402
 from pneuctl.config import Config  # noqa: E402
 from pneuctl.control.cycle import RUN, ControlCycle  # noqa: E402
 from pneuctl.runtime import step  # noqa: E402
-from pneuctl.runtime.realtime import GcFreeze  # noqa: E402
 from pneuctl.runtime.watchdog import CAUSE, WK, WROTE, Watchdog  # noqa: E402
+from pneuctl.system.realtime import GcFreeze  # noqa: E402
 from scripts._benchstats import report  # noqa: E402
 from tests.reference import parity  # noqa: E402
 

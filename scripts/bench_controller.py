@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 from hal.contract import SensorSample  # noqa: E402
 from pneuctl.config import Config  # noqa: E402
 from pneuctl.control.cycle import ControlCycle, safe_command_of  # noqa: E402
-from pneuctl.runtime.realtime import GcFreeze  # noqa: E402
+from pneuctl.system.realtime import GcFreeze  # noqa: E402
 from scripts._benchstats import report  # noqa: E402
 from tests.reference import parity  # noqa: E402
 from tests.reference.control_pre13.cycle import ControlCycle as ReferenceCycle  # noqa: E402

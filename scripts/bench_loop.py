@@ -44,8 +44,8 @@ from _benchstats import capture_sessions, load_pinned  # noqa: E402  (this check
 
 from pneuctl.config import load_config  # noqa: E402
 from pneuctl.runtime.clock import RealtimeClock  # noqa: E402
-from pneuctl.runtime.realtime import GcFreeze, apply_realtime, release_realtime  # noqa: E402
 from pneuctl.runtime.run import percentiles, run  # noqa: E402
+from pneuctl.system.realtime import GcFreeze, apply_realtime, release_realtime  # noqa: E402
 
 
 class _BusyTime:

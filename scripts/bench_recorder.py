@@ -43,8 +43,8 @@ from pneuctl.recording.telemetry import (  # noqa: E402
     load,
 )
 from pneuctl.runtime.clock import RealtimeClock  # noqa: E402
-from pneuctl.runtime.realtime import GcFreeze, apply_realtime, release_realtime  # noqa: E402
 from pneuctl.schema.realtime import RealtimeConfig  # noqa: E402
+from pneuctl.system.realtime import GcFreeze, apply_realtime, release_realtime  # noqa: E402
 
 CHANNELS = CONTROL_CHANNELS + LOOP_CHANNELS + SIL_CHANNELS
 Ts = 4.0e-4

@@ -26,8 +26,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hal.contract import SensorSample, ValveCommand  # noqa: E402
-from pneuctl.runtime.realtime import GcFreeze  # noqa: E402
 from pneuctl.runtime.watchdog import Watchdog  # noqa: E402
+from pneuctl.system.realtime import GcFreeze  # noqa: E402
 from scripts._benchstats import report  # noqa: E402
 from tests.reference import watchdog_calls as wc  # noqa: E402
 from tests.reference.watchdog_pre.watchdog import Watchdog as ReferenceWatchdog  # noqa: E402

@@ -20,7 +20,7 @@ from hal.contract import DoctorCheck
 from hal.daqmx.simulated import SimulatedDaqmxDriver
 from hal.sil.driver import SilDriver
 from pneuctl.config import load_config
-from pneuctl.runtime import doctor
+from pneuctl.diagnostics import doctor
 from pneuctl.schema.realtime import RealtimeConfig
 
 REPO = Path(__file__).resolve().parent.parent

@@ -1,16 +1,20 @@
-"""The import rule between the packages (docs/design.md, "Layout"), checked on the source.
+"""The rooms of the code and the import rule between them (docs/design.md, "Layout"), checked on the source.
 
     hal                     -> hal only (drivers know nothing about control)
-    pneuctl.control         -> hal, pneuctl.control
-    pneuctl.recording       -> hal, pneuctl.recording, pneuctl (the version)
-    pneuctl.commands        -> hal, pneuctl.commands, pneuctl.control
+    pneuctl.control         -> hal, pneuctl.control                    (the control chain, its record)
+    pneuctl.recording       -> hal, pneuctl.recording, pneuctl (the version)      (telemetry, events)
+    pneuctl.commands        -> hal, pneuctl.commands, pneuctl.control  (the command vocabulary)
     pneuctl.schema          -> hal.contract, hal.configfile, hal.model.params, hal.registry, pneuctl.schema
                                (the runtime's section schemas: no numba, no runtime)
     pneuctl.config          -> hal, pneuctl.control, pneuctl.schema, pneuctl.config (no runtime)
-    pneuctl.runtime         -> all of the above, pneuctl.startup, pneuctl.runtime
+    pneuctl.system          -> pneuctl.schema, pneuctl.system          (the machine: real time, start-up)
+    pneuctl.runtime         -> all of the above, pneuctl.runtime       (the loop core: loop, step,
+                                                                        watchdog, session, commands)
     pneuctl.runtime.run     -> as pneuctl.runtime, and pneuctl.operator.endpoint and
                                pneuctl.operator.server.process (`pneuctl run` starts the server)
-    pneuctl.experiments     -> all of the above, pneuctl.experiments
+    pneuctl.diagnostics     -> hal, pneuctl.schema, pneuctl.config, pneuctl.system, pneuctl.runtime.clock,
+                               pneuctl.diagnostics                     (`pneuctl doctor`)
+    pneuctl.experiments     -> all of the above, pneuctl.experiments   (scenarios, sim, metrics, figures)
     pneuctl.operator.server -> hal, pneuctl (the version), pneuctl.control, pneuctl.recording, pneuctl.commands,
                                pneuctl.schema, pneuctl.config, pneuctl.runtime, pneuctl.operator.endpoint,
                                pneuctl.operator.server (the server's process may import the loop's code)
@@ -31,6 +35,8 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 
 BASE = {"hal"}
+BELOW_RUNTIME = {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands", "pneuctl.schema",
+                 "pneuctl.config", "pneuctl.system"}
 RULES: dict[str, set[str]] = {
     "hal": {"hal"},
     "pneuctl.control": BASE | {"pneuctl.control"},
@@ -38,22 +44,24 @@ RULES: dict[str, set[str]] = {
     "pneuctl.commands": BASE | {"pneuctl.commands", "pneuctl.control"},
     "pneuctl.schema": {"hal.contract", "hal.configfile", "hal.model.params", "hal.registry", "pneuctl.schema"},
     "pneuctl.config": BASE | {"pneuctl.control", "pneuctl.schema", "pneuctl.config"},
-    "pneuctl.runtime": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                               "pneuctl.schema", "pneuctl.config", "pneuctl.startup", "pneuctl.runtime"},
-    "pneuctl.experiments": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                                   "pneuctl.schema", "pneuctl.config", "pneuctl.runtime", "pneuctl.experiments"},
-    "pneuctl.runtime.run": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                                   "pneuctl.schema", "pneuctl.config", "pneuctl.startup", "pneuctl.runtime",
-                                   "pneuctl.operator.endpoint", "pneuctl.operator.server.process"},
-    "pneuctl.operator.server": BASE | {"pneuctl", "pneuctl.control", "pneuctl.recording", "pneuctl.commands",
-                                       "pneuctl.schema", "pneuctl.config", "pneuctl.runtime",
-                                       "pneuctl.operator.endpoint", "pneuctl.operator.server"},
+    "pneuctl.system": {"pneuctl.schema", "pneuctl.system"},
+    "pneuctl.runtime": BASE | BELOW_RUNTIME | {"pneuctl.runtime"},
+    "pneuctl.runtime.run": BASE | BELOW_RUNTIME | {"pneuctl.runtime", "pneuctl.operator.endpoint",
+                                                   "pneuctl.operator.server.process"},
+    "pneuctl.diagnostics": BASE | {"pneuctl.schema", "pneuctl.config", "pneuctl.system", "pneuctl.runtime.clock",
+                                   "pneuctl.diagnostics"},
+    "pneuctl.experiments": BASE | BELOW_RUNTIME | {"pneuctl.runtime", "pneuctl.experiments"},
+    "pneuctl.operator.server": BASE | BELOW_RUNTIME | {"pneuctl.runtime", "pneuctl.operator.endpoint",
+                                                       "pneuctl.operator.server"},
     "pneuctl.operator": BASE | {"pneuctl", "pneuctl.config", "pneuctl.operator"},
 }
 # subtrees a layer may not import although an entry of its rule covers them
 EXCEPT: dict[str, set[str]] = {
     "pneuctl.operator": {"pneuctl.operator.server"},
 }
+# the rooms of the runtime as they were before they got rooms of their own: a module there is
+# back in the wrong room
+NOT_IN_RUNTIME = ("operator", "oplink", "opsocket", "realtime", "doctor", "judged_step")
 
 
 def module_name(path: Path) -> str:
@@ -151,3 +159,11 @@ def test_every_package_has_a_rule():
     pkgs = {module_name(p) for p in SOURCES if p.name == "__init__.py"}
     unruled = sorted(p for p in pkgs if p not in ("pneuctl",) and rule_for(p) is None)
     assert not unruled, f"packages without an import rule: {unruled}"
+
+
+def test_the_loop_core_holds_only_the_loop():
+    """The operator server, the machine's set-up and the diagnostics have rooms of their own."""
+    runtime = {p.stem for p in (ROOT / "pneuctl" / "runtime").glob("*.py")}
+    assert not runtime & set(NOT_IN_RUNTIME), sorted(runtime & set(NOT_IN_RUNTIME))
+    for room in ("system", "diagnostics", "operator/server", "schema"):
+        assert (ROOT / "pneuctl" / room / "__init__.py").exists(), room

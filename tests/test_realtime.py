@@ -1,4 +1,4 @@
-"""Real-time pieces (pneuctl.runtime.clock, pneuctl.runtime.realtime): the clock's deadline and skip
+"""Real-time pieces (pneuctl.runtime.clock, pneuctl.system.realtime): the clock's deadline and skip
 arithmetic on a fake
 time source, overruns from an injected stall in a real-time SIL run (counted and skipped,
 no catch-up burst; asserted on the recorded cycle indices, never on wall time), the OS
@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 
 import pneuctl.runtime.clock as clock_mod
-import pneuctl.runtime.realtime as rt
+import pneuctl.system.realtime as rt
 from pneuctl.config import load_config
 from pneuctl.recording.telemetry import load
 from pneuctl.runtime.clock import RealtimeClock
-from pneuctl.runtime.realtime import GcFreeze, RealtimeError, apply_realtime
 from pneuctl.runtime.run import run
 from pneuctl.schema.realtime import RealtimeConfig
+from pneuctl.system.realtime import GcFreeze, RealtimeError, apply_realtime
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"
@@ -32,7 +32,7 @@ TS_NS = 400_000
 
 
 class FakeTime:
-    """time.monotonic_ns / time.sleep for pneuctl.runtime.realtime: sleep advances the clock exactly,
+    """time.monotonic_ns / time.sleep for pneuctl.system.realtime: sleep advances the clock exactly,
     every monotonic_ns() call advances it by `tick` ns (so a spin loop makes progress)."""
 
     def __init__(self, now: int = 10_000_000_000, tick: int = 0):
@@ -284,7 +284,7 @@ def test_require_affinity_with_one_existing_and_one_missing_cpu():
 
     missing = max(os.sched_getaffinity(0)) + 64
     code = ("import os\n"
-            "from pneuctl.runtime.realtime import RealtimeError, apply_realtime\n"
+            "from pneuctl.system.realtime import RealtimeError, apply_realtime\n"
             "from pneuctl.schema.realtime import RealtimeConfig\n"
             "try:\n"
             f"    r = apply_realtime(RealtimeConfig(priority=0, lock_memory=False, cpus=[0, {missing}], "

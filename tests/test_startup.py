@@ -1,4 +1,4 @@
-"""The command line's start-up without the garbage collector (pneuctl/startup.py)."""
+"""The command line's start-up without the garbage collector (pneuctl/system/startup.py)."""
 
 from __future__ import annotations
 
@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from pneuctl import startup
 from pneuctl.config import load_config
 from pneuctl.runtime.session import Session
+from pneuctl.system import startup
 
 SIL = Path(__file__).resolve().parent.parent / "config" / "sil.yaml"
 

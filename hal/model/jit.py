@@ -47,22 +47,46 @@ import numba  # noqa: E402
 
 # numba invalidates a cached function only when its *own* file changes, but rk4 inlines the
 # equations of gas.py, valve.py, ...: after an edit there, the plant would keep integrating
-# the old physics from the cache. So the cache lives in a directory named after a hash of
-# every source file of the model: any edit gets a fresh cache. NUMBA_CACHE_DIR still wins.
-_MODEL_DIR = Path(__file__).resolve().parent
+# the old physics from the cache. So every cache lives in a directory named after a hash of
+# every source file the cached code is built from (`cache_dir`): any edit gets a fresh cache.
+# NUMBA_CACHE_DIR still wins. The model's own functions use the model's directory; code built
+# on the model elsewhere (the sil driver's read, the control cycle, the watchdog) names its own
+# files too (`cached`).
+MODEL_DIR = Path(__file__).resolve().parent
+_BASE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl"
 
 
-def _model_hash(*files: Path) -> str:
+def source_hash(*paths: Path) -> str:
+    """A hash of the given files and of every .py file in the given directories."""
     h = hashlib.sha256()
-    for f in sorted(_MODEL_DIR.glob("*.py")) + sorted(files):
+    files: list[Path] = []
+    for p in paths:
+        files += sorted(p.glob("*.py")) if p.is_dir() else [p]
+    for f in files:
         h.update(f.name.encode())
         h.update(f.read_bytes())
     return h.hexdigest()[:16]
 
 
-_BASE = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl"
-if not os.environ.get("NUMBA_CACHE_DIR"):
-    numba.config.CACHE_DIR = str(_BASE / f"numba-{_model_hash()}")  # type: ignore[attr-defined]
+def cache_dir(name: str, *paths: Path) -> str:
+    """The cache directory of compiled code named `name` that is built from the model and from
+    `paths` (files, or directories of them): NUMBA_CACHE_DIR if set, else one named after a
+    hash of them all."""
+    return os.environ.get("NUMBA_CACHE_DIR") or str(_BASE / f"{name}-{source_hash(MODEL_DIR, *paths)}")
+
+
+def cached(fn: Any, directory: str, **options: Any) -> Any:
+    """`numba.njit(cache=True, **options)(fn)`, cached under `directory` (numba resolves the
+    cache directory when the dispatcher is made: it is set just for this one)."""
+    saved = numba.config.CACHE_DIR  # type: ignore[attr-defined]
+    numba.config.CACHE_DIR = directory  # type: ignore[attr-defined]
+    try:
+        return numba.njit(cache=True, **options)(fn)
+    finally:
+        numba.config.CACHE_DIR = saved  # type: ignore[attr-defined]
+
+
+numba.config.CACHE_DIR = cache_dir("numba")  # type: ignore[attr-defined]
 
 _FASTMATH = {"contract", "arcp", "reassoc", "nsz"}
 
@@ -86,17 +110,10 @@ def jit_exact(*sources: str) -> Callable[[Any], Any]:
     """Decorator for a compiled entry point outside hal/model that calls the model (e.g. the
     sil driver's read): no fastmath, so its own arithmetic rounds exactly as its Python form
     would (a contraction into fma changes last bits); the model functions it calls keep
-    theirs. Cached in a directory named after hal/model/*.py and `sources` (the files whose
-    functions it inlines): numba checks only the function's own file."""
+    theirs. Cached under the model's files and `sources` (the files whose functions it
+    inlines)."""
     def deco(fn: Any) -> Any:
-        saved = numba.config.CACHE_DIR  # type: ignore[attr-defined]
-        if not os.environ.get("NUMBA_CACHE_DIR"):
-            numba.config.CACHE_DIR = str(  # type: ignore[attr-defined]
-                _BASE / f"numba-{_model_hash(*(Path(f).resolve() for f in sources))}")
-        try:
-            return numba.njit(cache=True, error_model="numpy")(fn)
-        finally:
-            numba.config.CACHE_DIR = saved  # type: ignore[attr-defined]
+        return cached(fn, cache_dir("numba", *(Path(f).resolve() for f in sources)), error_model="numpy")
     return deco
 
 

@@ -31,8 +31,6 @@ Why these options:
 
 from __future__ import annotations
 
-import hashlib
-import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -51,26 +49,13 @@ from hal.model.params import ModelParams
 
 F = TypeVar("F", bound=Callable[..., Any])
 
-_SOURCES = [Path(__file__).resolve().parent, Path(hal.model.jit.__file__).resolve().parent]
-
-
-def _source_hash(*extra: Path) -> str:
-    h = hashlib.sha256()
-    for d in _SOURCES:
-        for f in sorted(d.glob("*.py")):
-            h.update(f.name.encode())
-            h.update(f.read_bytes())
-    for f in extra:
-        h.update(f.name.encode())
-        h.update(f.read_bytes())
-    return h.hexdigest()[:16]
+CONTROL_DIR = Path(__file__).resolve().parent
 
 
 def cache_dir(name: str, *extra: Path) -> str:
     """The cache directory of a compiled step that inlines the control blocks, the model and
-    the files `extra`: named after a hash of them all (NUMBA_CACHE_DIR still wins)."""
-    return os.environ.get("NUMBA_CACHE_DIR") or str(
-        Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "pneuctl" / f"{name}-{_source_hash(*extra)}")
+    the files `extra` (hal.model.jit.cache_dir: named after a hash of them all)."""
+    return hal.model.jit.cache_dir(name, CONTROL_DIR, *extra)
 
 
 CACHE_DIR = cache_dir("control")
@@ -92,13 +77,7 @@ def model_block(fn: Callable[..., Any]) -> Any:
 
 def cached(fn: Callable[..., Any], directory: str = CACHE_DIR) -> Any:
     """The compiled cycle step, cached on disk under `directory` (CACHE_DIR: the control cycle's)."""
-    # numba resolves the cache directory when the dispatcher is made: set ours just for this one
-    saved = numba.config.CACHE_DIR  # type: ignore[attr-defined]
-    numba.config.CACHE_DIR = directory  # type: ignore[attr-defined]
-    try:
-        return numba.njit(cache=True)(fn)
-    finally:
-        numba.config.CACHE_DIR = saved  # type: ignore[attr-defined]
+    return hal.model.jit.cached(fn, directory)
 
 
 def model_record(P: ModelParams, ints: dict[str, int] | None = None, **arrays: int) -> np.ndarray:

@@ -35,8 +35,8 @@ from pneuctl.operator.endpoint import Claim, claim, socket_path
 from pneuctl.operator.server import process as operator_server
 from pneuctl.recording.threads import switch_interval
 from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopResult
-from pneuctl.runtime.realtime import GcFreeze, RealtimeError, apply_realtime, release_realtime
 from pneuctl.runtime.session import Session, _other_cpus
+from pneuctl.system.realtime import GcFreeze, RealtimeError, apply_realtime, release_realtime
 
 STATS_CYCLES = 1 << 21  # ~14 min at 2.5 kHz kept for the summary's percentiles
 

@@ -32,7 +32,7 @@ from typing import IO, Any
 import hal
 from hal.configfile import ConfigError
 from hal.contract import Driver
-from pneuctl import __version__, startup
+from pneuctl import __version__
 from pneuctl.config import Config
 from pneuctl.control.cycle import ControlCycle, safe_command_of
 from pneuctl.control.limits import JointLimits
@@ -47,6 +47,7 @@ from pneuctl.runtime.command_port import CommandPort
 from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopResult
 from pneuctl.runtime.setpoints import SetpointGenerator, TorqueProfile, Trajectory
 from pneuctl.runtime.watchdog import Watchdog
+from pneuctl.system import startup
 
 PERIOD_TOLERANCE = 1e-9  # relative: a hardware period this close to loop.period is the same period
 RING_SECONDS = 4  # the real-time recorder's ring holds this much telemetry: a disk may stall this long

@@ -1,5 +1,5 @@
 """`loop.realtime`: the OS real-time settings of the loop process (applied by
-pneuctl/runtime/realtime.py, checked by `pneuctl doctor`)."""
+pneuctl/system/realtime.py, checked by `pneuctl doctor`)."""
 
 from __future__ import annotations
 

@@ -26,9 +26,10 @@ from typing import Any
 import numpy as np
 
 from hal.contract import DoctorCheck as Check
-from pneuctl.runtime import realtime as rt_module
 from pneuctl.runtime.clock import RealtimeClock
-from pneuctl.runtime.realtime import (
+from pneuctl.schema.realtime import RealtimeConfig
+from pneuctl.system import realtime as rt_module
+from pneuctl.system.realtime import (
     CAP_IPC_LOCK,
     CAP_SYS_NICE,
     apply_realtime,
@@ -37,7 +38,6 @@ from pneuctl.runtime.realtime import (
     release_realtime,
     rtprio_limits,
 )
-from pneuctl.schema.realtime import RealtimeConfig
 
 PASS, WARN, FAIL = "PASS", "WARN", "FAIL"
 INF = resource.RLIM_INFINITY
