@@ -45,7 +45,7 @@ sys.path.insert(0, str(ROOT))
 from hal.contract import SensorSample  # noqa: E402
 from pneuctl.experiments.scenario import load_scenario  # noqa: E402
 from pneuctl.experiments.sim import ScenarioScript  # noqa: E402
-from pneuctl.runtime.session import Session  # noqa: E402
+from pneuctl.runtime.session import Script, Session  # noqa: E402
 
 DETECTORS = ("encoder_consistency", "encoder_rate", "pressure_stuck", "pressure_direction")
 SIL_YAML = ROOT / "config" / "sil.yaml"
@@ -121,8 +121,7 @@ def _run(sc: dict[str, Any], mutate=None, duration: float | None = None, seed: i
     n = int(round((duration or ls.scenario.duration) / Ts))
     script = ScenarioScript(ls, Ts, cfg.model.tau_max)
     hook = Hook(script, mutate)
-    with Session.open(cfg, realtime=False, trajectory=ls.scenario.trajectory, torque=ls.scenario.torque,
-                      before_cycle=hook) as session:
+    with Session.open(cfg, realtime=False, script=Script(ls.scenario.trajectory, ls.scenario.torque, hook)) as session:
         res = session.run(n)
         assert session.loop is not None
         checks = session.loop.watchdog.checks
@@ -206,8 +205,8 @@ def cost(repeats: int = 5, seconds: float = 3.0) -> None:
             cfg = ls.config
             n = int(round(seconds / cfg.loop.period))
             script = ScenarioScript(ls, cfg.loop.period, cfg.model.tau_max)
-            with Session.open(cfg, realtime=False, trajectory=ls.scenario.trajectory, torque=ls.scenario.torque,
-                              before_cycle=script, keep_stats=n) as session:
+            with Session.open(cfg, realtime=False, script=Script(ls.scenario.trajectory, ls.scenario.torque, script),
+                              keep_stats=n) as session:
                 session.run(n)
                 assert session.loop is not None
                 med[on].append(float(np.median(session.loop.stats()["compute_ns"])) / 1e3)

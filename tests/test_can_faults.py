@@ -20,7 +20,7 @@ import pytest
 
 from pneuctl import commands
 from pneuctl.config import load_config
-from pneuctl.runtime.session import Session
+from pneuctl.runtime.session import Script, Session
 
 REPO = Path(__file__).resolve().parent.parent
 Ts = 4.0e-4
@@ -57,7 +57,7 @@ def run(tmp_path, faults: str, n: int = 600, watchdog: str = "transient_cycles: 
                  f"can:\n  emulator:\n    faults:\n{faults}")
     cfg = load_config(p)
     watch = NodeWatch(submit)
-    with Session.open(cfg, realtime=False, before_cycle=watch) as s:
+    with Session.open(cfg, realtime=False, script=Script(before_cycle=watch)) as s:
         res = s.run(n)
         events = list(s.loop.events)
         diag = s.driver.diagnostics()

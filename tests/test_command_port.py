@@ -67,9 +67,26 @@ def test_the_reply_queue_is_bounded_and_counts_what_it_pushed_out():
 
     port = CommandPort(reply_capacity=4)
     for n in range(10):
-        port.reply(Reply(n, True, n))
+        port.reply(Request(n, commands.Stop()), Reply(n, True, n))
     assert [r.id for r in port.replies] == [6, 7, 8, 9] and port.replies_dropped == 6
     assert port.wait_reply(8, timeout=0.0).cycle == 8 and port.wait_reply(2, timeout=0.0) is None
+
+
+def test_a_sender_with_its_own_queue_gets_its_replies_there_superseded_ones_included():
+    from collections import deque
+
+    port = CommandPort()
+    mine: deque = deque()
+    first = Request(port.next_id(), commands.SetTorque(0.1), reply_to=mine)
+    second = Request(port.next_id(), commands.SetTorque(0.2), reply_to=mine)
+    other = Request(port.next_id(), commands.SetPosition(0.1))
+    for r in (first, second, other):
+        port.submit(r)
+    assert [(r.id, r.ok) for r in mine] == [(first.id, False)]  # superseded before the loop took it
+    for r in drain(port):
+        port.reply(r, commands_reply(r.id, 7))
+    assert [(r.id, r.ok) for r in mine] == [(first.id, False), (second.id, True)]  # not the other sender's
+    assert {r.id for r in port.replies} == {first.id, second.id, other.id}
 
 
 def test_every_request_is_answered_exactly_once_under_a_concurrent_writer():
@@ -92,7 +109,7 @@ def test_every_request_is_answered_exactly_once_under_a_concurrent_writer():
         if port.pending:
             for r in drain(port):
                 taken.append(r.id)
-                port.reply(commands_reply(r.id, cycle))
+                port.reply(r, commands_reply(r.id, cycle))
         cycle += 1
     th.join()
     taken += [r.id for r in drain(port)]

@@ -12,7 +12,7 @@ from pathlib import Path
 from pneuctl import commands
 from pneuctl.config import load_config
 from pneuctl.operator.server.link import STATUS_EVERY, LoopSide, ServerSide, shared_size
-from pneuctl.runtime.session import Session
+from pneuctl.runtime.session import Script, Session
 
 SIL = Path(__file__).resolve().parent.parent / "config" / "sil.yaml"
 
@@ -46,7 +46,7 @@ def test_commands_replies_and_status_through_the_link():
             statuses[k - 1] = ss.status()
 
     ls.chain = script  # runs first in the hook: a command written there is read in the same cycle
-    with Session.open(cfg, realtime=False, before_cycle=ls, keep_stats=1000) as s:
+    with Session.open(cfg, realtime=False, script=Script(before_cycle=ls), keep_stats=1000) as s:
         loop = s.loop
         assert loop.stat_latency.base is not None  # the ring is the shared one
         seen = {}
@@ -88,7 +88,7 @@ def test_a_reply_pipe_nobody_reads_drops_and_the_loop_goes_on():
             ss.submit(commands.SetTorque(0.1 if k % 2 else 0.0), "set torque", "test", {})
 
     ls.chain = flood
-    with Session.open(cfg, realtime=False, before_cycle=ls) as s:
+    with Session.open(cfg, realtime=False, script=Script(before_cycle=ls)) as s:
         s.run(3000)
     assert s.loop.result.cycles == 3000
     assert ls.replies_dropped > 0  # a pipe holds 64 KiB: most of 3000 replies could not be written

@@ -24,7 +24,7 @@ from pneuctl.config import ConfigError, load_config
 from pneuctl.experiments.scenario import load_scenario
 from pneuctl.experiments.sim import ScenarioScript
 from pneuctl.runtime import plausibility
-from pneuctl.runtime.session import Session
+from pneuctl.runtime.session import Script, Session
 from pneuctl.runtime.watchdog import WK, Watchdog
 from pneuctl.schema import plausibility as derived
 from pneuctl.schema.plausibility import SensorModel, repeat_probability
@@ -348,7 +348,7 @@ def _session_run(tmp_path: Path, duration: float, hook, overrides: dict | None =
             script(k, t)
             hook(k, t)
 
-    with Session.open(ls.config, realtime=False, trajectory=ls.scenario.trajectory, before_cycle=Hook()) as s:
+    with Session.open(ls.config, realtime=False, script=Script(ls.scenario.trajectory, before_cycle=Hook())) as s:
         res = s.run(int(round(duration / Ts)))
         return s, res
 

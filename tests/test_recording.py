@@ -26,7 +26,7 @@ from pneuctl.recording.events import EventLog, read_events
 from pneuctl.recording.export import to_csv, to_mat
 from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter, load
 from pneuctl.runtime.channels import channels
-from pneuctl.runtime.loop import ControlLoop
+from pneuctl.runtime.loop import ControlLoop, LoopHooks
 from pneuctl.runtime.run import run
 from pneuctl.runtime.watchdog import Watchdog
 
@@ -95,7 +95,7 @@ def make_loop(cfg, path: Path, batch: int = 16, **driver_kw):
     writer = TelemetryWriter(path, channels(True), {"kind": "test", "period": cfg.loop.period,
                                                     "state_names": STATE_NAMES}, batch=batch)
     wd = Watchdog(cfg.watchdog, cfg.controller_model)
-    loop = ControlLoop(drv, cycle, wd, recorder=DirectRecorder(writer, None), keep_events=True)
+    loop = ControlLoop(drv, cycle, wd, hooks=LoopHooks(recorder=DirectRecorder(writer, None), keep_events=True))
     return drv, cycle, writer, loop, loop.events
 
 

@@ -17,7 +17,7 @@ from pneuctl.cli import main
 from pneuctl.config import load_config
 from pneuctl.recording.directory import LOCK_NAME, RecordingDir, holds_recording
 from pneuctl.recording.telemetry import load
-from pneuctl.runtime.session import Session
+from pneuctl.runtime.session import Recording, Session
 
 REPO = Path(__file__).resolve().parent.parent
 SIL_YAML = REPO / "config" / "sil.yaml"
@@ -63,7 +63,7 @@ def test_a_recording_is_refused_unless_overwrite_and_overwrite_leaves_no_old_fil
     assert line.startswith(f"{d}: holds a recording already (telemetry, events.jsonl, config.json, metrics.json")
     assert "give --overwrite to replace it" in line
     assert len(load(d)["t"]) == 51  # refusing touched nothing
-    with Session.open(cfg, realtime=False, record=d, overwrite=True) as s:
+    with Session.open(cfg, realtime=False, record=Recording(d, overwrite=True)) as s:
         s.run(20)
     assert len(load(d)["t"]) == 21  # the new run only
     assert not (d / "overview.png").exists() and not (d / "metrics.json").exists()

@@ -21,7 +21,7 @@ from pneuctl.experiments import metrics
 from pneuctl.experiments.scenario import LoadedScenario
 from pneuctl.recording.telemetry import FILE_NAME, load
 from pneuctl.runtime.loop import LoopResult
-from pneuctl.runtime.session import Session
+from pneuctl.runtime.session import Recording, Script, Session
 
 
 @dataclass
@@ -98,9 +98,9 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
     n = int(round(T_run / Ts))
     script = ScenarioScript(ls, Ts, JointLimits.from_config(cfg))
     meta = {"scenario": sc.model_dump(mode="json")}
-    with Session.open(cfg, realtime=False, record=out, meta=meta, trajectory=sc.trajectory, torque=sc.torque,
-                      before_cycle=script, progress=(lambda k: progress(k, n)) if progress else None,
-                      overwrite=overwrite) as session:
+    with Session.open(cfg, realtime=False, record=Recording(out, overwrite=overwrite, meta=meta),
+                      script=Script(sc.trajectory, sc.torque, script,
+                                    (lambda k: progress(k, n)) if progress else None)) as session:
         res = session.run(n)
         loop = session.loop
         assert loop is not None

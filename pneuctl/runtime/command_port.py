@@ -8,7 +8,9 @@ buffer per command interface, so a torque change does not overwrite a stiffness 
 cycle; within a kind the newer request supersedes the older one, which gets a reply saying so.
 
 Each request carries an id; the loop answers every request it takes with a `Reply` (ok, the
-cycle at which it took effect, or why it was refused) into a bounded reply queue.
+cycle at which it took effect, or why it was refused) into a bounded reply queue, and into the
+sender's own queue when the request names one (`reply_to`): a sender in the loop's thread (the
+operator link) reads its answers there instead of searching the shared queue every cycle.
 
 Why this is safe without a lock on the loop side: each slot is a `collections.deque` with
 maxlen 1, whose `append` and `popleft` are atomic under the GIL. A writer supersedes by
@@ -43,6 +45,7 @@ class Request:
     source: str = ""  # who sent it: "scenario", "config", "uid 1000 pid 4242", ...
     audit: dict | None = None  # more fields for the command's event (the operator's uid, gid, pid)
     logged: bool = False  # True: the sender writes the command's event itself (the operator server, with the reply)
+    reply_to: deque[Reply] | None = None  # the sender's own queue: its reply is appended there too
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,7 +83,7 @@ class CommandPort:
             slot.append(request)
             self.pending = True
         if old is not None:
-            self._answer(Reply(old.id, False, None, f"superseded by request {request.id} before the loop took it"))
+            self._answer(old, Reply(old.id, False, None, f"superseded by request {request.id} before the loop took it"))
 
     def wait_reply(self, request_id: int | str, timeout: float, poll: float = 0.001) -> Reply | None:
         """Wait (a non-real-time caller) until the loop answered `request_id`, or timeout.
@@ -112,11 +115,13 @@ class CommandPort:
                     continue
         return None
 
-    def reply(self, reply: Reply) -> None:
+    def reply(self, request: Request, reply: Reply) -> None:
         """Answer a taken request (the loop; appending to a deque never blocks)."""
-        self._answer(reply)
+        self._answer(request, reply)
 
-    def _answer(self, reply: Reply) -> None:
+    def _answer(self, request: Request, reply: Reply) -> None:
         if len(self.replies) == self.replies.maxlen:
             self.replies_dropped += 1
         self.replies.append(reply)
+        if request.reply_to is not None:  # the sender reads its own answers: no scan of all replies
+            request.reply_to.append(reply)

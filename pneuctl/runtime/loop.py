@@ -54,7 +54,7 @@ from pneuctl.control.cycle import ControlCycle, Out
 from pneuctl.control.limits import JointLimits, LimitError
 from pneuctl.control.supervisor import FAULT_RESET
 from pneuctl.runtime import step
-from pneuctl.runtime.apply import apply_command
+from pneuctl.runtime.apply import CommandTarget, apply_command
 from pneuctl.runtime.channels import LoopStats, Row, channels, row_function
 from pneuctl.runtime.clock import LockstepClock
 from pneuctl.runtime.command_port import CommandPort, Reply, Request
@@ -112,29 +112,56 @@ def _text(e: BaseException) -> str:
     return str(e) or type(e).__name__
 
 
+@dataclass
+class LoopHooks:
+    """Who takes part in a cycle besides the driver, the cycle and the watchdog."""
+
+    recorder: Recorder | None = None  # rows and events (set by the session once it exists)
+    before_cycle: CycleHook | None = None
+    progress: Callable[[int], None] | None = None  # progress(k) every progress_every cycles
+    progress_every: int = 2500
+    keep_events: bool = False  # keep every event in `events` (lockstep runs, tests)
+    keep_stats: int = 0  # keep the wake-up latency and compute time of the last this many cycles
+
+
+@dataclass
+class LoopPolicy:
+    """What the loop does with a fault, and the joint's limits the commands are checked against."""
+
+    on_fault: str = "hold"  # "stop": end the run once stop_delay of the fault is recorded
+    stop_delay: float = 0.5
+    limits: JointLimits | None = None
+    stiffness_ramp: float = 0.0  # a commanded stiffness change is a quintic ramp this long, s
+
+    @classmethod
+    def from_config(cls, cfg: Any) -> LoopPolicy:
+        return cls(cfg.watchdog.on_fault, cfg.watchdog.stop_delay, JointLimits.from_config(cfg),
+                   cfg.setpoints.stiffness_ramp)
+
+
 class ControlLoop:
-    def __init__(self, driver: Driver, cycle: ControlCycle, watchdog: Watchdog, *,
-                 recorder: Recorder | None = None, clock: Any = None, port: CommandPort | None = None,
-                 setpoints: SetpointGenerator | None = None,
-                 before_cycle: CycleHook | None = None,
-                 progress: Callable[[int], None] | None = None, progress_every: int = 2500,
-                 on_fault: str = "hold", stop_delay: float = 0.5, keep_events: bool = False,
-                 keep_stats: int = 0, limits: JointLimits | None = None, stiffness_ramp: float = 0.0):
+    def __init__(self, driver: Driver, cycle: ControlCycle, watchdog: Watchdog, clock: Any = None, *,
+                 port: CommandPort | None = None, setpoints: SetpointGenerator | None = None,
+                 hooks: LoopHooks | None = None, policy: LoopPolicy | None = None):
+        """`clock`: when cycles start (default: lockstep); `port`: where commands come in;
+        `setpoints`: the set-point generator (None: the cycle's set points as they are)."""
+        hooks = hooks or LoopHooks()
+        policy = policy or LoopPolicy()
         self.driver = driver
         self.cycle = cycle
         self.watchdog = watchdog
-        self.recorder = recorder
+        self.recorder = hooks.recorder
         self.clock = clock or LockstepClock(cycle.Ts)
         self.port = port or CommandPort()
         self.setpoints = setpoints
-        self.before_cycle = before_cycle
-        self.progress = progress
-        self.progress_every = progress_every
-        self.on_fault = on_fault
-        self.stop_delay = stop_delay
+        self.before_cycle = hooks.before_cycle
+        self.progress = hooks.progress
+        self.progress_every = hooks.progress_every
+        self.on_fault = policy.on_fault
+        self.stop_delay = policy.stop_delay
         self.result = LoopResult()
         self.stop_reason: str | None = None  # set from a signal handler or a hook: stops at a cycle boundary
-        self.keep_events = keep_events
+        self.keep_events = hooks.keep_events
         self.events: list[dict] = []  # kept only with keep_events (lockstep runs, tests)
         self.caps = driver.capabilities
         self._step = step.compiled(watchdog, cycle)  # the one compiled step (pneuctl/runtime/step.py)
@@ -143,17 +170,24 @@ class ControlLoop:
         self.sample = SensorSample()  # the loop's own copy of this cycle's sample
         self.stats_row = LoopStats()
         # wake latency and compute time of the last `keep_stats` cycles (a ring), for summaries
-        self.stats_n = keep_stats
-        self.stat_latency = np.zeros(keep_stats, dtype=np.int64)
-        self.stat_compute = np.zeros(keep_stats, dtype=np.int64)
+        self.stats_n = hooks.keep_stats
+        self.stat_latency = np.zeros(self.stats_n, dtype=np.int64)
+        self.stat_compute = np.zeros(self.stats_n, dtype=np.int64)
         self.k = 0  # the cycle running now (read by non-real-time threads for status)
-        # operator interface (pneuctl.runtime.operator): the joint's limits for the checks that
-        # need the current state, the configured stiffness ramp, and the last events (for
-        # `status` and `watch`, forwarded by pneuctl.runtime.oplink)
-        self.limits = limits
-        self.stiffness_ramp = stiffness_ramp
+        # what the commands act on, each part named (pneuctl/runtime/apply.py)
+        self.commands = CommandTarget(cycle, setpoints, policy.limits, watchdog, driver, self.request_stop,
+                                      policy.stiffness_ramp)
+        # the last events, for `status` and `watch` (forwarded by pneuctl.operator.server.link)
         self.recent: deque[dict] = deque(maxlen=RECENT_EVENTS)
         self._last_diag: dict | None = None
+
+    def share_latency(self, ring: np.ndarray) -> None:
+        """Keep the wake-up latencies in `ring` (memory another process reads: the operator
+        server's status), which must be as long as keep_stats."""
+        if ring.shape != self.stat_latency.shape or ring.dtype != self.stat_latency.dtype:
+            raise ValueError(f"a latency ring of {self.stats_n} int64, got {ring.shape} {ring.dtype}")
+        ring[:] = 0
+        self.stat_latency = ring
 
     # --- from any thread ---------------------------------------------------------------------
     def request_stop(self, reason: str) -> None:
@@ -391,7 +425,7 @@ class ControlLoop:
                 ok, msg = False, str(e)
             except Exception as e:  # a command must never stop the loop
                 ok, msg = False, f"{type(e).__name__}: {e}"
-            port.reply(Reply(req.id, ok, k, msg))
+            port.reply(req, Reply(req.id, ok, k, msg))
             if not req.logged:  # the operator server logs its own requests, off the loop's process
                 self.event(t, "command", id=req.id, command=req.text or repr(req.command), source=req.source,
                            accepted=ok, message=msg, cycle=k, **(req.audit or {}))
@@ -399,7 +433,7 @@ class ControlLoop:
     def _apply(self, cmd: commands.Command, t: float = 0.0, source: str = "") -> tuple[bool, str]:
         """One command at the boundary of the cycle at time t: (accepted, message); what each
         command does is in pneuctl.runtime.apply."""
-        return apply_command(self, cmd, t, source)
+        return apply_command(self.commands, cmd, t, source)
 
     # --- slack time ------------------------------------------------------------------------------
     def stats(self) -> dict[str, np.ndarray]:

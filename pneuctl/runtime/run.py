@@ -35,7 +35,7 @@ from pneuctl.operator.endpoint import Claim, claim, socket_path
 from pneuctl.operator.server import process as operator_server
 from pneuctl.recording.threads import switch_interval
 from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopResult
-from pneuctl.runtime.session import Session, _other_cpus
+from pneuctl.runtime.session import Recording, Script, Session, _other_cpus
 from pneuctl.system.realtime import GcFreeze, RealtimeError, apply_realtime, release_realtime
 
 STATS_CYCLES = 1 << 21  # ~14 min at 2.5 kHz kept for the summary's percentiles
@@ -138,9 +138,9 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
     res: LoopResult | None = None
     session: Session | None = None
     try:
-        session = Session.open(cfg, realtime=True, record=rec, console=console, before_cycle=before_cycle,
-                               meta={"config_file": config_file}, keep_stats=keep,
-                               overwrite=overwrite)
+        session = Session.open(cfg, realtime=True, keep_stats=keep, script=Script(before_cycle=before_cycle),
+                               record=Recording(rec, overwrite=overwrite, meta={"config_file": config_file},
+                                                console=console))
         loop = session.loop
         assert loop is not None
         for w in report.warnings:

@@ -1,6 +1,6 @@
 """One session builder for `pneuctl sim` and `pneuctl run`: the same wiring, different clocks.
 
-    with Session.open(cfg, realtime=False, record="runs/x") as session:
+    with Session.open(cfg, realtime=False, record="runs/x", script=Script(trajectory=...)) as session:
         session.loop.submit(commands.SetTorque(0.3), "set torque 0.3", source="scenario")
         result = session.run(n_cycles)
 
@@ -26,6 +26,7 @@ import json
 import os
 import time
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
@@ -35,7 +36,6 @@ from hal.contract import Driver
 from pneuctl import __version__
 from pneuctl.config import Config
 from pneuctl.control.cycle import ControlCycle, safe_command_of
-from pneuctl.control.limits import JointLimits
 from pneuctl.control.supervisor import STATE_NAMES
 from pneuctl.recording.direct import DirectRecorder
 from pneuctl.recording.directory import RecordingDir
@@ -43,8 +43,7 @@ from pneuctl.recording.events import EventLog
 from pneuctl.recording.recorder import Recorder
 from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter
 from pneuctl.runtime.clock import DriverPacedClock, LockstepClock, RealtimeClock
-from pneuctl.runtime.command_port import CommandPort
-from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopResult
+from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopHooks, LoopPolicy, LoopResult
 from pneuctl.runtime.setpoints import SetpointGenerator, TorqueProfile, Trajectory
 from pneuctl.runtime.watchdog import Watchdog
 from pneuctl.system import startup
@@ -52,6 +51,28 @@ from pneuctl.system import startup
 PERIOD_TOLERANCE = 1e-9  # relative: a hardware period this close to loop.period is the same period
 RING_SECONDS = 4  # the real-time recorder's ring holds this much telemetry: a disk may stall this long
 RECORDER_CLOSE_TIMEOUT = 5.0  # s the exit path waits for the recorder to drain a slow disk
+
+
+@dataclass(frozen=True)
+class Recording:
+    """Where a run is recorded, and how."""
+
+    dir: str | Path | None = None  # None: not recorded
+    overwrite: bool = False  # a directory that holds a recording is refused unless this
+    meta: dict[str, Any] = field(default_factory=dict)  # more fields of the telemetry's header
+    console: IO[str] | None = None  # the events as lines here too
+    batch: int | None = None  # rows per write in lockstep (default: 0.4 s simulated)
+
+
+@dataclass(frozen=True)
+class Script:
+    """What drives the set points (a trajectory, a torque profile; left out: the config's
+    constant set points), and who looks in at every cycle."""
+
+    trajectory: Trajectory | None = None
+    torque: TorqueProfile | None = None
+    before_cycle: CycleHook | None = None  # hook(k, t) after the read (and attach(session) once built)
+    progress: Callable[[int], None] | None = None  # progress(k) every progress_every cycles
 
 
 class Session:
@@ -67,39 +88,35 @@ class Session:
         self.result: LoopResult | None = None
 
     @classmethod
-    def open(cls, cfg: Config, *, realtime: bool, record: str | Path | None = None,
-             console: IO[str] | None = None, meta: dict[str, Any] | None = None,
-             trajectory: Trajectory | None = None, torque: TorqueProfile | None = None,
-             before_cycle: CycleHook | None = None,
-             progress: Callable[[int], None] | None = None, keep_stats: int = 0,
-             batch: int | None = None, overwrite: bool = False) -> Session:
+    def open(cls, cfg: Config, *, realtime: bool, record: Recording | str | Path | None = None,
+             script: Script | None = None, keep_stats: int = 0) -> Session:
         """Build and configure everything; on any error, close what was opened and re-raise.
 
-        `record`: a directory for the recording, locked for the whole run; one that holds a
-        recording already is refused unless `overwrite` (pneuctl.recording.directory)."""
+        `record`: where and how the run is recorded (a directory alone: `Recording(dir)`), locked
+        for the whole run; `script`: what drives the set points and who looks in each cycle;
+        `keep_stats`: how many cycles' wake-up latency and compute time the loop keeps."""
         self = cls(cfg)
-        self.overwrite = overwrite
+        rec = record if isinstance(record, Recording) else Recording(record)
+        self.overwrite = rec.overwrite
         try:
-            self._open(realtime, record, console, meta or {}, trajectory, torque, before_cycle, progress,
-                       keep_stats, batch)
+            self._open(realtime, rec, script or Script(), keep_stats)
         except BaseException:
             self.__exit__()
             raise
         startup.started()  # a command's start-up ends here: the garbage collector is back on for the run
         return self
 
-    def _open(self, realtime, record, console, meta, trajectory, torque, before_cycle, progress, keep_stats,
-              batch) -> None:
+    def _open(self, realtime: bool, rec: Recording, script: Script, keep_stats: int) -> None:
         cfg = self.cfg
         Ts = cfg.loop.period
         safe = safe_command_of(cfg.plant)
         self.driver = driver = hal.create_driver(cfg.driver, cfg)
         self.cycle = cycle = ControlCycle.from_config(cfg)
-        if trajectory is None and torque is None:
+        if script.trajectory is None and script.torque is None:
             gen = SetpointGenerator.constant(cfg.setpoints.position, cfg.setpoints.torque)
         else:
-            gen = SetpointGenerator(trajectory or Trajectory(start=cfg.setpoints.position),
-                                    torque or TorqueProfile(offset=cfg.setpoints.torque))
+            gen = SetpointGenerator(script.trajectory or Trajectory(start=cfg.setpoints.position),
+                                    script.torque or TorqueProfile(offset=cfg.setpoints.torque))
         wd = Watchdog.from_config(cfg)
         driver.configure(safe)
         caps = driver.capabilities
@@ -113,45 +130,44 @@ class Session:
             clock = DriverPacedClock(Ts)
         else:
             clock = RealtimeClock(Ts, cfg.loop.realtime.spin_time)
-        self.loop = loop = ControlLoop(driver, cycle, wd, clock=clock, port=CommandPort(), setpoints=gen,
-                                       before_cycle=before_cycle, progress=progress,
-                                       on_fault=cfg.watchdog.on_fault, stop_delay=cfg.watchdog.stop_delay,
-                                       keep_events=not realtime, keep_stats=keep_stats,
-                                       limits=JointLimits.from_config(cfg),
-                                       stiffness_ramp=cfg.setpoints.stiffness_ramp)
+        hooks = LoopHooks(before_cycle=script.before_cycle, progress=script.progress, keep_events=not realtime,
+                          keep_stats=keep_stats)
+        self.loop = loop = ControlLoop(driver, cycle, wd, clock, setpoints=gen, hooks=hooks,
+                                       policy=LoopPolicy.from_config(cfg))
         try:
-            self.recorder = loop.recorder = self._recorder(record, console, meta, driver, loop.channels, batch,
-                                                           realtime)
+            self.recorder = loop.recorder = self._recorder(rec, driver, loop.channels, realtime)
         except OSError as e:  # a directory that cannot hold a recording: a user error, before anything runs
-            raise ConfigError(f"{record}: cannot write a recording there ({e.strerror or e})") from None
-        attach = getattr(before_cycle, "attach", None)
+            raise ConfigError(f"{rec.dir}: cannot write a recording there ({e.strerror or e})") from None
+        attach = getattr(script.before_cycle, "attach", None)
         if attach is not None:
             attach(self)
 
-    def _recorder(self, record, console, meta, driver, chans, batch, realtime) -> Recorder | DirectRecorder:
+    def _recorder(self, rec: Recording, driver: Driver, chans: Any, realtime: bool) -> Recorder | DirectRecorder:
         """Real time: the background Recorder (no file or console write on the loop's thread; a
         full ring drops rows and counts them). Lockstep: the DirectRecorder (writes in the loop's
         thread, never drops: a scenario's metrics are computed from its file)."""
         cfg = self.cfg
         Ts = cfg.loop.period
-        rec = Path(record) if record else None
-        self.record = rec
+        d = Path(rec.dir) if rec.dir else None
+        self.record = d
+        console = rec.console
         writer = None
-        if rec is not None:
-            self.dir = RecordingDir.open(rec, self.overwrite)
+        if d is not None:
+            self.dir = RecordingDir.open(d, self.overwrite)
             cfg_json = cfg.model_dump(mode="json")
-            (rec / "config.json").write_text(json.dumps(cfg_json, indent=2))
+            (d / "config.json").write_text(json.dumps(cfg_json, indent=2))
             header = {"kind": "run" if realtime else "sim", "config": cfg_json, "pneuctl_version": __version__,
                       "period": Ts, "state_names": STATE_NAMES, "driver": cfg.driver, "pid": os.getpid(),
                       "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                       "capabilities": _caps_json(driver)}
-            header.update(meta)
+            header.update(rec.meta)
             # lockstep: a batch per 0.4 s simulated (~50 ms wall); the Recorder writes every 50 ms
-            writer = TelemetryWriter(rec / FILE_NAME, chans, header, batch=batch or 1000)
+            writer = TelemetryWriter(d / FILE_NAME, chans, header, batch=rec.batch or 1000)
+        rec_dir = d
         if realtime:
-            return Recorder(writer, rec / "events.jsonl" if rec else None, console,
+            return Recorder(writer, rec_dir / "events.jsonl" if rec_dir else None, console,
                             capacity=max(RING_SECONDS * round(1 / Ts), 1000), cpus=_other_cpus(cfg))
-        log = EventLog(rec / "events.jsonl" if rec else None, console=console, run_name=cfg.name or "")
+        log = EventLog(rec_dir / "events.jsonl" if rec_dir else None, console=console, run_name=cfg.name or "")
         return DirectRecorder(writer, log)
 
     def run(self, n_cycles: int | None) -> LoopResult:

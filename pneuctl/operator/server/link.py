@@ -38,12 +38,13 @@ import mmap
 import os
 import pickle
 import struct
+from collections import deque
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from pneuctl.runtime.command_port import Request
+from pneuctl.runtime.command_port import Reply, Request
 
 STATUS_EVERY = 25  # cycles between two status writes (10 ms at 2.5 kHz)
 EVENTS_EVERY = 250  # cycles between two looks at the loop's recent events (100 ms)
@@ -79,6 +80,7 @@ class LoopSide:
         self.seen = 0
         self.buf = bytearray()
         self.pending: dict[int, Any] = {}  # port request id -> the server's token
+        self.answers: deque[Reply] = deque()  # the port's replies to our requests (reply_to)
         self.loop: Any = None
         self.replies_dropped = 0
         self._fault: str | None = None
@@ -90,9 +92,7 @@ class LoopSide:
         loop = session.loop
         self.loop = loop
         if self.ring and loop.stats_n == self.ring:  # the loop's latency ring lives in shared memory
-            shared = np.frombuffer(self.mm, dtype=np.int64, count=self.ring, offset=RING_AT)
-            shared[:] = 0
-            loop.stat_latency = shared
+            loop.share_latency(np.frombuffer(self.mm, dtype=np.int64, count=self.ring, offset=RING_AT))
         attach = getattr(self.chain, "attach", None)
         if attach is not None:
             attach(session)
@@ -102,7 +102,7 @@ class LoopSide:
             self.chain(k, t)
         if self.counter[0] != self.seen:
             self._take(t)
-        if self.pending:
+        if self.answers:
             self._replies()
         if k % STATUS_EVERY == 0:
             self._take(t)  # also without the counter (~3 us per 10 ms): see the module docstring
@@ -130,16 +130,16 @@ class LoopSide:
                 break
             token, cmd, text, source, audit = pickle.loads(bytes(buf[4:4 + n]))  # from our own child process
             del buf[:4 + n]
-            req = Request(loop.port.next_id(), cmd, text, source, audit, logged=True)
+            req = Request(loop.port.next_id(), cmd, text, source, audit, logged=True, reply_to=self.answers)
             self.pending[req.id] = token
             loop.port.submit(req)
 
     def _replies(self) -> None:
-        port = self.loop.port
-        for rid in list(self.pending):
-            r = port._find(rid)
-            if r is not None:
-                token = self.pending.pop(rid)
+        answers = self.answers
+        while answers:
+            r = answers.popleft()
+            token = self.pending.pop(r.id, None)
+            if token is not None:
                 self._send({"token": token, "ok": r.ok, "cycle": r.cycle, "message": r.message})
 
     def _events(self) -> None:
