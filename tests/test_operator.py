@@ -8,7 +8,11 @@ with the connection); an observe-only peer cannot command and a uid that is not 
 refused (with real second uids when the tests run as root, and through the credential check's
 function always); a second loop on the same socket refuses to start; the audit trail holds
 every command. Counts, values and states only: no wall-clock bound is asserted (waits have
-generous timeouts, because these VMs stall at random)."""
+generous timeouts, because these VMs stall at random).
+
+Each test holds in any order: the tests that share the contact loop first bring it back to
+how it started (`contact`); a test that needs what a command cannot restore (the energy
+tank's budget) or that ends its loop has a loop of its own."""
 
 from __future__ import annotations
 
@@ -28,7 +32,7 @@ import numpy as np
 import pytest
 
 from hal.configfile import ConfigError
-from pneuctl.config import OperatorConfig
+from pneuctl.config import OperatorConfig, load_config
 from pneuctl.operator.client import Client, Unreachable
 from pneuctl.recording.events import read_events
 from pneuctl.recording.telemetry import load
@@ -52,20 +56,26 @@ class Loop:
         self.sock = self.base / "s" / f"{name}.sock"
         self.rec = self.base / rec
         self.cfg = self.base / f"{name}.yaml"
-        self.cfg.write_text(f"extends: {SIL}\nname: {name}\n"
+        # no spin before the deadlines: the SCHED_FIFO loops of two test runs at once (this file
+        # runs two at a time), each spinning half of every period, left the rest of a 2-vCPU host
+        # only what the kernel's RT throttling spares, and a server process took minutes to start
+        self.cfg.write_text(f"extends: {SIL}\nname: {name}\nloop: {{realtime: {{spin_time: 0}}}}\n"
                             f"operator: {{socket: {self.sock}, group: {NOGROUP}, observe_uids: [{NOBODY}], "
                             f"rate: 10000, burst: 10000}}\n" + extra)
         self.out, self.err = open(self.base / f"{rec}.stdout", "w+"), open(self.base / f"{rec}.stderr", "w+")
         self.proc = subprocess.Popen([PNEUCTL, "run", "--config", str(self.cfg), "--record", str(self.rec)],
                                      cwd=REPO, stdout=self.out, stderr=self.err, text=True)
-        self.sent: list[tuple[str, dict]] = []  # (command, reply) of every command this test file sent
+        self.sent: list[tuple[str, dict]] = []  # (command, reply) of every command sent through `send`
+        self.changed_damping = False  # a damping given in N m s/rad replaces the config's ratio for good
         end = time.monotonic() + WAIT
         while True:
             try:
-                self.client = Client.connect(self.sock)
+                self.client = Client.connect(self.sock, timeout=WAIT)  # a starved host answers late, not never
                 break
             except Unreachable:
                 if self.proc.poll() is not None or time.monotonic() > end:
+                    if self.proc.poll() is None:
+                        self.proc.kill()  # it never answered: not left running behind the failure
                     self.proc.wait()
                     raise RuntimeError(f"the loop did not start: {self.output()}") from None
                 time.sleep(0.1)
@@ -73,6 +83,8 @@ class Loop:
     def send(self, command: str) -> dict:
         r = self.client.request(command)
         self.sent.append((command, r))
+        if r.get("ok") and "--damping" in command:
+            self.changed_damping = True
         return r
 
     def status(self) -> dict:
@@ -144,15 +156,72 @@ watchdog: {on_fault: hold, late_max: 5.0, late_cycles: 1000000}   # host stalls 
 """
 
 
+LENIENT = "watchdog: {late_max: 5.0, late_cycles: 1000000}\n"  # host stalls are no fault here
+
+
+@pytest.fixture
+def new_loop():
+    """Loop(name, extra) for this test alone, killed and removed after it."""
+    loops: list[Loop] = []
+
+    def start(name: str, extra: str, **kw) -> Loop:
+        loops.append(Loop(name, extra, **kw))
+        return loops[-1]
+
+    yield start
+    for lp in loops:
+        lp.cleanup()
+
+
 @pytest.fixture(scope="module")
-def contact_loop():
-    """A loop pressing the link onto the environment's contact (q_d2 = -0.8 rad, the contact
-    at -0.57 deg), first in pure impedance."""
+def shared_contact_loop():
     lp = Loop("contact", CONTACT)
     try:
         yield lp
     finally:
         lp.cleanup()
+
+
+def back_to_start(lp: Loop) -> dict:
+    """Undo what an earlier test left on a shared loop: the fault latched, the mode, the
+    set points and the impedance back to the config's, then tracking again with 0.5 s to
+    settle after the last change. The status then."""
+    assert lp.proc.poll() is None, lp.output()
+    cfg = load_config(lp.cfg)
+    imp = cfg.controller.impedance
+    assert imp.damping_ratio is not None  # restored as a ratio, so a later stiffness alone recomputes it
+    st = lp.status()
+    wanted = []
+    if st["fault"] is not None:
+        wanted.append("reset")
+    if st["mode"] != cfg.supervisor.mode:
+        wanted.append(f"mode {cfg.supervisor.mode}")
+    if st["tau_d_f"] != cfg.setpoints.torque:
+        wanted.append(f"set torque {cfg.setpoints.torque!r}")
+    if st["stiffness"] != imp.stiffness or lp.changed_damping:
+        wanted.append(f"set impedance --stiffness {imp.stiffness!r} --damping-ratio {imp.damping_ratio!r}")
+    if st["q_d2"] != cfg.setpoints.position:
+        wanted.append(f"set position {cfg.setpoints.position!r}")
+    settled = 2500  # a fresh loop's change is its start: the link moving onto the contact
+    for text in wanted:
+        r = lp.send(text)
+        assert r["ok"], (text, r)
+        settled = max(settled, r["cycle"] + 1250)
+    lp.changed_damping = False
+    st = lp.wait(lambda st: st["fault"] is None and st["state"] == "TRACKING" and st["cycle"] >= settled,
+                 "the loop back at its start")
+    assert (st["mode"], st["tau_d_f"], st["stiffness"], st["q_d2"]) == (
+        cfg.supervisor.mode, cfg.setpoints.torque, imp.stiffness, cfg.setpoints.position), st
+    return st
+
+
+@pytest.fixture
+def contact_loop(shared_contact_loop):
+    """A loop pressing the link onto the environment's contact (q_d2 = -0.8 rad, the contact
+    at -0.57 deg) in pure impedance, at the config's set points, tracking; one loop for the
+    module, brought back there before each test."""
+    back_to_start(shared_contact_loop)
+    return shared_contact_loop
 
 
 def window(lp: Loop, cycle: int):
@@ -164,7 +233,7 @@ def test_set_impedance_changes_the_measured_stiffness(contact_loop):
     """Pure impedance against a stiff contact: the contact torque balances k_imp (q - q_d2)
     (gravity is compensated), so tau_contact / (q - q_d2) measures the stiffness."""
     lp = contact_loop
-    st = lp.wait_cycle(2500)
+    st = lp.status()
     assert st["state"] == "TRACKING" and st["mode"] == "impedance", st
 
     def measured(rows):
@@ -189,11 +258,15 @@ def settled_torque(lp: Loop, cycle: int) -> float:
     return float(np.median(means))
 
 
-def test_set_torque_changes_the_true_contact_torque(contact_loop):
+def test_set_torque_changes_the_true_contact_torque(new_loop):
     """In the unified mode the contact is recognised and the PID takes the true contact torque
-    to tau_d_f; `set torque` moves it to the new value. (Holding a torque drains the energy
-    tank, about 2 mJ/s at 0.35 N m in SIL: the README's tank budget; the windows are short.)"""
-    lp = contact_loop
+    to tau_d_f; `set torque` moves it to the new value. Holding a torque drains the energy
+    tank (about 2 mJ/s at 0.35 N m in SIL: the README's tank budget; the windows are short)
+    and no command refills it, so this test has a loop of its own, not what earlier tests left
+    of a shared loop's tank."""
+    lp = new_loop("torque", CONTACT)
+    lp.wait(lambda st: st["state"] == "TRACKING" and st["cycle"] >= 2500, "the link on the contact")
+    assert lp.status()["mode"] == "impedance"
     r = lp.send("mode unified")
     assert r["ok"], r
     lp.wait(lambda st: st["state"] == "CONTACT" and st["pid_enabled"], "contact recognition")
@@ -262,22 +335,21 @@ def _fuzz_lines(rng: random.Random, n: int) -> list[bytes]:
     return out
 
 
-def test_thousands_of_random_and_malformed_messages_are_answered_and_the_loop_keeps_running(contact_loop):
-    lp = contact_loop
-    st0 = lp.status()
-    rng = random.Random(10)
-    lines = _fuzz_lines(rng, 3000)
+def fuzz(lp: Loop, n: int) -> list[dict]:
+    """Sends n random and malformed requests on one connection, pipelined 50 at a time, then a
+    line longer than the limit, which must be refused without being read whole and close the
+    connection; returns the replies to the n."""
+    lines = _fuzz_lines(random.Random(10), n)
     s = socket.socket(socket.AF_UNIX)
     s.connect(str(lp.sock))
     s.settimeout(WAIT)
     f = s.makefile("rb")
     replies = []
-    for i in range(0, len(lines), 50):  # pipelined, 50 at a time
+    for i in range(0, len(lines), 50):
         batch = lines[i:i + 50]
         s.sendall(b"".join(batch))
         for _ in batch:
             replies.append(json.loads(f.readline()))
-    # a line longer than the limit: refused without being read whole, and the connection closed
     s.sendall(b'{"command": "' + b"z" * 100_000)
     long = json.loads(f.readline())
     assert long == {"id": None, "ok": False, "error": "request: longer than 4096 bytes (got 4097+); connection "
@@ -288,6 +360,13 @@ def test_thousands_of_random_and_malformed_messages_are_answered_and_the_loop_ke
         pass
     s.close()
     assert len(replies) == len(lines)
+    return replies
+
+
+def test_thousands_of_random_and_malformed_messages_are_answered_and_the_loop_keeps_running(contact_loop):
+    lp = contact_loop
+    st0 = lp.status()
+    replies = fuzz(lp, 3000)
     statuses = [r for r in replies if r.get("ok")]
     assert all("status" in r for r in statuses) and len(statuses) > 200
     refused = [r for r in replies if not r.get("ok")]
@@ -296,8 +375,27 @@ def test_thousands_of_random_and_malformed_messages_are_answered_and_the_loop_ke
     for key in ("tau_d_f", "stiffness", "q_d2", "mode", "state", "fault"):
         assert st1[key] == st0[key], key
     assert st1["cycle"] > st0["cycle"] and lp.proc.poll() is None
-    ids = [r["id"] for r in replies if "status" not in r]
-    lp.fuzz = (sum(1 for i in ids if isinstance(i, str)), ids.count(None), ids.count(1))
+
+
+OTHER_UIDS = os.geteuid() == 0 and SYSTEM_PY is not None  # clients of other uids can be run here
+AS_USER = ("import json, socket, sys\n"
+           "s = socket.socket(socket.AF_UNIX); s.connect(sys.argv[1]); f = s.makefile('rwb')\n"
+           "for i, c in enumerate(sys.argv[2:]):\n"
+           "    try:\n"
+           "        f.write((json.dumps({'id': i, 'command': c}) + '\\n').encode()); f.flush()\n"
+           "    except BrokenPipeError:\n"
+           "        pass  # a refused peer: the loop answered at the door and closed\n"
+           "    line = f.readline().decode().strip()\n"
+           "    print(line)\n"
+           "    if not line: break\n")
+
+
+def as_user(lp: Loop, uid: int, *cmds: str) -> list[dict]:
+    """The replies to `cmds` sent by a client running as `uid` (group 65534, no other groups)."""
+    p = subprocess.run([SYSTEM_PY or "python3", "-c", AS_USER, str(lp.sock), *cmds], user=uid, group=NOGROUP,
+                       extra_groups=[], capture_output=True, text=True, timeout=WAIT, cwd="/")
+    assert p.returncode == 0, p.stderr
+    return [json.loads(x) for x in p.stdout.splitlines() if x]
 
 
 def test_observe_only_and_unknown_uids(contact_loop):
@@ -309,33 +407,16 @@ def test_observe_only_and_unknown_uids(contact_loop):
     assert access_level(Peer(1, STRANGER, NOGROUP), op) is None
     assert access_level(Peer(1, STRANGER, NOGROUP, (4242,)), op) == COMMAND  # a supplementary group
     assert access_level(Peer(1, STRANGER, 100), OperatorConfig(observe_gids=[100])) == OBSERVE
-    if os.geteuid() != 0 or SYSTEM_PY is None:
+    if not OTHER_UIDS:
         pytest.skip("needs root (to run a client as another uid) and a system python3")
     lp = contact_loop
-    code = ("import json, socket, sys\n"
-            "s = socket.socket(socket.AF_UNIX); s.connect(sys.argv[1]); f = s.makefile('rwb')\n"
-            "for i, c in enumerate(sys.argv[2:]):\n"
-            "    try:\n"
-            "        f.write((json.dumps({'id': i, 'command': c}) + '\\n').encode()); f.flush()\n"
-            "    except BrokenPipeError:\n"
-            "        pass  # a refused peer: the loop answered at the door and closed\n"
-            "    line = f.readline().decode().strip()\n"
-            "    print(line)\n"
-            "    if not line: break\n")
-
-    def as_user(uid: int, *cmds: str) -> list[dict]:
-        p = subprocess.run([SYSTEM_PY, "-c", code, str(lp.sock), *cmds], user=uid, group=NOGROUP, extra_groups=[],
-                           capture_output=True, text=True, timeout=WAIT, cwd="/")
-        assert p.returncode == 0, p.stderr
-        return [json.loads(x) for x in p.stdout.splitlines() if x]
-
     st = lp.status()
-    obs = as_user(NOBODY, "status", "set torque 0.1", "estop")
+    obs = as_user(lp, NOBODY, "status", "set torque 0.1", "estop")
     assert obs[0]["ok"] and obs[0]["status"]["state"] == st["state"]
     assert obs[1] == {"id": 1, "ok": False, "cycle": None, "error": "access refused: uid 65534 may only observe "
                       "(status, watch); set needs the command level (operator.command_uids/gids)"}
     assert not obs[2]["ok"] and obs[2]["error"].startswith("access refused: uid 65534 may only observe")
-    stranger = as_user(STRANGER, "status")
+    stranger = as_user(lp, STRANGER, "status")
     assert stranger == [{"id": None, "ok": False, "error": "access refused: uid 65533 (gid 65534) may not use this "
                          "loop (operator.command_uids/gids, observe_uids/gids)"}]
     after = lp.status()
@@ -391,7 +472,8 @@ def test_watch_draws_the_loop_in_a_terminal_and_quitting_changes_nothing(contact
     os.close(fd)
     text = screen.decode(errors="replace")
     assert os.waitstatus_to_exitcode(status) == 0, text[-2000:]
-    for word in ("pneuctl watch", "state", "CONTACT", "mode unified", "angle", "desired", "estimated", "tank",
+    for word in ("pneuctl watch", "state", before["state"], f"mode {before['mode']}",
+                 f"PID {'on' if before['pid_enabled'] else 'off'}", "angle", "desired", "estimated", "tank",
                  "lower 1.000, upper 4.000 mJ", "rho", "wake latency p99", "events", "Ctrl-C quits"):
         assert word in text, word
     assert "▁" in text or "█" in text  # the traces and the bar
@@ -401,10 +483,24 @@ def test_watch_draws_the_loop_in_a_terminal_and_quitting_changes_nothing(contact
     assert after["cycle"] > before["cycle"]
 
 
-def test_the_audit_trail_holds_every_command(contact_loop):
-    """Stopped by `pneuctl stop` (the CLI); then events.jsonl holds one command event per
-    command sent (accepted or refused, with uid, pid, result and cycle), the fuzz included."""
-    lp = contact_loop
+def test_the_audit_trail_holds_every_command(new_loop):
+    """A loop of its own gets accepted and refused commands from the client, the fuzz, a CLI
+    and (as root) clients of other uids, and is stopped by `pneuctl stop` (the CLI); then
+    events.jsonl holds one command event per command sent (accepted or refused, with uid, pid,
+    result and cycle), the fuzz included."""
+    lp = new_loop("audit", LENIENT)
+    lp.wait_cycle(100)
+    sent = {"set torque 0.3": True, "set impedance --stiffness 0.4": True, "set torque 0.9": False,
+            "mode impedance": True, "set position 2": False}
+    for text, ok in sent.items():
+        assert lp.send(text)["ok"] == ok, (text, lp.sent[-1])
+    replies = fuzz(lp, 3000)
+    ids = [r["id"] for r in replies if "status" not in r]
+    n_fz, n_none, n_one = sum(1 for i in ids if isinstance(i, str)), ids.count(None), ids.count(1)
+    assert cli("set", "torque", "-0.9", "--socket", str(lp.sock)).returncode == 1
+    if OTHER_UIDS:
+        as_user(lp, NOBODY, "status", "set torque 0.1", "estop")
+        as_user(lp, STRANGER, "status")
     p = cli("stop", "--config", str(lp.cfg))
     assert p.returncode == 0 and p.stdout.startswith("ok (cycle "), p
     rc, out, err = lp.stop()
@@ -423,7 +519,7 @@ def test_the_audit_trail_holds_every_command(contact_loop):
         assert e["message"] == reply.get("message", reply.get("error"))
         if reply["cycle"] is not None:
             assert e["cycle"] == reply["cycle"]
-    n_fz, n_none, n_one = lp.fuzz  # refused fuzz requests by their id: "fz-N", none, 1 ({"id": 1})
+    # refused fuzz requests by their id: "fz-N", none, 1 ({"id": 1})
     fz = [e for e in mine if isinstance(e.get("request_id"), str) and e["request_id"].startswith("fz-")]
     no_id = [e for e in mine if e.get("request_id") is None]
     one = [e for e in mine if e["command"] == '{"id": 1}']
@@ -433,48 +529,40 @@ def test_the_audit_trail_holds_every_command(contact_loop):
     assert [(e["command"], e["accepted"]) for e in cli_cmds] == [("set torque -0.9", False), ("stop", True)]
     refused = [e for e in events if e["event"] == "operator refused"]
     assert any("longer than 4096 bytes" in e["why"] for e in refused)
-    if os.geteuid() == 0 and SYSTEM_PY is not None:
+    if OTHER_UIDS:
         assert any(e["uid"] == STRANGER and e["why"].startswith("access refused") for e in refused)
         assert [e["command"] for e in cmds if e.get("uid") == NOBODY] == ["set torque 0.1", "estop"]
     assert not any(e["event"] == "fault" for e in events)  # the observer's estop never reached the loop
 
 
-# --- estop and reset on a loop with a scheduled sensor fault ----------------------------------
+# --- reset on a loop with a scheduled sensor fault; estop ------------------------------------
 
-FAULTY = """
-setpoints: {position: 0.2}
-watchdog: {on_fault: hold, late_max: 5.0, late_cycles: 1000000}
-sil: {faults: [{at: 2.0, kind: drop, channel: x1, duration: 4.0}]}   # long: a CLI may start slowly
-"""
-
-
-@pytest.fixture(scope="module")
-def faulty_loop():
-    lp = Loop("faulty", FAULTY)
-    try:
-        yield lp
-    finally:
-        lp.cleanup()
+# The safe voltages let the link sag (0.2 -> -0.6 rad in 4 s): the contact below it catches it,
+# or it would sag out of its soft limits, a cause of its own that a late reset would meet.
+_HOLD = "setpoints: {position: 0.2}\nwatchdog: {on_fault: hold, late_max: 5.0, late_cycles: 1000000}\n"
+HOLD = _HOLD + "sil: {contact: {enabled: true}}\n"
+FAULTY = _HOLD + "sil: {contact: {enabled: true}, faults: [{at: 2.0, kind: drop, channel: x1, duration: 4.0}]}\n"
 
 
-def test_reset_clears_only_when_the_cause_is_gone(faulty_loop):
-    lp = faulty_loop
+def test_reset_clears_only_when_the_cause_is_gone(new_loop):
+    lp = new_loop("faulty", FAULTY)
     st = lp.wait(lambda st: st["t"] >= 2.3, "the dead encoder")
     assert st["state"] == "FAULT" and "encoder" in st["fault"], st
-    p = cli("reset", "--socket", str(lp.sock))
-    assert p.returncode == 1 and p.stderr.startswith("refused: reset refused: the cause is still present ("), p
-    assert "encoder" in p.stderr and len(p.stderr.splitlines()) == 1
-    assert lp.status()["fault"] == st["fault"]
-    lp.wait(lambda st: st["t"] >= 6.2, "the encoder back")
+    # through the client, which answers within the 4 s the encoder is dead (a CLI's start-up
+    # on a busy host took as long)
     r = lp.send("reset")
-    assert r["ok"] and r["message"] == "reset: fault cleared", r
+    assert not r["ok"] and r["error"].startswith("reset refused: the cause is still present ("), r
+    assert "encoder" in r["error"] and lp.status()["fault"] == st["fault"]
+    lp.wait(lambda st: st["t"] >= 6.2, "the encoder back")
+    p = cli("reset", "--socket", str(lp.sock))
+    assert p.returncode == 0 and p.stdout.startswith("ok (cycle ") and "reset: fault cleared" in p.stdout, p
     st = lp.wait(lambda st: st["fault"] is None, "the fault cleared")
     assert st["state"] in ("REALIGN", "TRACKING")
 
 
-def test_estop_puts_the_safe_voltages_on_the_valves_in_its_cycle_and_latches(faulty_loop):
-    lp = faulty_loop
-    lp.wait(lambda st: st["state"] == "TRACKING", "tracking again")
+def test_estop_puts_the_safe_voltages_on_the_valves_in_its_cycle_and_latches(new_loop):
+    lp = new_loop("estop", HOLD)
+    lp.wait(lambda st: st["state"] == "TRACKING" and st["cycle"] >= 1250, "tracking, on the way to q_d2")
     r = lp.send("estop")
     assert r["ok"] and r["message"] == "estop: safe voltages from this cycle, latched until a reset", r
     k = r["cycle"]
@@ -493,37 +581,33 @@ def test_estop_puts_the_safe_voltages_on_the_valves_in_its_cycle_and_latches(fau
     assert rc == 3 and "estop (operator uid" in out, (rc, out, err)  # exit 3: a fault (the estop) occurred
     events = read_events(lp.rec / "events.jsonl")
     faults = [e["cause"] for e in events if e["event"] == "fault"]
-    assert len(faults) == 2 and "encoder" in faults[0] and faults[1].startswith("estop (operator uid")
+    assert len(faults) == 1 and faults[0].startswith("estop (operator uid")
 
 
-def test_a_killed_loop_leaves_a_stale_socket_that_the_next_loop_replaces():
+def test_a_killed_loop_leaves_a_stale_socket_that_the_next_loop_replaces(new_loop):
     """kill -9 of `pneuctl run`: its server process sees the link close and exits (the socket
     stops answering), the lock dies with the process; the next loop replaces the stale socket."""
-    lenient = "watchdog: {late_max: 5.0, late_cycles: 1000000}\n"  # host stalls are no fault here
-    first = Loop("killed", lenient)
-    try:
-        first.wait_cycle(100)
-        first.proc.send_signal(signal.SIGKILL)
-        first.proc.wait()
-        end = time.monotonic() + WAIT
-        while True:  # the server process noticed (EOF on the link) and is gone
-            s = socket.socket(socket.AF_UNIX)
-            try:
-                s.connect(str(first.sock))
-                s.close()
-                assert time.monotonic() < end, "the server process outlived its loop"
-                time.sleep(0.05)
-            except ConnectionRefusedError:
-                break
-        assert first.sock.exists()  # stale
-        second = Loop("killed", lenient, base=first.base, rec="rec2")
-        assert second.status()["cycle"] >= 0
-        rc, out, err = second.stop()
-        assert rc == 0, (out, err)
-        ev = [e for e in read_events(second.rec / "events.jsonl") if e["event"] == "operator socket"]
-        assert [e["detail"] for e in ev] == [f"replaced a stale socket at {first.sock} (its loop is gone)"]
-    finally:
-        first.cleanup()
+    first = new_loop("killed", LENIENT)
+    first.wait_cycle(100)
+    first.proc.send_signal(signal.SIGKILL)
+    first.proc.wait()
+    end = time.monotonic() + WAIT
+    while True:  # the server process noticed (EOF on the link) and is gone
+        s = socket.socket(socket.AF_UNIX)
+        try:
+            s.connect(str(first.sock))
+            s.close()
+            assert time.monotonic() < end, "the server process outlived its loop"
+            time.sleep(0.05)
+        except ConnectionRefusedError:
+            break
+    assert first.sock.exists()  # stale
+    second = new_loop("killed", LENIENT, base=first.base, rec="rec2")
+    assert second.status()["cycle"] >= 0
+    rc, out, err = second.stop()
+    assert rc == 0, (out, err)
+    ev = [e for e in read_events(second.rec / "events.jsonl") if e["event"] == "operator socket"]
+    assert [e["detail"] for e in ev] == [f"replaced a stale socket at {first.sock} (its loop is gone)"]
 
 
 # --- the socket's claim, in-process -----------------------------------------------------------
