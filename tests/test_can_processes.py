@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import os
 import queue
-import re
 import signal
 import subprocess
 import sys
@@ -72,12 +71,21 @@ class Proc:
         return self.p.returncode
 
 
-def rehearsal_config(tmp_path: Path, interface: str = "pneuctl-unix", channel: str | None = None) -> Path:
+def rehearsal_config(tmp_path: Path, interface: str = "pneuctl-unix", channel: str | None = None,
+                     can: str = "", extra: str = "") -> Path:
+    """can-sil.yaml on this test's socket; `can`: more lines of the can section, `extra`: more sections."""
     sock = channel or str(tmp_path / "can.sock")
     p = tmp_path / "rehearsal.yaml"
     p.write_text(f"extends: {REPO / 'config' / 'can-sil.yaml'}\ncan:\n  interface: {interface}\n"
-                 f"  channel: {sock}\n")
+                 f"  channel: {sock}\n" + can + extra)
     return p
+
+
+# A host stall of either process (these VMs stall for 100 ms and more) is no fault in these
+# tests: lateness never is one, and frames may stay away for 1 s in a row (can-sil.yaml: 100 ms)
+# before the missing sensor frames are; a sensor path that stops for good still is one.
+STALLS_NO_FAULT = ("watchdog: {late_max: 5.0, late_cycles: 1000000, transient_cycles: 2500, transient_max: 25000,\n"
+                   "           transient_window: 10.0}\n")
 
 
 @pytest.fixture
@@ -96,21 +104,15 @@ def emulator(tmp_path):
 
 
 def test_two_processes_run_in_real_time_without_a_fault(tmp_path, emulator):
-    cfg = rehearsal_config(tmp_path)
+    # the node's timeouts at their longest too, so that a stall does not send the valve node to
+    # its safe state (rightly, and a fault of the loop then)
+    cfg = rehearsal_config(tmp_path, can="  heartbeat_timeout: 5.0\n  valve_node: {command_timeout: 1.0}\n",
+                           extra=STALLS_NO_FAULT)
     emu = emulator(cfg)
     run = subprocess.run(PNEUCTL + ["run", "--config", str(cfg), "--duration", "3", "--record",
                                     str(tmp_path / "rec")], cwd=REPO, capture_output=True, text=True, timeout=120)
     summary = json.loads((tmp_path / "rec" / "summary.json").read_text())
-    # 0; or 3 when the host stalled the VM long enough for a lateness fault (as tests/test_run_cli.py
-    # allows for the sil driver), or for longer than the valve node's command timeout, so that
-    # the node rightly went safe by itself (the stall is in the summary's worst lateness): no
-    # fault of the CAN path itself
-    node_ms = 150.0  # the valve node's command timeout in the rehearsal config
-    host_stall = run.returncode == 3 and all(
-        re.search(r"ms late|consecutive late cycles", c)
-        or ("valve node is in TIMEOUT" in c and summary["worst_lateness_ms"] >= node_ms)
-        for _, c in summary["faults"])
-    assert run.returncode == 0 or host_stall, run.stdout + run.stderr
+    assert run.returncode == 0 and summary["faults"] == [], run.stdout + run.stderr
     emu.wait_for("OPERATIONAL (reset by the host)")
     emu.wait_for("host disconnected")
     assert emu.stop() == 0
@@ -130,7 +132,8 @@ def test_two_processes_run_in_real_time_without_a_fault(tmp_path, emulator):
 
 
 def test_the_valve_node_goes_safe_when_the_loop_is_killed(tmp_path, emulator):
-    cfg = rehearsal_config(tmp_path)
+    # hold: the loop runs until it is killed, whatever a stall made of it before
+    cfg = rehearsal_config(tmp_path, extra=STALLS_NO_FAULT.replace("{", "{on_fault: hold, ", 1))
     emu = emulator(cfg)
     loop = Proc(PNEUCTL + ["run", "--config", str(cfg), "--duration", "60"])
     try:

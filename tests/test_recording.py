@@ -233,27 +233,30 @@ def rt_run(tmp_path_factory):
                  "loop: {realtime: {priority: 0, lock_memory: false, cpu_dma_latency: null}}\n"
                  "supervisor: {realign_time: 0.05}\n"
                  "watchdog: {on_fault: hold, late_max: 10.0, late_cycles: 10000000}\n"
-                 "sil: {faults: [{at: 0.1, kind: timeout, duration: 0.05}]}\n")
+                 "sil: {faults: [{at: 0.1, kind: timeout, duration: 0.1}]}\n")
     cfg = load_config(f)
     Ts = cfg.loop.period
     class Resets:
-        """Two resets: one while the cause is present, one after (k Ts follows the wall clock
-        here; the margins are tens of ms)."""
+        """Two resets: one while the cause is present, one once it is gone. Asked by what the
+        watchdog judged the cycle before, not at fixed times: k Ts follows the wall clock here,
+        and a host stall skips cycles (by 100 ms and more on these VMs)."""
 
         def __init__(self):
             self.asked: list[int] = []
 
         def attach(self, session):
+            self.wd = session.loop.watchdog
             self.loop = session.loop
 
         def __call__(self, k, t):
-            if (t >= 0.125 and len(self.asked) == 0) or (t >= 0.2 and len(self.asked) == 1):
+            wd = self.wd
+            if wd.fault is not None and (wd.current is not None) == (len(self.asked) == 0) and len(self.asked) < 2:
                 self.asked.append(k)
                 self.loop.submit(commands.Reset(), "reset", source="test")
 
     hook = Resets()
     rec = d / "rec"
-    s = run(cfg, 0.4, rec, before_cycle=hook, config_file=str(f))
+    s = run(cfg, 0.6, rec, before_cycle=hook, config_file=str(f))
     return s, rec, hook.asked, Ts
 
 
@@ -270,11 +273,11 @@ def test_event_lines_parse_and_cover_the_run(rt_run):
     for n in ("transition", "fault", "command", "fault cleared"):
         assert n in names, n
     start = events[0]
-    assert start["driver"] == "sil" and start["period_ms"] == pytest.approx(0.4) and start["duration_s"] == 0.4
+    assert start["driver"] == "sil" and start["period_ms"] == pytest.approx(0.4) and start["duration_s"] == 0.6
     assert start["record"] == str(rec) and start["level"] == "info"
     fault = next(e for e in events if e["event"] == "fault")
     assert fault["cause"] == "sensor timeout" and fault["level"] == "warning"
-    assert 0.09 <= fault["t"] <= 0.15
+    assert 0.09 <= fault["t"] <= 0.2
     resets = [e for e in events if e["event"] == "command"]
     assert [(r["command"], r["source"], r["accepted"]) for r in resets] == [("reset", "test", False),
                                                                           ("reset", "test", True)]
