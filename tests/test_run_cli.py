@@ -112,7 +112,9 @@ def test_run_recording_files(recorded):
     n = int(round(2 / Ts))
     if summary["stopped_by"] == "duration":
         assert k[-1] + 1 <= n
-        assert k[-1] + 1 >= n - 250  # only a final skip (a stall of the last 0.1 s) is not counted
+        # the exit path's row is at the first slot the clock reached at or past the duration,
+        # however long a stall before it lasted (a final skip is not counted as missed)
+        assert round(tel["t"][-1] / Ts) >= n
         assert summary["cycles"] > n // 2
     assert tel.meta["kind"] == "run" and tel.meta["driver"] == "sil" and tel.meta["period"] == Ts
     assert tel.meta["config_file"] == "config/sil.yaml"
