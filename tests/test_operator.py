@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import select
 import shutil
 import signal
 import socket
@@ -451,25 +452,37 @@ def test_watch_draws_the_loop_in_a_terminal_and_quitting_changes_nothing(contact
     pid, fd = pty.fork()
     if pid == 0:  # the child: watch on the pty
         os.environ.update({"COLUMNS": "130", "LINES": "30", "TERM": "xterm"})
+        # Ctrl-C as at a terminal, also when the tests were started in the background (a shell
+        # starts `pytest &` with SIGINT ignored, and watch would inherit that)
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
         os.execv(PNEUCTL, [PNEUCTL, "watch", "--socket", str(lp.sock)])
-    screen = b""
-    end = time.monotonic() + WAIT
-    while screen.count(b"pneuctl watch") < 5 and time.monotonic() < end:  # a few frames
-        try:
-            screen += os.read(fd, 65536)
-        except OSError:
-            break
-    os.kill(pid, signal.SIGINT)
-    while True:
-        try:
-            chunk = os.read(fd, 65536)
-        except OSError:
-            break
-        if not chunk:
-            break
-        screen += chunk
-    _, status = os.waitpid(pid, 0)
-    os.close(fd)
+    screen = bytearray()
+
+    def read_while(more) -> bool:
+        """Reads the terminal while more() and for at most WAIT s; False once watch closed it."""
+        end = time.monotonic() + WAIT
+        while more() and time.monotonic() < end:
+            if not select.select([fd], [], [], max(0.0, end - time.monotonic()))[0]:
+                continue
+            try:
+                chunk = os.read(fd, 65536)
+            except OSError:  # EIO: the other side is closed
+                return False
+            if not chunk:
+                return False
+            screen.extend(chunk)
+        return True
+
+    try:
+        read_while(lambda: screen.count(b"pneuctl watch") < 5)  # a few frames
+        os.kill(pid, signal.SIGINT)
+        assert not read_while(lambda: True), "watch did not end on Ctrl-C: " + screen[-2000:].decode(errors="replace")
+    except BaseException:
+        os.kill(pid, signal.SIGKILL)
+        raise
+    finally:
+        _, status = os.waitpid(pid, 0)
+        os.close(fd)
     text = screen.decode(errors="replace")
     assert os.waitstatus_to_exitcode(status) == 0, text[-2000:]
     for word in ("pneuctl watch", "state", before["state"], f"mode {before['mode']}",
