@@ -12,6 +12,12 @@ cannot run on a parameter set that the config schema would reject.
                                 keyword arguments override SilConfig fields (nested dicts merge)
     repo_root                   the repository root (config files are found from here, not the cwd)
 
+Fixtures that compute a run or a sweep for a module's tests are session-scoped: a shuffled
+run (`pytest -p random_order --random-order-bucket=global`) enters a module many times, and
+a module-scoped one would be computed again each time (an hour instead of minutes). They hold
+results the tests only read. A running loop stays module-scoped (it would load the host for
+the whole session).
+
 For the non-finite-input convention of the control blocks (pneuctl/control/finite.py), the
 fixture `nonfinite` holds:
 

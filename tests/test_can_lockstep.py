@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parent.parent
 Ts = 4.0e-4
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def contact_loss(tmp_path_factory):
     out = tmp_path_factory.mktemp("cl")
     runs = {}

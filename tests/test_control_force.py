@@ -37,7 +37,7 @@ def closed_loop(plant, F_d1, F_d2, T: float):
     return F0, np.array(rows)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def locked_runs(make_plant):
     runs = {}
     # cylinder 1: a constant well above its start; cylinder 2: a slow sine around 15 N

@@ -107,7 +107,7 @@ def response(make_plant, fc: ForceControlConfig, f: float, A: float) -> tuple[fl
     return math.hypot(a, b) / A, math.degrees(math.atan2(b, a))
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def responses(make_plant):
     out = {}
     for name, fc in (("plain", ForceControlConfig(leak_model=False, spool_model=False)),

@@ -48,7 +48,7 @@ def random_sequences(n_seq: int, n_steps: int, seed: int = 1234):
         yield T0, dq, gw, d
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def fuzz():
     runs = []
     for T0, dq, gw, d in random_sequences(300, 400):

@@ -230,7 +230,7 @@ METRICS = ["travel_deg", "time_to_regain_s", "settling_time_s", "overshoot_ratio
            "final_error_rad", "pid_off_after_s", "rho_max_step", "torque_control_start_s", "tank_limited_share"]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def sil_metrics(tmp_path_factory):
     return _contact_loss(tmp_path_factory.mktemp("sil"), "sil")
 

@@ -222,7 +222,7 @@ def test_write_error_is_a_fault(cfg, tmp_path):
 # --- events of a real-time run (structlog JSON lines) -----------------------------------------
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def rt_run(tmp_path_factory):
     """A short real-time SIL run with a fault, a refused and an accepted reset (in-process,
     normal scheduling, lateness tolerant so only the injected fault latches)."""

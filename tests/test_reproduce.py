@@ -66,7 +66,7 @@ def table_rows(markdown: str) -> dict[tuple[str, str], list[str]]:
     return rows
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def quick(tmp_path_factory):
     out = tmp_path_factory.mktemp("reproduce")
     res = CliRunner().invoke(main, ["reproduce", "--quick", "--out", str(out), "--jobs", "2"])

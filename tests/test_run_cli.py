@@ -81,7 +81,7 @@ def check_rows(tel, summary: dict, final: bool = True) -> np.ndarray:
 # --- a recorded 2 s run ----------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def recorded(tmp_path_factory):
     d = tmp_path_factory.mktemp("run") / "rec"
     p = pneuctl("run", "--config", "config/sil.yaml", "--duration", "2", "--record", d)

@@ -19,7 +19,7 @@ SCENARIOS = sorted((REPO / "config" / "scenarios").glob("*.yaml"))
 NAMES = [p.stem for p in SCENARIOS]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def runs(tmp_path_factory):
     out = {}
     for f in SCENARIOS:

@@ -229,7 +229,7 @@ def runs_of(state: np.ndarray) -> list[int]:
     return [int(state[0])] + [int(state[i]) for i in idx]
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def contact_loss(tmp_path_factory):
     out = tmp_path_factory.mktemp("contact-loss")
     ls = load_scenario(REPO / "config" / "scenarios" / "contact-loss.yaml")
@@ -237,7 +237,7 @@ def contact_loss(tmp_path_factory):
     return ls, run, load(out).cycles()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def free_tracking(tmp_path_factory):
     d = tmp_path_factory.mktemp("free")
     f = write_scenario(d / "free.yaml", {
@@ -255,7 +255,7 @@ def free_tracking(tmp_path_factory):
     return run, load(d / "out").cycles()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def two_contacts(tmp_path_factory):
     """Contact, loss, hold, realign, and a second contact: the second enabling must start
     the PID's integral from zero again."""

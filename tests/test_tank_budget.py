@@ -17,7 +17,7 @@ from pneuctl.recording.telemetry import load
 BUDGET = Path(__file__).resolve().parent.parent / "config" / "scenarios" / "budget"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def soft(tmp_path_factory):
     d = tmp_path_factory.mktemp("budget")
     ls = load_scenario(BUDGET / "torque-sine-5hz-60s-soft.yaml")

@@ -135,7 +135,7 @@ def test_truncated_header_is_a_clear_error(tmp_path):
 # --- pneuctl sim ----------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def sim_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("cli") / "run"
     r = CliRunner().invoke(main, ["sim", str(REPO / "config" / "scenarios" / "contact-loss.yaml"),

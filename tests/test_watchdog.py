@@ -348,7 +348,7 @@ def _run(kind: str, out: Path, commands: list, monkeypatch: pytest.MonkeyPatch):
     return run, load(out).cycles()
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def fault_runs(tmp_path_factory):
     cache: dict = {}
 

@@ -86,7 +86,7 @@ def _hold_run(faults: list, resets: list[float], duration: float, seed: int = 3)
             "faults": faults, "commands": [{"at": t, "command": "reset"} for t in resets]}
 
 
-@pytest.fixture(scope="module", autouse=True)
+@pytest.fixture(scope="session", autouse=True)
 def _frozen_from_its_cache():
     """The frozen certain_rates as the pre-change code ran it: loaded from numba's cache. The
     one compiled in this process, the first time, gave results an ulp apart (seen in the
@@ -99,7 +99,7 @@ def _frozen_from_its_cache():
                    cwd=wc.REPO, check=True)
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def contact_loss():
     return wc.record(wc.scenario_file("contact-loss"))
 
