@@ -140,10 +140,12 @@ def test_total_missed_accumulates(fake):
 
 
 def _rt_config(tmp_path: Path, extra: str) -> Path:
-    # no SCHED_FIFO / mlockall in the test process; lateness never stops the run (hold)
+    # SCHED_FIFO as `pneuctl run` has it (no mlockall in the test process, no spin): at normal
+    # scheduling, beside another test run's SCHED_FIFO loops, the loop ran 31 of 376 cycles and
+    # the plant, open-loop through the skips, left its soft limits: a fault of its own
     f = tmp_path / "rt.yaml"
     f.write_text(f"extends: {SIL_YAML}\n"
-                 "loop: {realtime: {priority: 0, lock_memory: false}}\n" + extra)
+                 "loop: {realtime: {lock_memory: false, spin_time: 0}}\n" + extra)
     return f
 
 

@@ -40,10 +40,12 @@ Ts = 4.0e-4
 
 
 def _cfg(tmp_path: Path):
-    # normal scheduling in the test process; the SIL lateness policy of config/sil.yaml
+    # the SIL lateness policy of config/sil.yaml; SCHED_FIFO (no mlockall in the test process,
+    # no spin): at normal scheduling, beside another test run's SCHED_FIFO loops, the loop ran a
+    # tenth of its cycles and the plant, open-loop through the skips, left its soft limits
     f = tmp_path / "rt.yaml"
     # hold: a host stall of the VM (a lateness fault) must not end the run early
-    f.write_text(f"extends: {SIL_YAML}\nloop: {{realtime: {{priority: 0, lock_memory: false}}}}\n"
+    f.write_text(f"extends: {SIL_YAML}\nloop: {{realtime: {{lock_memory: false, spin_time: 0}}}}\n"
                  "watchdog: {on_fault: hold}\n")
     return load_config(f)
 

@@ -225,12 +225,15 @@ def test_write_error_is_a_fault(cfg, tmp_path):
 @pytest.fixture(scope="session")
 def rt_run(tmp_path_factory):
     """A short real-time SIL run with a fault, a refused and an accepted reset (in-process,
-    normal scheduling, lateness tolerant so only the injected fault latches)."""
+    lateness tolerant so only the injected fault latches; SCHED_FIFO as `pneuctl run` has it,
+    without mlockall and spin: at normal scheduling, beside another test run's SCHED_FIFO
+    loops, the loop ran a tenth of its cycles and the plant, open-loop through the skips, left
+    its soft limits)."""
     d = tmp_path_factory.mktemp("rt")
     f = d / "rt.yaml"
     f.write_text(f"extends: {SIL_YAML}\n"
                  "name: events-test\n"
-                 "loop: {realtime: {priority: 0, lock_memory: false, cpu_dma_latency: null}}\n"
+                 "loop: {realtime: {lock_memory: false, cpu_dma_latency: null, spin_time: 0}}\n"
                  "supervisor: {realign_time: 0.05}\n"
                  "watchdog: {on_fault: hold, late_max: 10.0, late_cycles: 10000000}\n"
                  "sil: {faults: [{at: 0.1, kind: timeout, duration: 0.1}]}\n")
@@ -306,7 +309,8 @@ def test_rt_run_recording_matches_the_events(rt_run):
     assert tel["state"][-1] == State.TRACKING
     summary = json.loads((rec / "summary.json").read_text())
     assert summary["faults"] == [[pytest.approx(tel["t"][i0]), "sensor timeout"]]
-    assert summary["realtime_applied"] == ["timer slack 1 ns"]
+    # SCHED_FIFO where this user may have it; neither mlockall nor the wake-up latency request
+    assert [a for a in summary["realtime_applied"] if not a.startswith("SCHED_FIFO")] == ["timer slack 1 ns"]
     assert tel.meta["kind"] == "run" and tel.meta["config"]["name"] == "events-test"
 
 
