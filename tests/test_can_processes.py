@@ -23,7 +23,7 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 PNEUCTL = [sys.executable, "-m", "pneuctl.cli"]
-WAIT = 30.0  # s: an upper bound for a step on a busy machine, never a measurement
+WAIT = 120.0  # s: an upper bound for a step on a busy machine (beside other test runs), never a measurement
 
 
 class Proc:

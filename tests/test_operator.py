@@ -45,7 +45,7 @@ SIL = REPO / "config" / "sil.yaml"
 Ts = 4.0e-4
 NOBODY, NOGROUP, STRANGER = 65534, 65534, 65533
 SYSTEM_PY = shutil.which("python3", path="/usr/bin:/bin")  # a python another uid can run (stdlib only)
-WAIT = 60.0  # s: generous, the host stalls at times
+WAIT = 120.0  # s: generous, the host stalls at times (a loop took 56 s to start beside two other test runs)
 
 
 class Loop:

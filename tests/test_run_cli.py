@@ -29,7 +29,7 @@ REPO = Path(__file__).resolve().parent.parent
 PNEUCTL = str(Path(sys.executable).with_name("pneuctl"))
 SIL_YAML = REPO / "config" / "sil.yaml"
 Ts = 4.0e-4
-TIMEOUT = 60
+TIMEOUT = 120  # s: an upper bound on a busy host (a 2 s run took 12 beside other test runs), never a measurement
 
 
 def pneuctl(*args: str, timeout: float = TIMEOUT) -> subprocess.CompletedProcess:
