@@ -13,6 +13,7 @@ import json
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -20,6 +21,9 @@ import time
 from pathlib import Path
 
 import pytest
+
+from pneuctl.config import load_config
+from pneuctl.runtime.opsocket import socket_path
 
 REPO = Path(__file__).resolve().parent.parent
 PNEUCTL = [sys.executable, "-m", "pneuctl.cli"]
@@ -149,9 +153,26 @@ def test_the_valve_node_goes_safe_when_the_loop_is_killed(tmp_path, emulator):
         if loop.p.poll() is None:
             loop.p.kill()
         loop.stop()
+        # its operator server sees the link close and exits; until then it still listens, and
+        # the next loop of this config would refuse to start (a listener that holds no lock)
+        path, end = str(socket_path(load_config(cfg))), time.monotonic() + WAIT
+        while _answers(path):
+            assert time.monotonic() < end, "the killed loop's server process outlived it"
+            time.sleep(0.05)
     # the node holds it: a new loop must reset it (and does, at its activation)
     emu.stop()
     assert "valve node TIMEOUT, valves 5.000/5.000 V" in emu.wait_for("emulate-can: stopped")
+
+
+def _answers(path: str) -> bool:
+    s = socket.socket(socket.AF_UNIX)
+    try:
+        s.connect(path)
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
 
 
 def _has_vcan() -> str | None:

@@ -11,6 +11,7 @@ import json
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -21,9 +22,11 @@ import pytest
 from click.testing import CliRunner
 
 from pneuctl.cli import main
+from pneuctl.config import load_config
 from pneuctl.control.supervisor import STATE_NAMES, State
 from pneuctl.recording.events import read_events
 from pneuctl.recording.telemetry import FILE_NAME, load, read_header
+from pneuctl.runtime.opsocket import socket_path
 
 REPO = Path(__file__).resolve().parent.parent
 PNEUCTL = str(Path(sys.executable).with_name("pneuctl"))
@@ -233,6 +236,24 @@ def test_sigterm_stops_cleanly(tmp_path):
     assert ev[0]["event"] == "start" and ev[-1]["event"] == "stop" and ev[-1]["reason"] == "SIGTERM"
 
 
+def _wait_for_its_server_to_go(cfg: Path) -> None:
+    """The operator server process of a loop killed with kill -9 sees its link close and exits;
+    until then it still listens, and the next loop on that socket would refuse to start (a
+    listener that holds no lock), so a test that kills a loop waits for it."""
+    path = str(socket_path(load_config(cfg)))
+    end = time.monotonic() + TIMEOUT
+    while True:
+        s = socket.socket(socket.AF_UNIX)
+        try:
+            s.connect(path)
+        except OSError:
+            return
+        finally:
+            s.close()
+        assert time.monotonic() < end, "the killed loop's server process outlived it"
+        time.sleep(0.05)
+
+
 def test_kill_9_leaves_a_loadable_recording(tmp_path):
     rec = tmp_path / "rec"
     proc, log = _start(tmp_path, "config/sil.yaml", rec)
@@ -244,6 +265,7 @@ def test_kill_9_leaves_a_loadable_recording(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        _wait_for_its_server_to_go(SIL_YAML)
     summary = {}
     if rc == -signal.SIGKILL:
         assert not (rec / "summary.json").exists()
