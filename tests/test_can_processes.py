@@ -12,8 +12,8 @@ from __future__ import annotations
 import json
 import os
 import queue
-import re
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -22,9 +22,12 @@ from pathlib import Path
 
 import pytest
 
+from pneuctl.config import load_config
+from pneuctl.runtime.opsocket import socket_path
+
 REPO = Path(__file__).resolve().parent.parent
 PNEUCTL = [sys.executable, "-m", "pneuctl.cli"]
-WAIT = 30.0  # s: an upper bound for a step on a busy machine, never a measurement
+WAIT = 120.0  # s: an upper bound for a step on a busy machine (beside other test runs), never a measurement
 
 
 class Proc:
@@ -72,12 +75,21 @@ class Proc:
         return self.p.returncode
 
 
-def rehearsal_config(tmp_path: Path, interface: str = "pneuctl-unix", channel: str | None = None) -> Path:
+def rehearsal_config(tmp_path: Path, interface: str = "pneuctl-unix", channel: str | None = None,
+                     can: str = "", extra: str = "") -> Path:
+    """can-sil.yaml on this test's socket; `can`: more lines of the can section, `extra`: more sections."""
     sock = channel or str(tmp_path / "can.sock")
     p = tmp_path / "rehearsal.yaml"
     p.write_text(f"extends: {REPO / 'config' / 'can-sil.yaml'}\ncan:\n  interface: {interface}\n"
-                 f"  channel: {sock}\n")
+                 f"  channel: {sock}\n" + can + extra)
     return p
+
+
+# A host stall of either process (these VMs stall for 100 ms and more) is no fault in these
+# tests: lateness never is one, and frames may stay away for 1 s in a row (can-sil.yaml: 100 ms)
+# before the missing sensor frames are; a sensor path that stops for good still is one.
+STALLS_NO_FAULT = ("watchdog: {late_max: 5.0, late_cycles: 1000000, transient_cycles: 2500, transient_max: 25000,\n"
+                   "           transient_window: 10.0}\n")
 
 
 @pytest.fixture
@@ -96,21 +108,15 @@ def emulator(tmp_path):
 
 
 def test_two_processes_run_in_real_time_without_a_fault(tmp_path, emulator):
-    cfg = rehearsal_config(tmp_path)
+    # the node's timeouts at their longest too, so that a stall does not send the valve node to
+    # its safe state (rightly, and a fault of the loop then)
+    cfg = rehearsal_config(tmp_path, can="  heartbeat_timeout: 5.0\n  valve_node: {command_timeout: 1.0}\n",
+                           extra=STALLS_NO_FAULT)
     emu = emulator(cfg)
     run = subprocess.run(PNEUCTL + ["run", "--config", str(cfg), "--duration", "3", "--record",
                                     str(tmp_path / "rec")], cwd=REPO, capture_output=True, text=True, timeout=120)
     summary = json.loads((tmp_path / "rec" / "summary.json").read_text())
-    # 0; or 3 when the host stalled the VM long enough for a lateness fault (as tests/test_run_cli.py
-    # allows for the sil driver), or for longer than the valve node's command timeout, so that
-    # the node rightly went safe by itself (the stall is in the summary's worst lateness): no
-    # fault of the CAN path itself
-    node_ms = 150.0  # the valve node's command timeout in the rehearsal config
-    host_stall = run.returncode == 3 and all(
-        re.search(r"ms late|consecutive late cycles", c)
-        or ("valve node is in TIMEOUT" in c and summary["worst_lateness_ms"] >= node_ms)
-        for _, c in summary["faults"])
-    assert run.returncode == 0 or host_stall, run.stdout + run.stderr
+    assert run.returncode == 0 and summary["faults"] == [], run.stdout + run.stderr
     emu.wait_for("OPERATIONAL (reset by the host)")
     emu.wait_for("host disconnected")
     assert emu.stop() == 0
@@ -130,7 +136,8 @@ def test_two_processes_run_in_real_time_without_a_fault(tmp_path, emulator):
 
 
 def test_the_valve_node_goes_safe_when_the_loop_is_killed(tmp_path, emulator):
-    cfg = rehearsal_config(tmp_path)
+    # hold: the loop runs until it is killed, whatever a stall made of it before
+    cfg = rehearsal_config(tmp_path, extra=STALLS_NO_FAULT.replace("{", "{on_fault: hold, ", 1))
     emu = emulator(cfg)
     loop = Proc(PNEUCTL + ["run", "--config", str(cfg), "--duration", "60"])
     try:
@@ -146,9 +153,26 @@ def test_the_valve_node_goes_safe_when_the_loop_is_killed(tmp_path, emulator):
         if loop.p.poll() is None:
             loop.p.kill()
         loop.stop()
+        # its operator server sees the link close and exits; until then it still listens, and
+        # the next loop of this config would refuse to start (a listener that holds no lock)
+        path, end = str(socket_path(load_config(cfg))), time.monotonic() + WAIT
+        while _answers(path):
+            assert time.monotonic() < end, "the killed loop's server process outlived it"
+            time.sleep(0.05)
     # the node holds it: a new loop must reset it (and does, at its activation)
     emu.stop()
     assert "valve node TIMEOUT, valves 5.000/5.000 V" in emu.wait_for("emulate-can: stopped")
+
+
+def _answers(path: str) -> bool:
+    s = socket.socket(socket.AF_UNIX)
+    try:
+        s.connect(path)
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
 
 
 def _has_vcan() -> str | None:

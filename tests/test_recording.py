@@ -224,38 +224,44 @@ def test_write_error_is_a_fault(cfg, tmp_path):
 # --- events of a real-time run (structlog JSON lines) -----------------------------------------
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def rt_run(tmp_path_factory):
     """A short real-time SIL run with a fault, a refused and an accepted reset (in-process,
-    normal scheduling, lateness tolerant so only the injected fault latches)."""
+    lateness tolerant so only the injected fault latches; SCHED_FIFO as `pneuctl run` has it,
+    without mlockall and spin: at normal scheduling, beside another test run's SCHED_FIFO
+    loops, the loop ran a tenth of its cycles and the plant, open-loop through the skips, left
+    its soft limits)."""
     d = tmp_path_factory.mktemp("rt")
     f = d / "rt.yaml"
     f.write_text(f"extends: {SIL_YAML}\n"
                  "name: events-test\n"
-                 "loop: {realtime: {priority: 0, lock_memory: false, cpu_dma_latency: null}}\n"
+                 "loop: {realtime: {lock_memory: false, cpu_dma_latency: null, spin_time: 0}}\n"
                  "supervisor: {realign_time: 0.05}\n"
                  "watchdog: {on_fault: hold, late_max: 10.0, late_cycles: 10000000}\n"
-                 "sil: {faults: [{at: 0.1, kind: timeout, duration: 0.05}]}\n")
+                 "sil: {faults: [{at: 0.1, kind: timeout, duration: 0.1}]}\n")
     cfg = load_config(f)
     Ts = cfg.loop.period
     class Resets:
-        """Two resets: one while the cause is present, one after (k Ts follows the wall clock
-        here; the margins are tens of ms)."""
+        """Two resets: one while the cause is present, one once it is gone. Asked by what the
+        watchdog judged the cycle before, not at fixed times: k Ts follows the wall clock here,
+        and a host stall skips cycles (by 100 ms and more on these VMs)."""
 
         def __init__(self):
             self.asked: list[int] = []
 
         def attach(self, session):
+            self.wd = session.loop.watchdog
             self.loop = session.loop
 
         def __call__(self, k, t):
-            if (t >= 0.125 and len(self.asked) == 0) or (t >= 0.2 and len(self.asked) == 1):
+            wd = self.wd
+            if wd.fault is not None and (wd.current is not None) == (len(self.asked) == 0) and len(self.asked) < 2:
                 self.asked.append(k)
                 self.loop.submit(commands.Reset(), "reset", source="test")
 
     hook = Resets()
     rec = d / "rec"
-    s = run(cfg, 0.4, rec, before_cycle=hook, config_file=str(f))
+    s = run(cfg, 0.6, rec, before_cycle=hook, config_file=str(f))
     return s, rec, hook.asked, Ts
 
 
@@ -272,11 +278,11 @@ def test_event_lines_parse_and_cover_the_run(rt_run):
     for n in ("transition", "fault", "command", "fault cleared"):
         assert n in names, n
     start = events[0]
-    assert start["driver"] == "sil" and start["period_ms"] == pytest.approx(0.4) and start["duration_s"] == 0.4
+    assert start["driver"] == "sil" and start["period_ms"] == pytest.approx(0.4) and start["duration_s"] == 0.6
     assert start["record"] == str(rec) and start["level"] == "info"
     fault = next(e for e in events if e["event"] == "fault")
     assert fault["cause"] == "sensor timeout" and fault["level"] == "warning"
-    assert 0.09 <= fault["t"] <= 0.15
+    assert 0.09 <= fault["t"] <= 0.2
     resets = [e for e in events if e["event"] == "command"]
     assert [(r["command"], r["source"], r["accepted"]) for r in resets] == [("reset", "test", False),
                                                                           ("reset", "test", True)]
@@ -305,7 +311,8 @@ def test_rt_run_recording_matches_the_events(rt_run):
     assert tel["state"][-1] == State.TRACKING
     summary = json.loads((rec / "summary.json").read_text())
     assert summary["faults"] == [[pytest.approx(tel["t"][i0]), "sensor timeout"]]
-    assert summary["realtime_applied"] == ["timer slack 1 ns"]
+    # SCHED_FIFO where this user may have it; neither mlockall nor the wake-up latency request
+    assert [a for a in summary["realtime_applied"] if not a.startswith("SCHED_FIFO")] == ["timer slack 1 ns"]
     assert tel.meta["kind"] == "run" and tel.meta["config"]["name"] == "events-test"
 
 

@@ -11,6 +11,7 @@ import json
 import os
 import re
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -21,15 +22,17 @@ import pytest
 from click.testing import CliRunner
 
 from pneuctl.cli import main
+from pneuctl.config import load_config
 from pneuctl.control.supervisor import STATE_NAMES, State
 from pneuctl.recording.events import read_events
 from pneuctl.recording.telemetry import FILE_NAME, load, read_header
+from pneuctl.runtime.opsocket import socket_path
 
 REPO = Path(__file__).resolve().parent.parent
 PNEUCTL = str(Path(sys.executable).with_name("pneuctl"))
 SIL_YAML = REPO / "config" / "sil.yaml"
 Ts = 4.0e-4
-TIMEOUT = 60
+TIMEOUT = 120  # s: an upper bound on a busy host (a 2 s run took 12 beside other test runs), never a measurement
 
 
 def pneuctl(*args: str, timeout: float = TIMEOUT) -> subprocess.CompletedProcess:
@@ -81,7 +84,7 @@ def check_rows(tel, summary: dict, final: bool = True) -> np.ndarray:
 # --- a recorded 2 s run ----------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def recorded(tmp_path_factory):
     d = tmp_path_factory.mktemp("run") / "rec"
     p = pneuctl("run", "--config", "config/sil.yaml", "--duration", "2", "--record", d)
@@ -112,7 +115,9 @@ def test_run_recording_files(recorded):
     n = int(round(2 / Ts))
     if summary["stopped_by"] == "duration":
         assert k[-1] + 1 <= n
-        assert k[-1] + 1 >= n - 250  # only a final skip (a stall of the last 0.1 s) is not counted
+        # the exit path's row is at the first slot the clock reached at or past the duration,
+        # however long a stall before it lasted (a final skip is not counted as missed)
+        assert round(tel["t"][-1] / Ts) >= n
         assert summary["cycles"] > n // 2
     assert tel.meta["kind"] == "run" and tel.meta["driver"] == "sil" and tel.meta["period"] == Ts
     assert tel.meta["config_file"] == "config/sil.yaml"
@@ -231,6 +236,24 @@ def test_sigterm_stops_cleanly(tmp_path):
     assert ev[0]["event"] == "start" and ev[-1]["event"] == "stop" and ev[-1]["reason"] == "SIGTERM"
 
 
+def _wait_for_its_server_to_go(cfg: Path) -> None:
+    """The operator server process of a loop killed with kill -9 sees its link close and exits;
+    until then it still listens, and the next loop on that socket would refuse to start (a
+    listener that holds no lock), so a test that kills a loop waits for it."""
+    path = str(socket_path(load_config(cfg)))
+    end = time.monotonic() + TIMEOUT
+    while True:
+        s = socket.socket(socket.AF_UNIX)
+        try:
+            s.connect(path)
+        except OSError:
+            return
+        finally:
+            s.close()
+        assert time.monotonic() < end, "the killed loop's server process outlived it"
+        time.sleep(0.05)
+
+
 def test_kill_9_leaves_a_loadable_recording(tmp_path):
     rec = tmp_path / "rec"
     proc, log = _start(tmp_path, "config/sil.yaml", rec)
@@ -242,6 +265,7 @@ def test_kill_9_leaves_a_loadable_recording(tmp_path):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        _wait_for_its_server_to_go(SIL_YAML)
     summary = {}
     if rc == -signal.SIGKILL:
         assert not (rec / "summary.json").exists()
