@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from pneuctl.config import load_config
-from pneuctl.runtime.opsocket import socket_path
+from pneuctl.operator.endpoint import socket_path
 
 REPO = Path(__file__).resolve().parent.parent
 PNEUCTL = [sys.executable, "-m", "pneuctl.cli"]
