@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hal.contract import ALL_VALID  # noqa: E402
-from pneuctl.config import Config  # noqa: E402
+from pneuctl.config import config_model  # noqa: E402
 from pneuctl.control.cycle import RUN, ControlCycle  # noqa: E402
 from pneuctl.runtime import step  # noqa: E402
 from pneuctl.runtime.watchdog import CAUSE, WK, WROTE, Watchdog  # noqa: E402
@@ -36,7 +36,7 @@ from tests.reference import parity  # noqa: E402
 
 WINDOW = 1000
 PERIOD_NS = 400_000
-KINDS = ("one step", "two calls")
+KINDS = ("new", "reference")  # new: the loop's one step; reference: the two compiled calls from Python
 
 
 def main() -> None:
@@ -45,7 +45,7 @@ def main() -> None:
     args = ap.parse_args()
 
     rec, configs = parity.load()
-    cfg = Config.model_validate(configs["contact-loss"])
+    cfg = config_model().model_validate(configs["contact-loss"])
     seq = [c for c in parity.calls(rec, "contact-loss") if c[0] == "step"]
     n_rec = len(seq)
     print(f"inputs: {n_rec} recorded cycles of contact-loss, {args.cycles} measured per kind, alternating in "
@@ -74,7 +74,7 @@ def main() -> None:
                     now = i * PERIOD_NS
                     t = i * 4e-4
                     ev = WROTE if i else 0
-                    if name == "one step":
+                    if name == "new":
                         t0 = perf()
                         w, _tr, u1, u2 = one(wmem, cmem, ev, 0, i + 1, ALL_VALID, p11, p12, p21, p22, x1, x2, 0, now, t,
                                              q_d2, tau_d_f, k_imp, d_imp, True)
@@ -91,9 +91,9 @@ def main() -> None:
                     if w & CAUSE:
                         raise SystemExit(f"{name}: the watchdog refused recorded cycle {i}: {wd.text(w)}")
                     tl.append(t1 - t0)
-    print("one step: the loop's compiled step; two calls: the watchdog's judge, then the cycle's step, from Python")
+    print("new: the loop's one compiled step; reference: the watchdog's judge, then the cycle's step, from Python")
     res = report(times, KINDS, "the loop's compute of a clean cycle")
-    print(f"compute median: {res['one step'][0]:.2f} us (two calls: {res['two calls'][0]:.2f} us)")
+    print(f"compute median: {res['new'][0]:.2f} us (two calls: {res['reference'][0]:.2f} us)")
 
 
 if __name__ == "__main__":

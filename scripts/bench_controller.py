@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from hal.contract import SensorSample  # noqa: E402
-from pneuctl.config import Config  # noqa: E402
+from pneuctl.config import config_model  # noqa: E402
 from pneuctl.control.cycle import ControlCycle, safe_command_of  # noqa: E402
 from pneuctl.system.realtime import GcFreeze  # noqa: E402
 from scripts._benchstats import report  # noqa: E402
@@ -41,7 +41,7 @@ def main() -> None:
     args = ap.parse_args()
 
     rec, configs = parity.load()
-    cfg = Config.model_validate(configs["contact-loss"])
+    cfg = config_model().model_validate(configs["contact-loss"])
     seq = [c for c in parity.calls(rec, "contact-loss") if c[0] == "step"]
     samples = []
     for _op, k, sv, _spv, _u, _c in seq:
