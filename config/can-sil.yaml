@@ -18,9 +18,9 @@ can:
   data_bitrate: 5000000
   dbc: can/pneuctl.dbc
   rx_timeout: 1.0e-4
-  # The development VMs stall a process for 5-100 ms now and then (DESIGN.md 7); here that is
-  # the loop or the emulator, so the node's timeouts are set above that: on a rig keep them
-  # short (a valve node times out in ~10-20 ms, a dead node is seen in 2-5 heartbeats).
+  # The development VMs stall a process for 5-100 ms now and then (docs/design.md, "Timing on
+  # our machines"); here that is the loop or the emulator, so the node's timeouts are set above
+  # that: on a rig keep them short (a valve node times out in ~10-20 ms, a dead node is seen in 2-5 heartbeats).
   heartbeat_timeout: 0.2
   valve_node:
     command_timeout: 0.15

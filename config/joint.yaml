@@ -1,4 +1,4 @@
-# The physical parameter set of the joint (DESIGN.md section 5). SI units, pressures absolute.
+# The physical parameter set of the joint (docs/design.md, "Parameters"). SI units, pressures absolute.
 # Values marked "assumed" are not given by the paper (its ref. [13] holds the rig's numbers);
 # they form a self-consistent set close to the described hardware.
 loop:

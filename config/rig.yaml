@@ -32,7 +32,8 @@ daqmx:
     x1:
       counter: Dev1/ctr0            # PLACEHOLDER
       decoding: x4
-      distance_per_pulse: 4.0e-6    # m per encoder period: 1 um per tick with x4 (assumed, DESIGN.md 5)
+      # m per encoder period: 1 um per tick with x4 (assumed, docs/design.md, "Parameters")
+      distance_per_pulse: 4.0e-6
       position_at_start: 0.0        # the pistons are at mid stroke (q = 0) when the run starts
       invert: false
     x2:

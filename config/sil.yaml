@@ -25,8 +25,8 @@ sil:
     damping: 50.0           # paper
 
 # Lateness policy for SIL on the development VMs: their host stalls the guest for 5-100 ms
-# now and then (DESIGN.md 7), which is no hazard for a simulated plant (it advances by the
-# time that really passed). Late cycles are still counted and logged. A rig config keeps the
+# now and then (docs/design.md, "Timing on our machines"), which is no hazard for a simulated
+# plant (it advances by the time that really passed). Late cycles are still counted and logged. A rig config keeps the
 # defaults (late_max 5 ms, late_cycles 25).
 watchdog:
   late_max: 0.1

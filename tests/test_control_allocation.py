@@ -65,7 +65,8 @@ def test_saturation_flag(alloc):
 
 def test_default_pretension_gives_the_full_paper_range():
     a = ForceAllocation(R, F_MIN, F_MAX, 0.5 * (F_MIN + F_MAX))
-    assert a.tau_max == pytest.approx(0.522, abs=1e-12)  # r (F_max - F_min), DESIGN.md 5
+    # r (F_max - F_min), docs/design.md, "Parameters"
+    assert a.tau_max == pytest.approx(0.522, abs=1e-12)
 
 
 def test_pretension_outside_the_range_is_rejected():

@@ -1,4 +1,5 @@
-"""Sliding-mode force control per cylinder (DESIGN.md 6), in closed loop with the SIL plant.
+"""Sliding-mode force control per cylinder (docs/design.md, "The sliding-mode force
+controller"), in closed loop with the SIL plant.
 
 The joint is locked (a clamped link), so each cylinder's tension can follow its own desired
 value; the controller sees only the plant's sensors (noisy, quantised pressures and encoders),

@@ -1,4 +1,5 @@
-"""Joint impedance (9): tau = k (q_d - q) - d q' + g_hat(q), and d_imp as a damping ratio (DESIGN.md 4.3)."""
+"""Joint impedance (9): tau = k (q_d - q) - d q' + g_hat(q), and d_imp as a damping ratio
+(docs/design.md, "Traps in the paper", 3)."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Generalized momentum observer (12), standard sign (DESIGN.md 4.1).
+"""Generalized momentum observer (12), standard sign (docs/design.md, "Traps in the paper", 1).
 
 The observer is fed the signals of a rigid joint J_c q'' = tau_m - g(q) + tau_ext that is
 integrated here, finely (RK4 at Ts / 20) and independently of the observer, with a known

@@ -1,4 +1,4 @@
-"""Shaping function rho (24)-(25) with its intent (DESIGN.md 4.2):
+"""Shaping function rho (24)-(25) with its intent (docs/design.md, "Traps in the paper", 2):
 1 up to the band past the set point in the push direction, a raised cosine to 0 over the
 next `width`, 0 beyond; 1 while resting on a contact (the link is before the set point)."""
 

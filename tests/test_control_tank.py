@@ -1,4 +1,4 @@
-"""Energy tank (17)-(22) in energy form (DESIGN.md 4.4):
+"""Energy tank (17)-(22) in energy form (docs/design.md, "Traps in the paper", 4):
 
     dT/dt = beta (d q'^2 - gamma q' Gamma) - (1 - gamma) q' Gamma,  gamma = 1 iff q' Gamma < 0,
 

@@ -39,7 +39,7 @@ def both(fn):
 
 def test_constants_match_textbook(params):
     assert params.r_crit == pytest.approx(R_CRIT, rel=1e-14)
-    assert params.r_crit == pytest.approx(0.5283, abs=1e-4)  # DESIGN.md section 5
+    assert params.r_crit == pytest.approx(0.5283, abs=1e-4)  # docs/design.md, "Parameters"
     assert params.C1 == pytest.approx(C1_BOOK, rel=1e-14)
     assert params.C1 == pytest.approx(0.040418, abs=1e-6)
     assert params.C2 == pytest.approx(C2_BOOK, rel=1e-14)

@@ -35,7 +35,7 @@ def test_all_shipped_scenarios_are_covered():
             "torque-step"} <= set(NAMES)
 
 
-# --- passivity from telemetry alone (DESIGN.md 4.4) -----------------------------------------
+# --- passivity from telemetry alone (docs/design.md, "Traps in the paper", 4) ----------------
 
 
 def tank_config(tel):
@@ -106,7 +106,7 @@ def test_contact_loss_exercises_the_lower_bound(runs):
     assert np.any(tel["Gamma"] != tel["rho"] * tel["tau_trq"])
 
 
-# --- the sign of the torque loop (DESIGN.md 4.1) ---------------------------------------------
+# --- the sign of the torque loop (docs/design.md, "Traps in the paper", 1) --------------------
 
 
 def test_raising_the_desired_contact_torque_raises_the_true_one(runs):

@@ -1,4 +1,5 @@
-"""Telemetry recordings (DESIGN.md 10) and the `pneuctl sim` command that writes them."""
+"""Telemetry recordings (docs/design.md, "Telemetry file format") and the `pneuctl sim`
+command that writes them."""
 
 from __future__ import annotations
 

@@ -4,8 +4,9 @@ name: contact-loss
 description: unified torque/impedance control with a sudden contact loss (paper Fig. 11a)
 config: ../sil.yaml
 # paper section IV-A simulation parameters: k_imp 0.25 N m/rad, d_imp 0.7 (read as a damping
-# ratio, DESIGN.md 4.3), PID 0.56 / 0.03 s / 180 1/s, K_O 40 1/s, band 0.01 rad, d_max 0.05 rad,
-# eps 1 deg, lambda 2000, threshold 0.15 N m for 0.2 s: all are the config defaults.
+# ratio, docs/design.md, "Traps in the paper", 3), PID 0.56 / 0.03 s / 180 1/s, K_O 40 1/s,
+# band 0.01 rad, d_max 0.05 rad, eps 1 deg, lambda 2000, threshold 0.15 N m for 0.2 s: all are
+# the config defaults.
 overrides:
   controller:
     impedance: {stiffness: 0.25, damping_ratio: 0.7}

@@ -1,4 +1,5 @@
-"""Per-cylinder sliding-mode force control (DESIGN.md section 6, Richer & Hurmuzlu part II).
+"""Per-cylinder sliding-mode force control (Richer & Hurmuzlu, part II;
+docs/design.md, "The sliding-mode force controller").
 
 With the shared physical model (own parameter copy), the tension rate of one cylinder is
 

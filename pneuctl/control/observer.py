@@ -1,6 +1,7 @@
 """Generalized momentum observer (12), with the standard sign.
 
-As printed, (12) converges to -tau_ext (DESIGN.md 4.1). The standard observer
+As printed, (12) converges to -tau_ext (docs/design.md, "Traps in the paper", 1). The
+standard observer
 
     r = K_O (p - p0 - integral(tau_m - g(q) + r) dt),   p = J_c q_dot
 

@@ -1,4 +1,5 @@
-"""The shaping function rho of (24)-(25), implemented with its intent (DESIGN.md 4.2).
+"""The shaping function rho of (24)-(25), implemented with its intent
+(docs/design.md, "Traps in the paper", 2).
 
 Convention: `push` = +1 or -1 is the direction in which the torque controller pushes the
 link (towards the contact); `excursion` = push * (q - q_d) is how far the link has moved past

@@ -1,6 +1,7 @@
 """The energy tank (17)-(22) in energy form, with the lower-bound key and power limiting.
 
-Integrating T = x_t^2 / 2 directly (DESIGN.md 4.4), (17)-(22) with the Dirac structure reduce to
+Integrating T = x_t^2 / 2 directly (docs/design.md, "Traps in the paper", 4), (17)-(22) with
+the Dirac structure reduce to
 
     dT/dt = beta (d_imp q_dot^2 - gamma q_dot Gamma) - (1 - gamma) q_dot Gamma
 

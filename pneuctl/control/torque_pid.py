@@ -1,8 +1,8 @@
 """PID torque control (10)-(11) on the observed external torque.
 
-Sign (DESIGN.md 4.1): tau_ext and the desired contact torque tau_d_f are torques acting
-*on* the joint. Pressing on a contact below the link makes tau_ext > 0; to raise it, the
-motor must push further down. So with e = tau_d_f - tau_ext_hat (11), the commanded torque
+Sign (docs/design.md, "Traps in the paper", 1): tau_ext and the desired contact torque
+tau_d_f are torques acting *on* the joint. Pressing on a contact below the link makes
+tau_ext > 0; to raise it, the motor must push further down. So with e = tau_d_f - tau_ext_hat (11), the commanded torque
 is tau_d,trq = -(K_p e + K_d de/dt + K_i integral e): raising tau_d_f raises the contact force.
 
 `enabled` is the paper's alpha of (10); enabling resets the integral (t_1 = t_0). The

@@ -27,8 +27,8 @@ def tank_balance(tel: Mapping[str, np.ndarray], Ts: float, T0: float | None = No
                  T_u: float | None = None) -> dict[str, float]:
     """Passivity from telemetry, against what the tank did not record itself.
 
-    The energy form (DESIGN.md 4.4) is recomputed from the recorded q_dot, Gamma (the torque
-    actually applied) and d_imp: power drawn max(q_dot Gamma, 0), power stored
+    The energy form (docs/design.md, "Traps in the paper", 4) is recomputed from the
+    recorded q_dot, Gamma (the torque actually applied) and d_imp: power drawn max(q_dot Gamma, 0), power stored
     beta (d_imp q_dot^2 + max(-q_dot Gamma, 0)), storage stopped at T_u. Its integral from
     T(0) must be the recorded T. (Summing the tank's own recorded powers, as an earlier
     version did, cannot fail.) Cycles in which the control chain did not step (FAULT and the

@@ -29,17 +29,17 @@ Console lines have their own thread and queue (pneuctl.recording.console): a con
 whose pipe nobody reads blocks only that thread; telemetry and events.jsonl go on. A
 console failure is `console_error`, not `error`.
 
-GIL (DESIGN.md 7): two more Python threads in the loop's process. Each wake-up of the writer
-is a few attribute reads, one or two slices and one write per span and per file (the writes
-release the GIL while the kernel copies straight from the ring's memory, no tobytes copy);
-events, which need rendering in Python, are rare (transitions, faults, summaries). Run the
-loop inside `switch_interval()` (pneuctl.recording.threads) so that when a recorder thread
-does hold the GIL the loop gets it back within ~0.1 ms instead of CPython's default 5 ms.
-Both threads set their own scheduling when they start (`thread_scheduling`): SCHED_OTHER by
-default, whatever they inherited; `priority=1` makes them SCHED_FIFO just above ordinary
-processes and far below the loop, which keeps a busy machine from preempting them while they
-hold the GIL (priority inversion; pneuctl.recording.threads explains, scripts/bench_recorder.py
-measures).
+GIL (docs/design.md, "Timing on our machines"): two more Python threads in the loop's process.
+Each wake-up of the writer is a few attribute reads, one or two slices and one write per span
+and per file (the writes release the GIL while the kernel copies straight from the ring's
+memory, no tobytes copy); events, which need rendering in Python, are rare (transitions,
+faults, summaries). Run the loop inside `switch_interval()` (pneuctl.recording.threads) so that
+when a recorder thread does hold the GIL the loop gets it back within ~0.1 ms instead of
+CPython's default 5 ms. Both threads set their own scheduling when they start
+(`thread_scheduling`): SCHED_OTHER by default, whatever they inherited; `priority=1` makes them
+SCHED_FIFO just above ordinary processes and far below the loop, which keeps a busy machine
+from preempting them while they hold the GIL (priority inversion; pneuctl.recording.threads
+explains, scripts/bench_recorder.py measures).
 
 Counters are exact; each has one writing thread. After `close()` (all threads done):
 

@@ -1,6 +1,6 @@
 """Telemetry: one row per cycle, columns fixed at start, raw binary that survives a crash.
 
-File layout (DESIGN.md section 10):
+File layout (docs/design.md, "Telemetry file format"):
 
     b"PNEUTLM1" | uint64 LE header length | header (JSON) | padding to 8 bytes | rows ...
 

@@ -15,17 +15,17 @@ priority 1 the recorder threads are still below the loop, but no ordinary proces
 them while they hold the GIL. They use the CPU for microseconds per wake-up, so they starve
 nobody. `scripts/bench_recorder.py` measures both.
 
-The GIL. A background Python thread that wants the GIL while the loop holds it (the loop
-spins in Python before each deadline) waits one switch interval, then forces the loop to hand
-the GIL over; the loop then waits until that thread blocks (a write, a sleep: both release the
-GIL) or uses up its own switch interval. With CPython's default interval of 5 ms
-(DESIGN.md 7) one busy stretch of a background thread can stall the loop by up to 5 ms; with
-a short interval the loop gets the GIL back within about that interval (plus the longest C call
-of the other thread that does not release the GIL). `switch_interval()` lowers it while the
-loop runs. The recorder threads keep their pure-Python work per wake-up small anyway (a few
-attribute reads, one or two slices, one write per contiguous span), so they rarely need more
-than one short turn. A shorter interval costs nothing while only one thread is runnable (the
-interval is only consulted when another thread waits for the GIL).
+The GIL. A background Python thread that wants the GIL while the loop holds it (the loop spins
+in Python before each deadline) waits one switch interval, then forces the loop to hand the GIL
+over; the loop then waits until that thread blocks (a write, a sleep: both release the GIL) or
+uses up its own switch interval. With CPython's default interval of 5 ms (docs/design.md,
+"Timing on our machines") one busy stretch of a background thread can stall the loop by up to
+5 ms; with a short interval the loop gets the GIL back within about that interval (plus the
+longest C call of the other thread that does not release the GIL). `switch_interval()` lowers
+it while the loop runs. The recorder threads keep their pure-Python work per wake-up small
+anyway (a few attribute reads, one or two slices, one write per contiguous span), so they
+rarely need more than one short turn. A shorter interval costs nothing while only one thread is
+runnable (the interval is only consulted when another thread waits for the GIL).
 """
 
 from __future__ import annotations

@@ -8,10 +8,10 @@ sample (`after_read`), because there the hardware's sample clock, not the host, 
 pace.
 
 The real-time clock never sleeps a period; it sleeps until shortly before the absolute
-deadline t0 + k Ts (monotonic clock) and spins the rest (DESIGN.md 7: time.sleep wakes up
-tens of microseconds late at best). A cycle that cannot start before the *next* deadline
-has overrun: the clock skips forward to the first deadline still in the future (no burst
-of catch-up cycles) and reports how many cycles were missed.
+deadline t0 + k Ts (monotonic clock) and spins the rest: time.sleep wakes up tens of
+microseconds late at best (docs/design.md, "Timing on our machines"). A cycle that cannot
+start before the *next* deadline has overrun: the clock skips forward to the first deadline
+still in the future (no burst of catch-up cycles) and reports how many cycles were missed.
 """
 
 from __future__ import annotations

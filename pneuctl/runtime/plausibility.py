@@ -7,8 +7,8 @@ on one rigid tendon loop, the joint's bounded acceleration, sensor noise, and th
 the chambers. Four detectors, each a watchdog cause named by its config key (the cause text
 starts with it, so the event log says which one fired), each on by default:
 
-    encoder_consistency  x_p1 = -x_p2 with rigid tendons (DESIGN 2-3): |x1 + x2| beyond a
-                         few counts (plus the tendons' stretch) is an encoder fault. Catches
+    encoder_consistency  x_p1 = -x_p2 with rigid tendons (docs/design.md, "Conventions"):
+                         |x1 + x2| beyond a few counts (plus the tendons' stretch) is an encoder fault. Catches
                          a frozen, jumping or dead encoder on either side once the joint moves.
     encoder_rate         the step of an encoder in one cycle can grow by at most what the
                          largest torque can accelerate the joint in that cycle, r a_max Ts^2;

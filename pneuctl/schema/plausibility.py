@@ -20,7 +20,8 @@ from pydantic import Field
 from hal.contract import SensorNoise
 from hal.model.params import ModelParams, Strict, plausible
 
-DEFAULT_PERIOD = 4.0e-4  # s: the shipped loop.period (DESIGN 5), for a watchdog built without a config
+# s: the shipped loop.period (docs/design.md, "Parameters"), for a watchdog built without a config
+DEFAULT_PERIOD = 4.0e-4
 STUCK_FALSE_ALARMS_PER_HOUR = 1.0e-3  # target of the derived pressure_stuck.cycles (4 channels)
 NOISE_SIGMAS = 6.0  # a noise bound: a Gaussian exceeds 6 sigma with probability 2e-9 per sample
 DIRECTION_SIGMAS = 3.0  # threshold of a window's change in sigmas of its noise (see direction_threshold)
@@ -33,7 +34,7 @@ _TENTH_OF_STROKE = "a tenth of the stroke: beyond that the check would never fir
 class SensorAssumptions(Strict):
     """The sensors the detectors assume. Fields left out come from the sensors the driver
     declares when it does (`Driver.sensor_noise`; a simulated driver: `sil.sensors`), otherwise
-    from the shipped sensors (DESIGN 5)."""
+    from the shipped sensors (docs/design.md, "Parameters")."""
 
     pressure_resolution: Annotated[float | None, plausible(None, 1.0e4, "0.1 bar per ADC step is a 7-bit "
                                    "converter on a 10 bar sensor")] = Field(
@@ -83,8 +84,8 @@ class PressureDirectionConfig(Strict):
         "steps; at most 10 bar")
 
 
-# the shipped sensors (DESIGN 5): 16 bits over 0 .. 10 bar abs, 0.1 % of that as noise, 1 um
-# encoders; the defaults of the simulated plant's `sil.sensors` (a test keeps the two equal)
+# the shipped sensors (docs/design.md, "Parameters"): 16 bits over 0 .. 10 bar abs, 0.1 % of
+# that as noise, 1 um encoders; the defaults of the simulated plant's `sil.sensors` (a test keeps the two equal)
 SHIPPED_SENSORS = SensorNoise(pressure_resolution=(1.0e6 - 0.0) / (2 ** 16 - 1), pressure_noise=1000.0,
                               encoder_resolution=1.0e-6, encoder_noise=0.0)
 
