@@ -3,13 +3,13 @@
 
 Inputs are recorded: the calls the loop made on the cycle in config/scenarios/contact-loss.yaml
 (tracking, contact, torque control, contact loss, hold, realign), as stored for the parity
-test (tests/data/parity_pre13.npz), replayed sample by sample with their set points.
+test (tests/data/cycle_inputs.npz), replayed sample by sample with their set points.
 
-Reference, measured in the same run: the cycle as it was before issue 13 compiled it, kept
-frozen as the parity reference (tests/reference/control_pre13). The two alternate in windows
-of WINDOW cycles, each replaying the same stretch of the recording from its own state, so
-host noise (the other sessions on this machine, frequency changes) lands on both alike. The
-garbage collector is frozen and off, as in the real-time loop.
+Reference, measured in the same run: the cycle as it was before it was compiled (commit
+ab08b21), kept frozen as the parity reference (tests/reference/control_pre13). The two
+alternate in windows of WINDOW cycles, each replaying the same stretch of the recording from
+its own state, so host noise (the other sessions on this machine, frequency changes) lands on
+both alike. The garbage collector is frozen and off, as in the real-time loop.
 
     .venv/bin/python scripts/bench_controller.py [--cycles 100000]
 """

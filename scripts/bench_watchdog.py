@@ -6,8 +6,8 @@ config/scenarios/contact-loss.yaml (tracking, contact, torque control, contact l
 realign; every check on, no fault), replayed cycle by cycle: the sample with its lateness and
 start time, then the command the cycle wrote.
 
-Reference, measured in the same run: the watchdog as it was before issue 13 compiled its
-check, kept frozen as the parity reference (tests/reference/watchdog_pre). The two alternate
+Reference, measured in the same run: the watchdog as it was before its check was compiled
+(commit 574f8dc), kept frozen as the parity reference (tests/reference/watchdog_pre). The two alternate
 in windows of WINDOW cycles, each replaying the same stretch of the recording from its own
 state, so host noise lands on both alike. The garbage collector is frozen and off, as in the
 real-time loop.

@@ -1,13 +1,14 @@
 #!/usr/bin/env python3
-"""Detection times and false alarms of the sensor plausibility checks (issue 8, section 1).
+"""Detection times and false alarms of the sensor plausibility checks.
 
 Two measurements, in SIL lockstep through the same session and loop as `pneuctl sim`:
 
 1. Detection time per detector and fault kind. A short run per case: the link at rest,
-   moving (to 0.3 rad over 1 s, as in the issue), or pressing on a contact under torque
-   control; the fault starts at a fixed time; each detector alone (the others off; the
-   watchdog's plain checks of status, range and NaN always on), then all together. The
-   time is from the fault's first sample to the cycle the fault latched, in cycles and ms.
+   moving (to 0.3 rad over 1 s, as in tests/test_stuck_sensors.py), or pressing on a contact
+   under torque control; the fault starts at a fixed time; each detector alone (the others
+   off; the watchdog's plain checks of status, range and NaN always on), then all together.
+   The time is from the fault's first sample to the cycle the fault latched, in cycles
+   and ms.
    Fault kinds: the SIL injector's freeze, spike, drop and nan, plus two the injector does
    not have, applied to the loop's sample by the per-cycle hook (after the read, before the
    watchdog judges it): `dead` (an encoder that reads 0 with a clean status) and `mirror`

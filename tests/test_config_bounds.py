@@ -1,4 +1,4 @@
-"""Inputs that could hang or exhaust memory are refused, cleanly and quickly (issue 8, section 4).
+"""Inputs that could hang or exhaust memory are refused, cleanly and quickly.
 
 Every config file is a regular `*.yaml`/`*.yml` file of at most 256 KiB, checked with
 `os.stat` before it is opened (and opened non-blocking), so a FIFO or a device never blocks

@@ -1,4 +1,4 @@
-""""ok" means it runs: every config that `check-config` accepts can start (issue 8, section 5).
+""""ok" means it runs: every config that `check-config` accepts can start.
 
 The reproduced cases (each passed `check-config`, then `sim` crashed or ran on nonsense), and a
 property test: configs with values sampled across every physical field's accepted range

@@ -1,4 +1,4 @@
-"""The force controller's models of the valve (issue 9): the closing paths' centre leak and
+"""The force controller's models of the valve: the closing paths' centre leak and
 the spool lag, tested against the plant's own equations and in closed loop with the plant.
 
 The limit cycle these remove: on a locked joint the plain law's closed force loop F_t / F_d

@@ -1,14 +1,14 @@
 """The compiled control cycle against the cycle as it was before it was compiled, live, on recorded inputs.
 
-tests/data/cycle_inputs.npz holds every call the loop made on the ControlCycle in three
-shipped scenarios (contact-loss, fault-reset, torque-step) and an injected run (NaN and
-+-inf in samples and set points, transient holds, a fault and its reset), recorded by
+tests/data/cycle_inputs.npz holds every call the loop made on the ControlCycle in three shipped
+scenarios (contact-loss, fault-reset, torque-step) and an injected run (NaN and +-inf in
+samples and set points, transient holds, a fault and its reset), recorded by
 tests/reference/record_parity.py, with the config frozen beside it. The inputs are replayed
-through today's cycle and through the frozen pre-change package (tests/reference/control_pre13)
-in the same process: after every call every telemetry control channel must be bit-identical
-(a NaN counts as one value, its bits being no result), and the supervisor's transitions
-identical to the letter. No output bits are stored: numba compiles for the host CPU, so bits
-are compared only between two computations made here.
+through today's cycle and through the package as it was before the cycle was compiled (commit
+ab08b21), frozen in tests/reference/control_pre13, in the same process: after every call every
+telemetry control channel must be bit-identical (a NaN counts as one value, its bits being no
+result), and the supervisor's transitions identical to the letter. No output bits are stored:
+numba compiles for the host CPU, so bits are compared only between two computations made here.
 """
 
 from __future__ import annotations

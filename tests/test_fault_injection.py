@@ -1,4 +1,4 @@
-"""Faults never corrupt the control state (issue: one NaN sample disabled the energy tank).
+"""Faults never corrupt the control state (one NaN sample once disabled the energy tank).
 
 The loop judges each sample before the control step, every block refuses non-finite input,
 and a cleared reset puts every block in a defined state. Checked two ways: the reproduced

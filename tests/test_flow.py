@@ -203,7 +203,7 @@ def test_pressure_rate_physics(make_params):
     assert gas.pressure_rate(p, V, dV, 0.0, 0.0, P) / p == pytest.approx(-1.2 * dV / V, rel=1e-12)
 
 
-# --- the valve against its datasheet (issue 9) ----------------------------------------------
+# --- the valve against its datasheet ----------------------------------------------------------
 
 ANR_PRESSURE = 1.0e5  # ISO 8778 standard reference atmosphere: 100 kPa, 20 C
 ANR_TEMPERATURE = 293.15

@@ -1,8 +1,9 @@
 """Every value that reaches the joint is checked against its limits before anything runs
 (pneuctl/control/limits.py): the config's set points and impedance, scenario trajectories,
-torque profiles, commands and timed events; the reproduced cases of the safety issue each
-give one line naming the field, the value and the limit; a value at a limit as shown is
-accepted. And the safe command must lie in the valve's range at its closed centre."""
+torque profiles, commands and timed events; the reproduced cases of values that once got
+through unchecked each give one line naming the field, the value and the limit; a value at a
+limit as shown is accepted. And the safe command must lie in the valve's range at its closed
+centre."""
 
 from __future__ import annotations
 

@@ -1,5 +1,6 @@
 """The shipped SIL scenarios (config/scenarios/): passivity from telemetry alone, the sign of
-the torque loop, the issue's targets, and determinism. Every scenario is run once per module."""
+the torque loop, the control chain's targets, and determinism. Every scenario is run once per
+module."""
 
 from __future__ import annotations
 
@@ -150,13 +151,14 @@ def test_observer_reports_the_true_contact_torque_with_its_sign(runs):
     assert np.corrcoef(tel["tau_ext_hat"][sel], tel["tau_contact"][sel])[0, 1] > 0.9
 
 
-# --- the issue's targets ------------------------------------------------------------------------
+# --- the control chain's targets ----------------------------------------------------------------
 
 
 def test_contact_loss_targets(runs):
-    """Issue 9: travel no worse than before (0.144 rad), the return's overshoot past q_d at most
-    8 % of the travel (an ideal damping ratio of 0.7 gives 4.6 %; the plain force loop gave
-    16 %), settled within 0.01 rad of q_d for good by 0.20 s after the loss (0.23 s before)."""
+    """Travel no worse than with the plain force loop (0.144 rad), the return's overshoot past q_d
+    at most 8 % of the travel (an ideal damping ratio of 0.7 gives 4.6 %; the plain force loop
+    gave 16 %), settled within 0.01 rad of q_d for good by 0.20 s after the loss (0.23 s
+    before)."""
     tel, m = runs["contact-loss"][2], runs["contact-loss"][1].metrics
     T0, T_l, T_u, Ts = tank_config(tel)
     assert m["travel_rad"] <= 0.144
@@ -222,7 +224,7 @@ def test_tank_balance_is_checked_against_independent_channels(runs):
 @pytest.mark.parametrize("name,lag,ratio", [("torque-sine-2hz", (-4.5, 4.5), (0.98, 1.02)),
                                             ("torque-sine-5hz", (-14.1, 14.1), (0.9, 1.1))])
 def test_sine_tracking_targets(runs, name, lag, ratio):
-    """Issue 9, on the true contact torque: the residual after the fitted sine (the 71 Hz limit
+    """On the true contact torque: the residual after the fitted sine (the 71 Hz limit
     cycle was 10.1 / 7.9 mN m rms at 2 / 5 Hz) at most 2 mN m, the tension ripple at most
     0.15 N (was 0.3-0.4 N); amplitude and phase within the earlier 1.016 / 4.3 deg and
     1.086 / 14.1 deg (5 Hz amplitude: see README, Results)."""
@@ -287,7 +289,7 @@ def test_every_run_completes(runs, name):
 @pytest.mark.parametrize("name", NAMES)
 def test_no_false_alarm_of_the_sensor_checks(runs, name):
     """The shipped scenarios with the shipped noise raise no fault but the injected ones (the
-    plausibility checks, issue 8: longer runs in scripts/detector_stats.py)."""
+    plausibility checks: longer runs in scripts/detector_stats.py)."""
     ls, run, tel = runs[name]
     injected = {f.at for f in ls.config.sil.faults}
     for t, cause in run.result.faults:

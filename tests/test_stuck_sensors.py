@@ -1,5 +1,5 @@
-"""The reproduced cases of issue 8, section 1 ("stuck sensors are never detected"), through
-the same loop and session as `pneuctl sim` (lockstep SIL, so cycle numbers are exact).
+"""Stuck sensors the watchdog used to miss, reproduced through the same loop and session as
+`pneuctl sim` (lockstep SIL, so cycle numbers are exact).
 
 Before the plausibility checks each of these ran to the end without a fault: the frozen
 encoder left the measured angle 17 degrees from the true one, the frozen pressure passed
@@ -28,7 +28,7 @@ SAFE = (5.0, 5.0)  # the default plant.valve.safe_voltage
 
 
 def move_with(tmp_path: Path, name: str, faults: list, duration: float = 1.2):
-    """The issue's scenario: move to 0.3 rad over 1 s, with `faults`; hold in FAULT (so the
+    """The reproduction's scenario: move to 0.3 rad over 1 s, with `faults`; hold in FAULT (so the
     whole run is recorded) instead of stopping."""
     sc = {"name": name, "config": str(REPO / "config" / "sil.yaml"), "duration": duration, "seed": 1,
           "overrides": {"watchdog": {"on_fault": "hold"}},

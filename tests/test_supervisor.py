@@ -244,7 +244,7 @@ def free_tracking(tmp_path_factory):
         "name": "free-fast", "duration": 4.0,
         "trajectory": {"start": 0.0, "segments": [
             {"hold": 0.3},
-            # with the datasheet valve (c_f A_max 1.67 mm^2, issue 9) a 1.8 rad swing in 0.4 s
+            # with the datasheet valve (c_f A_max 1.67 mm^2) a 1.8 rad swing in 0.4 s
             # compresses a rod side past supply + 0.5 bar (the watchdog's bound) faster than the
             # valve can vent it: 0.5 s is still > 5 rad/s
             {"repeat": 3, "segments": [{"move_to": 0.9, "duration": 0.3}, {"move_to": -0.9, "duration": 0.5},

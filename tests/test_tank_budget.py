@@ -1,4 +1,4 @@
-"""The tank's budget over a long task (issue 9): the scenarios in config/scenarios/budget/ run
+"""The tank's budget over a long task: the scenarios in config/scenarios/budget/ run
 60 s (README, Results, has their numbers); here a part of the soft-contact one, long enough
 for the tank to run dry, checks that running dry is visible and stays passive."""
 

@@ -2,7 +2,7 @@
 
 A NaN compares False with everything, so it slips through every limit written as a
 comparison: `p > available` is False for NaN, and one NaN sample once turned the energy
-tank's T into NaN and switched its limiting off for the rest of a run (issue 7). So each
+tank's T into NaN and switched its limiting off for the rest of a run. So each
 block checks its per-cycle inputs before it touches its state; given a NaN or +-inf it keeps
 its state bit-for-bit and returns a defined safe value (each module says which and why).
 A refused cycle is then exactly a skipped one: the run afterwards is the run without it.

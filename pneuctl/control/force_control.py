@@ -13,7 +13,7 @@ Surface S = F - F_d. Demand v = dF_d/dt - f - lambda S - K sat(S / Phi). The dir
 sigma = sign(v), the area |v| / g_sigma, mapped through the valve's inverse area curve to a
 spool position and a voltage around the centre. Phi is the boundary layer against chattering.
 
-Two additions to the plain law (issue 9), both from the shared model, both switchable, both
+Two additions to the plain law, both from the shared model, both switchable, both
 on by default:
 
 - `leak_model`: the area curve is inverted for all four paths of the spool (hal.model.valve.

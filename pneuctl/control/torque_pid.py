@@ -11,7 +11,7 @@ direction the error pushes (conditional integration), and is clamped to the torq
 The derivative acts on the error through a first-order low-pass (an addition to the paper).
 Through the observer the D path has a high-frequency loop gain of K_d K_O (1.2 with the
 paper's numbers). With the plain sliding-mode force loop, whose closed loop peaked at
-70-80 Hz (gain 2-5, issue 9), that sustained an ~80 Hz oscillation without the filter and a
+70-80 Hz (gain 2-5: pneuctl/control/force_control.py), that sustained an ~80 Hz oscillation without the filter and a
 71 Hz limit cycle (10 mN m rms in the contact torque) with it at 10 ms. With the shipped force
 loop (leak and spool models, pneuctl/control/force_control.py) the paper's unfiltered
 derivative is stable too (residual 1.9 mN m rms, pressure noise through K_d); 20 ms is kept

@@ -1,4 +1,4 @@
-"""Analytic redundancy of the sensors (issue 8): the watchdog's stuck, jumping and wrong-way checks.
+"""Analytic redundancy of the sensors: the watchdog's stuck, jumping and wrong-way checks.
 
 The range, NaN and status checks of the watchdog see a sensor that reads nonsense, not one
 that reads a plausible value that is wrong: a frozen encoder, a one-sample glitch, a frozen

@@ -1,4 +1,4 @@
-# The tank's budget over a long task (issue 9): 60 s of contact-torque tracking at 5 Hz
+# The tank's budget over a long task: 60 s of contact-torque tracking at 5 Hz
 # (tau_d_f = 0.3 + 0.1 sin(2 pi 5 t) N m) against the paper's contact (k_c 50, d_c 50).
 # Long runs live in budget/: the test suite runs a short part of them (tests/test_tank_budget.py).
 name: torque-sine-5hz-60s
