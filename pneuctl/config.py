@@ -55,7 +55,7 @@ class SetpointConfig(Strict):
 
 
 class OperatorConfig(Strict):
-    """The operator socket of `pneuctl run` (pneuctl.runtime.operator): where it is, who may
+    """The operator socket of `pneuctl run` (pneuctl.operator.endpoint and .server): where it is, who may
     use it, and the bounds that keep any client from costing the loop its timing."""
 
     enabled: bool = Field(True, description="open the operator socket while `pneuctl run` runs")

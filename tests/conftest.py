@@ -95,7 +95,7 @@ def bits(x: Any) -> Any:
     """x with floats as float.hex (so 0.0 != -0.0 and NaN == NaN), through tuples, lists, dicts."""
     if isinstance(x, float):
         return x.hex()
-    if isinstance(x, np.ndarray):  # a block's state or parameter array (pneuctl.control.jit)
+    if isinstance(x, np.ndarray):  # a block's state or parameter array (pneuctl.control.layout)
         return tuple(float(v).hex() for v in x.ravel())
     if type(x) in (tuple, list):  # not subclasses: ModelParams is a NamedTuple, compared as it is
         return type(x)(bits(v) for v in x)

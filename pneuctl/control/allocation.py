@@ -14,7 +14,7 @@ flag about the last torque actually allocated. The test costs nothing on the uns
 path: the saturation comparisons already sort NaN and +-inf into their own branches.
 
 State (`saturated`, a float: the compiled cycle passes it to the PID's finite test, whose
-arguments must share one type) and parameters are arrays (pneuctl/control/jit.py).
+arguments must share one type) and parameters are arrays (pneuctl/control/layout.py).
 """
 
 from __future__ import annotations

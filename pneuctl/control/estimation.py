@@ -9,8 +9,8 @@ path, and it stays readable for the cycle and the recording until the next sampl
 to trust a held estimate, and for how long, is the caller's decision (the watchdog's), not
 this block's.
 
-Written as functions over a state array `x` and a parameter array `p` (pneuctl/control/jit.py),
-compiled into the cycle; the class is the same functions in Python, for a block on its own.
+Written as functions over a state array `x` and a parameter array `p` (pneuctl/control/layout.py),
+compiled into the cycle (pneuctl/control/jit.py); the class is the same functions in Python, for a block on its own.
 """
 
 from __future__ import annotations

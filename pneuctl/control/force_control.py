@@ -50,7 +50,7 @@ measurement to be safe. reset() (leaving a fault) defines every piece of state, 
 x_spool included: during the fault the valves got the safe command, not this controller's,
 so a spool position remembered from before it would gate the first integration wrongly.
 
-State and parameters are arrays (pneuctl/control/jit.py): `force_control` is compiled into
+State and parameters are arrays (pneuctl/control/layout.py): `force_control` is compiled into
 the cycle with the model equations it shares with the plant inlined (hal.model.gas,
 hal.model.valve: lowered there without the plant's fast math, so the cycle computes what
 their Python form computes); the class calls the same function in Python (`.py_func`,

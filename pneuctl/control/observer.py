@@ -23,7 +23,7 @@ restart its contact timer, or see a torque step) and to the PID as an error step
 makes a refused cycle exactly a skipped one. reset() with a non-finite q_dot has no momentum
 to start from, so the next accepted update starts the observer (as at power-up).
 
-State and parameters are arrays (pneuctl/control/jit.py); the class calls the same functions.
+State and parameters are arrays (pneuctl/control/layout.py); the class calls the same functions.
 """
 
 from __future__ import annotations

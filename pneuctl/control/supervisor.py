@@ -23,7 +23,7 @@ evidence for or against a contact. Time-based transitions compare k * Ts with st
 times, so a refused cycle is exactly a skipped one. resume() with a non-finite q realigns
 from the q_d it holds instead.
 
-State and parameters are arrays (pneuctl/control/jit.py). The compiled machine returns a
+State and parameters are arrays (pneuctl/control/layout.py). The compiled machine returns a
 transition code; the cause text is formatted in Python (`cause`), only when a transition
 happens. `state`, `unified` and `transitions` are plain attributes of the class: the
 telemetry reads `state` every cycle, and the operator's `mode` command sets `unified`.
