@@ -35,7 +35,8 @@ import yaml
 Origin = tuple[str, int]  # (file as shown to the user, 1-based line)
 
 # 256 KiB: joint.yaml is 3 kB, the longest shipped scenario 2 kB. PyYAML's pure-Python parser
-# (kept for its precise error messages) reads ~150 kB/s here, so the worst file costs ~2 s
+# (kept for its precise error messages) is slow, so this bound also keeps the worst file's load
+# to seconds (docs/design.md, "Config in two packages", has the measurement)
 MAX_FILE_BYTES = 256 << 10
 MAX_NODES = 50_000  # values after alias and merge-key expansion, all files of one load together
 MAX_DEPTH = 32  # nesting levels (a config needs 4, a scenario with nested repeats about 10)

@@ -61,17 +61,17 @@ def _fail(lines: list[str]) -> None:
 class _Cli(click.Group):
     """The command group; as the process's entry point it exits promptly when done.
 
-    Interpreter teardown after a command has finished takes 125-160 ms, nearly all of it
-    numba's and LLVM's objects being finalised after every file is written (a sixth of a
-    10 s `pneuctl sim`). So when the command line is the process (`main()` with no
-    arguments, as the `pneuctl` script calls it) and the command ended normally (any exit
-    code), the exit handlers run, the standard streams are flushed, and the process ends with
-    `os._exit` and the same code. Not when another thread (daemons included) or a child
-    process is still alive (something was not closed: the normal teardown waits for it), not for an
-    exception that escaped a command (its traceback and teardown go the normal way), not
-    under `CliRunner` (tests pass arguments), not with PNEUCTL_NORMAL_EXIT=1 (profilers,
-    coverage). Every command closes its recorder, files, console and operator server before
-    it returns.
+    Interpreter teardown after a command has finished is slow, nearly all of it numba's and
+    LLVM's objects being finalised after every file is written: a large share of a short
+    `pneuctl sim` (measured: docs/design.md, "Start-up and exit"). So when the command line
+    is the process (`main()` with no arguments, as the `pneuctl` script calls it) and the
+    command ended normally (any exit code), the exit handlers run, the standard streams are
+    flushed, and the process ends with `os._exit` and the same code. Not when another thread
+    (daemons included) or a child process is still alive (something was not closed: the
+    normal teardown waits for it), not for an exception that escaped a command (its
+    traceback and teardown go the normal way), not under `CliRunner` (tests pass arguments),
+    not with PNEUCTL_NORMAL_EXIT=1 (profilers, coverage). Every command closes its recorder,
+    files, console and operator server before it returns.
     """
 
     def main(self, args=None, *a, **kw):  # type: ignore[no-untyped-def, override]

@@ -17,7 +17,8 @@ from typing import Any
 
 
 def reference() -> float:
-    """Seconds for a fixed plain-Python workload (~0.1 s on the 2-vCPU VMs)."""
+    """Seconds for a fixed plain-Python workload (its spread on our VMs: docs/design.md, "Timing
+    on our machines")."""
     t = time.perf_counter()
     acc = 0
     for i in range(1_500_000):

@@ -78,7 +78,7 @@ def test_set_state_resets_masses_and_keeps_the_rest(make_plant):
 
 def test_voltages_of_any_numeric_type_run_the_warmed_up_code(make_plant):
     # the warm-up compiles rk4 for float voltages; an int (10, 0, ...) must not trigger a second
-    # ~10 s numba compile inside a running loop, and must give the same result as the float
+    # numba compilation (seconds) inside a running loop, and must give the same result as the float
     a, b = make_plant(), make_plant()
     before = set(rk4.signatures)
     a.advance(10, 0, 1e-3)

@@ -58,7 +58,8 @@ def chamber_pressure_rates(p11, p12, p21, p22, xp1, xp2, dxp1, dxp2, xs1, xs2, P
     velocities and spool positions: exactly the plant's equations (the same `_cylinder_rates`
     the derivative uses), for callers outside the integrator, such as the watchdog's check of
     a measured pressure change against the sign the model expects. One compiled call for all
-    four: through `py_func` the nested model calls cost ~60 us per cylinder."""
+    four: through `py_func` every nested model call would pay numba's dispatch from Python
+    (docs/design.md, "Sensor plausibility", has the measurement)."""
     a, b, _, _ = _cylinder_rates(p11, p12, xp1, dxp1, xs1, P)
     c, d, _, _ = _cylinder_rates(p21, p22, xp2, dxp2, xs2, P)
     return a, b, c, d
@@ -108,7 +109,7 @@ def rk4(x, u1, u2, env, pv, h, n, h_rest, scratch):
     one step of h_rest, with u1, u2 held: a whole `Plant.advance` in one call from Python.
 
     pv: the parameters as `hal.model.flat.flatten(P)`; a ModelParams argument would be
-    converted field by field on every call (~4.5 us). A duration that is not a whole number
+    converted field by field on every call (hal/model/flat.py). A duration that is not a whole number
     of steps ends with the shorter step in this same call: it used to be a second call, which
     paid that conversion again. The shorter step runs the same loop body as the others.
     scratch: (3, N_STATE) work array, so no call allocates. Returns (steps done, the shorter

@@ -1,10 +1,11 @@
 """ModelParams as one flat float64 array, for calls from Python into compiled model code.
 
-Numba converts a NamedTuple argument field by field on every call from Python (~4.5 us for
-ModelParams' 41 fields and its 13-term Psi polynomial), which was a quarter of the plant's
-cost per control period and most of the watchdog's model call. An array argument costs one
-buffer lookup, and `unflatten` (inlined) rebuilds the same tuple inside compiled code, so
-the equations keep their readable `P.name` form and compute with exactly the same floats.
+Numba converts a NamedTuple argument field by field on every call from Python (ModelParams'
+41 fields and its 13-term Psi polynomial), which was a large share of the plant's cost per
+control period and most of the watchdog's model call (docs/design.md, "Flow function and
+speed"). An array argument costs one buffer lookup, and `unflatten` (inlined) rebuilds the
+same tuple inside compiled code, so the equations keep their readable `P.name` form and
+compute with exactly the same floats.
 
     pv = flatten(P)               # once, when the parameters are made
     rk4_flat(x, ..., pv, ...)     # compiled entry points take pv instead of P

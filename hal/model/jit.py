@@ -5,12 +5,13 @@ the SIL integrator runs them at native speed. `fn.py_func` is the same equation 
 Python, for code that calls it a few times per cycle (numba's dispatch costs more than the
 arithmetic there).
 
-Why these options (measured on the 2-vCPU VMs, see scripts/bench_plant.py):
+Why these options (measured with scripts/bench_plant.py; the figures are in
+docs/design.md, "Flow function and speed"):
 - `inline="always"` for the small equation functions: a non-inlined call that receives
-  ModelParams (which holds the Psi table) pays an atomic reference count on the array;
-  with ~40 such calls per derivative that alone halved the plant's speed.
+  ModelParams (which holds the Psi table) pays an atomic reference count on the array, and
+  with ~40 such calls per derivative that alone cost a large share of the plant's speed.
 - `jit_outer` for the few big functions (the derivative, the integrator): inlining those
-  too made compilation take ~50 s instead of a few.
+  too made compilation take many times longer.
 - fastmath without `nnan`/`ninf`: contraction and reciprocals are allowed, but NaN and
   infinity keep their meaning so the divergence check still sees them.
 """
@@ -27,12 +28,13 @@ from hal.imports import without
 def _import_numba_without_scipy() -> None:
     """Import numba without letting it import scipy, when nothing has imported scipy yet.
 
-    numba imports scipy for a version check, and its array maths module imports
-    scipy.linalg to see whether BLAS is there for np.dot & co., which no model equation
-    uses: measured 90-180 ms of every command's start-up (scripts/bench_sim.py,
-    `-X importtime`). With scipy blocked during these imports numba treats it as absent
-    (np.dot in compiled code would then fail to compile; no compiled code here uses it),
-    and afterwards scipy imports normally for those who need it (`pneuctl export --mat`).
+    numba imports scipy for a version check, and its array maths module imports scipy.linalg
+    to see whether BLAS is there for np.dot & co., which no model equation uses: a large
+    share of every command's start-up, measured with `-X importtime` and
+    scripts/bench_sim.py (docs/design.md, "Start-up and exit"). With scipy blocked
+    during these imports numba treats it as absent (np.dot in compiled code would then
+    fail to compile; no compiled code here uses it), and afterwards scipy imports
+    normally for those who need it (`pneuctl export --mat`).
     """
     if "numba.np.arraymath" in sys.modules:
         return

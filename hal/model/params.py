@@ -347,7 +347,9 @@ _PSI_POLY: dict[tuple[float, float, float], tuple] = {}
 
 def _psi_poly(p: ModelParams) -> tuple:
     """The fit of Psi for p's gas, memoised: it depends only on kappa, R and the start of the
-    linear branch, and costs ~50 ms, while a config is validated with several ModelParams."""
+    linear branch, and is slow enough to count in a command's start-up (4001 evaluations of
+    psi_exact and a least-squares fit; docs/design.md, "Start-up and exit"), while a config
+    is validated with several ModelParams."""
     from hal.model.gas import psi_poly_coefficients  # needs the scalar fields of p
 
     key = (p.kappa, p.R, p.r_lin)

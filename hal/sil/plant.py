@@ -189,7 +189,8 @@ class Plant:
     def _warm_up(self) -> None:
         # compile (or load from numba's cache) now, never inside a timed loop; called through
         # their entry points, without the dispatcher's typing of every argument per call
-        # (~0.3 us), so each argument must always have the type it has here
+        # (docs/design.md, "The sil driver's read"), so each argument must always have the
+        # type it has here
         x = self.x.copy()
         self._rk4 = entry_point(rk4, x, 5.0, 5.0, self.env, self._pv, self.h, 1, 0.5 * self.h, self._scratch)
         self._rk4(x, 5.0, 5.0, self.env, self._pv, self.h, 1, 0.5 * self.h, self._scratch)
@@ -369,8 +370,9 @@ class Plant:
 
     def truth(self, out: GroundTruth | None = None) -> GroundTruth:
         """Ground truth now: tensions, motor torque, environment torques, contact flag."""
-        # one compiled call through its entry point: this runs every cycle (the equations'
-        # py_func on Python floats cost ~0.9 us, a dispatched compiled call more)
+        # one compiled call through its entry point: this runs every cycle, and the equations'
+        # py_func on Python floats cost more, a dispatched compiled call more still
+        # (docs/design.md, "The sil driver's read")
         out = out or GroundTruth()
         (out.q, out.dq, out.F_t1, out.F_t2, out.tau_m, out.tau_contact, out.tau_env, out.contact,
          out.slack) = self._truth(self.x, self.env, self._pv)

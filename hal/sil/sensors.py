@@ -53,7 +53,7 @@ class SensorModel:
         self.consts = np.array([cfg.pressure_min, cfg.pressure_max, self.p_lsb, cfg.encoder_resolution])
         self.noise = np.zeros((BLOCK, 6))
         self.row = BLOCK
-        self.refill()  # the first block now, not inside the first cycle (~2 ms)
+        self.refill()  # the first block now, not inside the first cycle: drawing one takes longer than a cycle
 
     def refill(self) -> None:
         """A new block of noise when the current one is used up (an unused row stays next)."""

@@ -123,7 +123,7 @@ ENTER, LEAVE = 8, 16
 TARGET = {sv.TO_CONTACT: State.CONTACT, sv.CONTACT_LOST: State.HOLD, sv.MODE_IMPEDANCE: State.HOLD,
           sv.HOLD_OVER: State.REALIGN, sv.REALIGNED: State.TRACKING, sv.FAULTED: State.FAULT,
           sv.FAULT_RESET: State.REALIGN}
-FAULT = State.FAULT  # read every cycle: an enum member's lookup on its class costs ~70 ns
+FAULT = State.FAULT  # read every cycle: a module constant, not an enum member's lookup on its class
 _FAULT = float(State.FAULT)
 
 

@@ -21,9 +21,10 @@ q_dot Gamma), it sums those instead: a NaN or inf input makes one of them NaN or
 same argument holds with fewer additions. Stateless laws test their result (impedance), or
 let their comparisons sort NaN and inf into branches they already have (allocation, shaping).
 
-Measured on CPython 3.11 (5 float arguments): `isfinite` of the sum costs ~30 ns, the same
-sum tested with `s - s != 0.0` ~45 ns (a store and two loads more), `isfinite` per argument
-~40 ns, `(a - a) + (b - b) + ...` ~63 ns. Finite but absurd values are not refused here:
+Of the tests measured on CPython 3.11 (5 float arguments), `isfinite` of the sum is the
+cheapest: cheaper than `isfinite` per argument, than the same sum tested with `s - s != 0.0`
+(a store and two loads more), and than `(a - a) + (b - b) + ...` (the figures: docs/design.md,
+"Control chain", non-finite inputs). Finite but absurd values are not refused here:
 judging a sensor's range is the watchdog's job. In the compiled cycle (pneuctl/control/jit.py)
 the same test is compiled in.
 """

@@ -19,14 +19,16 @@ Why these options:
   numba checks only the step's own file, so an edited block would otherwise run from a
   stale cache.
 - the model parameters go in as a numpy record (`model_record`), not as the ModelParams
-  tuple: converting that 44-field tuple costs ~4.5 us per call; a record array is one
-  pointer, and the shared model functions read its fields by the same names. The cycle's
-  state and parameter arrays are fields of the same record: each array argument costs
-  numba ~60 ns to unbox.
+  tuple: numba converts that 44-field tuple field by field on every call, while a record
+  array is one pointer, and the shared model functions read its fields by the same names.
+  The cycle's state and parameter arrays are fields of the same record, because numba
+  unboxes every array argument separately.
 - `entry_point`: the compiled step's own wrapper, called without the dispatcher, which
-  otherwise types every argument on every call to choose an overload (~0.33 us of a
-  0.74 us call, measured with the cycle's arguments). The signature is fixed by the cycle (one record, floats,
-  a bool), so it is compiled (or loaded from the cache) once, explicitly.
+  otherwise types every argument on every call to choose an overload, a large share of a
+  call as short as the cycle's. The signature is fixed by the cycle (one record, floats, a
+  bool), so it is compiled (or loaded from the cache) once, explicitly.
+The figures, measured with the cycle's arguments: docs/design.md, "The cycle's record and its
+one step" (the call).
 """
 
 from __future__ import annotations

@@ -24,9 +24,9 @@ def _import_structlog_without_rich() -> Any:
 
     structlog.dev and structlog.tracebacks import rich (installed for `pneuctl watch`) only
     for rich's exception formatting, which these renderers never use (the console renderer
-    then formats tracebacks plainly; lines without an exception are the same): measured
-    ~35 ms of every command's start-up (`import structlog` 97-108 ms -> 61-71 ms, five runs
-    each). rich imports normally afterwards for those who need it."""
+    then formats tracebacks plainly; lines without an exception are the same): a measurable
+    share of every command's start-up (docs/design.md, "Start-up and exit"). rich imports
+    normally afterwards for those who need it."""
     with without("rich"):
         import structlog
     return structlog

@@ -51,10 +51,11 @@ class RowPacker:
     """Copies a row tuple into slot i of a structured array of `dtype`, byte for byte what
     `array[i] = row` writes.
 
-    `struct.pack_into` straight into the array's memory costs ~0.5 us less per row than numpy's
-    tuple assignment. A value struct refuses (a float in an integer channel, an integer out of
-    its channel's range, a numpy scalar without __index__) falls back to numpy's assignment, so
-    every row numpy would take is still taken, with numpy's conversion.
+    `struct.pack_into` straight into the array's memory is cheaper per row than numpy's tuple
+    assignment (docs/design.md, "Telemetry channels"). A value struct refuses (a float in an
+    integer channel, an integer out of its channel's range, a numpy scalar without
+    __index__) falls back to numpy's assignment, so every row numpy would take is still
+    taken, with numpy's conversion.
     """
 
     def __init__(self, array: np.ndarray):

@@ -76,8 +76,8 @@ def certain_rates(p11, p12, p21, p22, delta, xp1, xp2, dxp1, dxp2, xs1, xs2, pv)
     predicts inflow below supply and backflow above, with a bias, as the flow function is
     steep there, that summed over a window once made the model's change +7 kPa where the
     saturated chamber did not move (found in 60 s budget scenarios). One compiled call, with
-    the parameters as `hal.model.flat.flatten(P)`: a ModelParams argument costs ~3 us of
-    conversion per call from Python."""
+    the parameters as `hal.model.flat.flatten(P)`: a ModelParams argument would be converted
+    field by field on every call from Python (hal/model/flat.py)."""
     P = unflatten(pv)
     a0, a1, a2, a3 = chamber_pressure_rates(p11 - delta, p12 - delta, p21 - delta, p22 - delta, xp1, xp2,
                                             dxp1, dxp2, xs1, xs2, P)

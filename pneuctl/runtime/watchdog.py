@@ -60,7 +60,7 @@ if TYPE_CHECKING:
 ESTOP_TEXT = "estop"  # the cause text of an operator's emergency stop (the requester may follow)
 
 
-# plain ints: constants of the compiled step (and `IntFlag & IntFlag` costs ~0.5 us in Python)
+# plain ints: constants of the compiled step (and `IntFlag & IntFlag` is slow in Python)
 _STALE = int(SensorStatus.STALE)
 _TIMEOUT = int(SensorStatus.TIMEOUT)
 _DRIVER_ERROR = int(SensorStatus.DRIVER_ERROR)

@@ -8,9 +8,10 @@ The wake-up latency is a PM QoS request (/dev/cpu_dma_latency, held open while t
 runs, as cyclictest does): with 0 us no CPU enters an idle state it would take time to leave,
 so a CPU waiting for the next deadline polls instead of halting. On the VMs this matters
 most: a halted vCPU leaves the host free to run something else on its core, and the loop
-then wakes late and computes on cold caches (bench_loop.py, alternating with and without,
-two rounds: compute p50 2.5-3.3 against 4.6-4.9 us, p99 7-9 against 18-27 us; the reference
-loop's wake-up p99 0.1-3.7 against 46-134 us). The cost: every CPU stays busy while the
+then wakes late and computes on cold caches. scripts/bench_loop.py, alternating with and
+without the request, measured the compute's median and tail and the reference loop's
+wake-up latency all clearly lower with it (docs/design.md, "The real-time compute's tail").
+The cost: every CPU stays busy while the
 loop runs. The kernel drops the request when the process ends, however it ends.
 """
 

@@ -3,8 +3,8 @@
 Start-up allocates some million objects that live as long as the process (pydantic's
 schemas when the config models are built, numba's typing registries when the compiled code
 is loaded from its cache), and the collector scans them again and again while they are made:
-~80 ms of a 1.3 s `pneuctl sim` of contact-loss (scripts/bench_sim.py, 11 runs each,
-alternating with the code before: median 1.250 s against 1.333 s). So `pneuctl sim` and
+a measurable share of a `pneuctl sim` (scripts/bench_sim.py, alternating with the code
+before; docs/design.md, "Start-up and exit"). So `pneuctl sim` and
 `pneuctl run` hold the collector off (`hold`) while they start; once the session is open
 (`started`, from `Session.open`), what exists is frozen (the collector never scans it again)
 and the collector is back on for the run (`pneuctl run` then freezes it for the real-time
