@@ -1,4 +1,5 @@
-"""The rooms of the code and the import rule between them (docs/design.md, "Layout"), checked on the source.
+"""The rooms of the code and the import rule between them (docs/design.md, "Layout and the
+import rule"), checked on the source.
 
     hal                     -> hal only (drivers know nothing about control)
     pneuctl.control         -> hal, pneuctl.control                    (the control chain, its record)

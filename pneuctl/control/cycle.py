@@ -6,14 +6,14 @@
 
 Pure: the cycle never reads a clock or does I/O; time is k * Ts from the loop.
 
-The record (docs/design.md, "The cycle's record"). Everything a cycle reads and leaves is one
-numpy record, `ControlCycle.mem`, built from declarations: the model's parameters (by
-ModelParams' names), each block's state and parameters (`<block>_x`, `<block>_k`, laid out
-by the block's own `X` and `K` slot declarations, pneuctl/control/layout.py), and the
-outputs (`out`, laid out by `Out` below: what the telemetry records, the status shows and the
-events quote, each with its unit). The compiled `cycle_step` works on that record only; the
-block objects (`est`, `obs`, ...) are views of the same arrays, so tests and tools read and
-set the state the compiled step works on.
+The record (docs/design.md, "The cycle's record and its one step"). Everything a cycle reads
+and leaves is one numpy record, `ControlCycle.mem`, built from declarations: the model's
+parameters (by ModelParams' names), each block's state and parameters (`<block>_x`,
+`<block>_k`, laid out by the block's own `X` and `K` slot declarations,
+pneuctl/control/layout.py), and the outputs (`out`, laid out by `Out` below: what the
+telemetry records, the status shows and the events quote, each with its unit). The compiled
+`cycle_step` works on that record only; the block objects (`est`, `obs`, ...) are views of
+the same arrays, so tests and tools read and set the state the compiled step works on.
 
 One step, several actions. Every cycle is one call of `cycle_step` with a mode: RUN (the
 chain), HOLD (no new sample: the valves hold the last command and no tank power flows),

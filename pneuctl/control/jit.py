@@ -1,4 +1,5 @@
-"""How the control blocks are compiled and composed into one cycle (docs/design.md, "The compiled cycle").
+"""How the control blocks are compiled and composed into one cycle (docs/design.md, "The cycle's
+record and its one step").
 
 Every block is written once, as plain Python on floats over an explicit state array (and
 a parameter array), in its own file. `block` registers it with numba for inlining into the
