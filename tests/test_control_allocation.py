@@ -24,7 +24,7 @@ def test_reproduces_the_torque_inside_the_range(alloc, params):
         assert alloc.saturated == 0
         assert tau_a == tau
         assert R * (F1 - F2) == pytest.approx(tau, abs=1e-12)
-        # the plant's own torque map gives the same torque (the sign of J, docs/design.md)
+        # the plant's own torque map gives the same torque (docs/design.md, "Sign of the tendon Jacobian")
         assert joint.motor_torque.py_func(F1, F2, params) == pytest.approx(tau, abs=1e-12)
         assert F1 + F2 == pytest.approx(2.0 * alloc.F_P, abs=1e-12)
 

@@ -1,9 +1,10 @@
 """Force allocation (7): F_d = J^+ tau_d + F_P, both tensions kept inside [F_min, F_max].
 
 J = (r, -r) is the tension-to-torque map tau = r (F_t1 - F_t2) of (1) (not the paper's
-P = r (-1, 1) of (6), whose sign disagrees with (1); see docs/design.md). Its right
-pseudo-inverse is J^+ = (1, -1) / (2 r). The torque is first saturated to what the actuators
-can produce around the pretension, so clamping never distorts the torque it delivers.
+P = r (-1, 1) of (6), whose sign disagrees with (1); docs/design.md, "Sign of the tendon
+Jacobian"). Its right pseudo-inverse is J^+ = (1, -1) / (2 r). The torque is first saturated
+to what the actuators can produce around the pretension, so clamping never distorts the
+torque it delivers.
 
 Non-finite inputs (pneuctl/control/finite.py): a NaN torque fails both saturation tests and
 min/max pass a NaN through, so it would reach the force controllers as NaN tensions; +inf

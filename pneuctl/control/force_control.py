@@ -37,9 +37,10 @@ on by default:
 Measured on a locked joint (both cylinders, differential sine on F_d, the shipped noise):
 without them the closed force loop F_t / F_d peaks at 70-80 Hz with a gain of 4.7 at 0.05 N
 amplitude, 2.8 at 0.2 N and 1.8 at 1 N. The peak comes from the spool lag (43 deg at 50 Hz)
-acting on the feedforward dF_d/dt and the surface gain, and the amplitude dependence from the
-centre leak. In contact the torque PID's derivative closes a second loop around it through
-the observer (gain 0.3 at 71 Hz), which sustained a 71 Hz limit cycle (docs/design.md).
+acting on the feedforward dF_d/dt and the surface gain, and the amplitude dependence from
+the centre leak. In contact the torque PID's derivative closes a second loop around it
+through the observer (gain 0.3 at 71 Hz), which sustained a 71 Hz limit cycle
+(docs/design.md, "Control chain", force control).
 
 Non-finite inputs (pneuctl/control/finite.py): the rate filter dFd, the integral S_int and
 F_d's previous value feed themselves back, and x_spool gates the next cycle's integration,

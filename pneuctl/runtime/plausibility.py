@@ -42,8 +42,8 @@ The detectors are block functions over the state arrays of a `SensorChecks`, wri
 and inlined into the watchdog's compiled check (docs/design.md, "The compiled watchdog").
 
 All thresholds are derived from the config (sensor resolution and noise, the controller's
-model copy, the loop period) unless set; docs/design.md gives the reasoning and the
-measured detection times and false-alarm counts (scripts/detector_stats.py).
+model copy, the loop period) unless set; docs/design.md, "Sensor plausibility", gives the
+reasoning and the measured detection times and false-alarm counts (scripts/detector_stats.py).
 """
 
 from __future__ import annotations

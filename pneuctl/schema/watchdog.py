@@ -42,7 +42,7 @@ class WatchdogConfig(Strict):
     stop_delay: float = Field(0.5, ge=0, description="s of FAULT recorded before a run stops on a fault")
     soft_limit: bool = Field(True, description="a fault when the measured angle leaves the joint's soft angle "
                              "limits (pneuctl/control/limits.py), so no end stop is reached under control")
-    # analytic redundancy of the sensors (pneuctl/runtime/plausibility.py; docs/design.md)
+    # analytic redundancy of the sensors (pneuctl/runtime/plausibility.py; docs/design.md, "Sensor plausibility")
     sensors: SensorAssumptions = Field(SensorAssumptions(), description="the sensors the plausibility checks "
                                        "assume; left out: the sensors the driver declares (sil.sensors for a "
                                        "simulated one) or the shipped sensors")
