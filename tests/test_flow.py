@@ -39,7 +39,7 @@ def both(fn):
 
 def test_constants_match_textbook(params):
     assert params.r_crit == pytest.approx(R_CRIT, rel=1e-14)
-    assert params.r_crit == pytest.approx(0.5283, abs=1e-4)  # DESIGN.md section 5
+    assert params.r_crit == pytest.approx(0.5283, abs=1e-4)  # docs/design.md, "Parameters"
     assert params.C1 == pytest.approx(C1_BOOK, rel=1e-14)
     assert params.C1 == pytest.approx(0.040418, abs=1e-6)
     assert params.C2 == pytest.approx(C2_BOOK, rel=1e-14)
@@ -203,7 +203,7 @@ def test_pressure_rate_physics(make_params):
     assert gas.pressure_rate(p, V, dV, 0.0, 0.0, P) / p == pytest.approx(-1.2 * dV / V, rel=1e-12)
 
 
-# --- the valve against its datasheet (issue 9) ----------------------------------------------
+# --- the valve against its datasheet ----------------------------------------------------------
 
 ANR_PRESSURE = 1.0e5  # ISO 8778 standard reference atmosphere: 100 kPa, 20 C
 ANR_TEMPERATURE = 293.15

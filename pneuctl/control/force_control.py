@@ -1,4 +1,5 @@
-"""Per-cylinder sliding-mode force control (DESIGN.md section 6, Richer & Hurmuzlu part II).
+"""Per-cylinder sliding-mode force control (Richer & Hurmuzlu, part II;
+docs/design.md, "The sliding-mode force controller").
 
 With the shared physical model (own parameter copy), the tension rate of one cylinder is
 
@@ -12,7 +13,7 @@ Surface S = F - F_d. Demand v = dF_d/dt - f - lambda S - K sat(S / Phi). The dir
 sigma = sign(v), the area |v| / g_sigma, mapped through the valve's inverse area curve to a
 spool position and a voltage around the centre. Phi is the boundary layer against chattering.
 
-Two additions to the plain law (issue 9), both from the shared model, both switchable, both
+Two additions to the plain law, both from the shared model, both switchable, both
 on by default:
 
 - `leak_model`: the area curve is inverted for all four paths of the spool (hal.model.valve.
@@ -36,9 +37,10 @@ on by default:
 Measured on a locked joint (both cylinders, differential sine on F_d, the shipped noise):
 without them the closed force loop F_t / F_d peaks at 70-80 Hz with a gain of 4.7 at 0.05 N
 amplitude, 2.8 at 0.2 N and 1.8 at 1 N. The peak comes from the spool lag (43 deg at 50 Hz)
-acting on the feedforward dF_d/dt and the surface gain, and the amplitude dependence from the
-centre leak. In contact the torque PID's derivative closes a second loop around it through
-the observer (gain 0.3 at 71 Hz), which sustained a 71 Hz limit cycle (docs/design.md).
+acting on the feedforward dF_d/dt and the surface gain, and the amplitude dependence from
+the centre leak. In contact the torque PID's derivative closes a second loop around it
+through the observer (gain 0.3 at 71 Hz), which sustained a 71 Hz limit cycle
+(docs/design.md, "Control chain", force control).
 
 Non-finite inputs (pneuctl/control/finite.py): the rate filter dFd, the integral S_int and
 F_d's previous value feed themselves back, and x_spool gates the next cycle's integration,
@@ -49,7 +51,7 @@ measurement to be safe. reset() (leaving a fault) defines every piece of state, 
 x_spool included: during the fault the valves got the safe command, not this controller's,
 so a spool position remembered from before it would gate the first integration wrongly.
 
-State and parameters are arrays (pneuctl/control/jit.py): `force_control` is compiled into
+State and parameters are arrays (pneuctl/control/layout.py): `force_control` is compiled into
 the cycle with the model equations it shares with the plant inlined (hal.model.gas,
 hal.model.valve: lowered there without the plant's fast math, so the cycle computes what
 their Python form computes); the class calls the same function in Python (`.py_func`,

@@ -1,4 +1,4 @@
-"""Analytic redundancy of the sensors (issue 8): the watchdog's stuck, jumping and wrong-way checks.
+"""Analytic redundancy of the sensors: the watchdog's stuck, jumping and wrong-way checks.
 
 The range, NaN and status checks of the watchdog see a sensor that reads nonsense, not one
 that reads a plausible value that is wrong: a frozen encoder, a one-sample glitch, a frozen
@@ -7,8 +7,8 @@ on one rigid tendon loop, the joint's bounded acceleration, sensor noise, and th
 the chambers. Four detectors, each a watchdog cause named by its config key (the cause text
 starts with it, so the event log says which one fired), each on by default:
 
-    encoder_consistency  x_p1 = -x_p2 with rigid tendons (DESIGN 2-3): |x1 + x2| beyond a
-                         few counts (plus the tendons' stretch) is an encoder fault. Catches
+    encoder_consistency  x_p1 = -x_p2 with rigid tendons (docs/design.md, "Conventions"):
+                         |x1 + x2| beyond a few counts (plus the tendons' stretch) is an encoder fault. Catches
                          a frozen, jumping or dead encoder on either side once the joint moves.
     encoder_rate         the step of an encoder in one cycle can grow by at most what the
                          largest torque can accelerate the joint in that cycle, r a_max Ts^2;
@@ -42,8 +42,8 @@ The detectors are block functions over the state arrays of a `SensorChecks`, wri
 and inlined into the watchdog's compiled check (docs/design.md, "The compiled watchdog").
 
 All thresholds are derived from the config (sensor resolution and noise, the controller's
-model copy, the loop period) unless set; docs/design.md gives the reasoning and the
-measured detection times and false-alarm counts (scripts/detector_stats.py).
+model copy, the loop period) unless set; docs/design.md, "Sensor plausibility", gives the
+reasoning and the measured detection times and false-alarm counts (scripts/detector_stats.py).
 """
 
 from __future__ import annotations
@@ -76,8 +76,8 @@ def certain_rates(p11, p12, p21, p22, delta, xp1, xp2, dxp1, dxp2, xs1, xs2, pv)
     predicts inflow below supply and backflow above, with a bias, as the flow function is
     steep there, that summed over a window once made the model's change +7 kPa where the
     saturated chamber did not move (found in 60 s budget scenarios). One compiled call, with
-    the parameters as `hal.model.flat.flatten(P)`: a ModelParams argument costs ~3 us of
-    conversion per call from Python."""
+    the parameters as `hal.model.flat.flatten(P)`: a ModelParams argument would be converted
+    field by field on every call from Python (hal/model/flat.py)."""
     P = unflatten(pv)
     a0, a1, a2, a3 = chamber_pressure_rates(p11 - delta, p12 - delta, p21 - delta, p22 - delta, xp1, xp2,
                                             dxp1, dxp2, xs1, xs2, P)
