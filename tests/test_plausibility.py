@@ -1,10 +1,10 @@
-"""The sensor plausibility checks (pneuctl/runtime/plausibility.py, issue 8 section 1): limits
+"""The sensor plausibility checks (pneuctl/runtime/plausibility.py): limits
 derived from the config, each detector on synthetic samples (at its limit, beyond it, and the
 healthy cases it must let pass), each one switchable, a refused sample never a reference, and
-in SIL: the loop reports every command it wrote, the checks' spool follows the plant's, and
-the model's pressure change is the plant's. The reproduced cases of the issue are in
+in SIL: the watchdog learns every command the loop wrote, the checks' spool follows the plant's, and
+the model's pressure change is the plant's. The reproduced cases of stuck sensors are in
 test_stuck_sensors.py; detection times and false alarms are measured by
-scripts/detector_stats.py (docs/design.md)."""
+scripts/detector_stats.py (docs/design.md, "Sensor plausibility")."""
 
 from __future__ import annotations
 

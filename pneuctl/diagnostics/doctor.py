@@ -55,7 +55,7 @@ def kernel(sys_root: Path = Path("/sys")) -> Check:
         return Check(PASS, "kernel", f"PREEMPT_RT ({release})")
     model = next((m for m in ("PREEMPT_DYNAMIC", "PREEMPT", "VOLUNTARY") if m in version), "no forced preemption")
     return Check(WARN, "kernel", f"not PREEMPT_RT ({release}, {model}): wake-ups can come hundreds of us late "
-                 f"and, on a VM, 100 ms late (DESIGN.md 7)",
+                 f"and, on a VM, 100 ms late (docs/design.md, \"Timing on our machines\")",
                  "boot a PREEMPT_RT kernel for the bench (Debian/Ubuntu: linux-image-rt-amd64), then run this again")
 
 

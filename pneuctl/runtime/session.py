@@ -161,7 +161,7 @@ class Session:
                       "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
                       "capabilities": _caps_json(driver)}
             header.update(rec.meta)
-            # lockstep: a batch per 0.4 s simulated (~50 ms wall); the Recorder writes every 50 ms
+            # lockstep: a batch per 0.4 s simulated; the Recorder writes every 50 ms
             writer = TelemetryWriter(d / FILE_NAME, chans, header, batch=rec.batch or 1000)
         rec_dir = d
         if realtime:

@@ -10,10 +10,10 @@
 
 Why a process (docs/design.md, "Operator interface", has the measurements): a server thread in the
 loop's process competes with the loop for the GIL on every request, whatever its priority;
-`scripts/bench_operator.py` measured the p99 wake latency under a flood at 2-5x the idle one
+`scripts/bench_operator.py` measured the p99 wake latency under a flood far above the idle one
 with the server in a thread. In its own process the server parses, judges and formats
 everything, writes its audit lines itself, and the loop's share per cycle is one hook call
-that compares a counter in shared memory (~0.2 us); per command an os.read, a pickle.loads
+that compares a counter in shared memory; per command an os.read, a pickle.loads
 and a reply line; per STATUS_EVERY cycles one struct.pack_into of a few floats.
 
 The hook runs after the cycle's read and before the loop takes the port's commands, so a
@@ -105,7 +105,7 @@ class LoopSide:
         if self.answers:
             self._replies()
         if k % STATUS_EVERY == 0:
-            self._take(t)  # also without the counter (~3 us per 10 ms): see the module docstring
+            self._take(t)  # also without the counter: see the module docstring
             self.publish(k, t)
             if k % EVENTS_EVERY == 0:
                 self._events()
