@@ -42,7 +42,8 @@ __all__ = ["Config", "ConfigError", "LoopConfig", "OperatorConfig", "config_mode
 
 
 class LoopConfig(Strict):
-    period: Annotated[float, plausible(5.0e-5, None, "the loop's Python around the compiled step takes tens of us per cycle")] = Field(
+    period: Annotated[float, plausible(5.0e-5, None, "the loop's Python around its compiled step takes tens of us "
+                                       "per cycle")] = Field(
         4.0e-4, gt=0, le=0.1, description="control cycle time Ts, s (paper: 0.4 ms); 50 us .. 0.1 s")
     realtime: RealtimeConfig = RealtimeConfig()
 

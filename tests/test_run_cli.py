@@ -24,9 +24,9 @@ from click.testing import CliRunner
 from pneuctl.cli import main
 from pneuctl.config import load_config
 from pneuctl.control.supervisor import STATE_NAMES, State
+from pneuctl.operator.endpoint import socket_path
 from pneuctl.recording.events import read_events
 from pneuctl.recording.telemetry import FILE_NAME, load, read_header
-from pneuctl.operator.endpoint import socket_path
 
 REPO = Path(__file__).resolve().parent.parent
 PNEUCTL = str(Path(sys.executable).with_name("pneuctl"))
