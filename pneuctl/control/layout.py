@@ -13,10 +13,9 @@ Each member is its slot's index, an int (an IntEnum: numba reads `x[X.Q]` as a c
 index, compiled exactly like `x[0]`), and carries its unit, description and size; the
 slots follow each other in declaration order, so a member of size 4 takes four indices and
 no placeholder names are needed. `length(X)` is the array's length, `View(X, array)`
-reads and writes the slots by name (`v.q`, `v.has_prev` as a bool; `attr`), and
-`describe(X)` lists them for a person. The record of the whole cycle
-(pneuctl.control.cycle) and the telemetry channels (pneuctl.runtime.channels) are built
-from these declarations, so a new output or a new piece of state is one line here plus the
+reads and writes the slots by name (`v.q`, `v.has_prev` as a bool; `attr`). The record of
+the whole cycle (pneuctl.control.cycle) and the telemetry channels (pneuctl.runtime.channels)
+are built from these declarations, so a new output or a new piece of state is one line here plus the
 code that computes it.
 """
 
@@ -62,12 +61,6 @@ class Slots(enum.IntEnum):
 def length(slots: type[Slots]) -> int:
     """The number of array elements the declaration needs (at least 1: numba wants no empty arrays)."""
     return max(1, sum(m.size for m in slots))
-
-
-def describe(slots: type[Slots]) -> list[str]:
-    """One line per slot: index, name, unit, description."""
-    return [f"{int(m):3d}{'-' + str(int(m) + m.size - 1) if m.size > 1 else '':4s} {m.name:16s} "
-            f"{m.unit or '-':10s} {m.doc}" for m in slots]
 
 
 def _prop(m: Slots) -> property:

@@ -57,7 +57,7 @@ from hal.model.params import ModelParams
 from hal.model.valve import spool_command
 from pneuctl.control.force_control import spool_step_matrices
 from pneuctl.control.jit import block, model_record
-from pneuctl.control.layout import FLAG, Slots, View, length
+from pneuctl.control.layout import FLAG, Slots, length
 from pneuctl.runtime.causes import N_VALUES, Cause
 
 # the detectors' config and the derivation of their limits (pure Python, no numba: the root
@@ -417,8 +417,6 @@ class SensorChecks:
         # compile (or load from numba's cache) now, never inside the first cycle
         certain_rates(2e5, 2e5, 2e5, 2e5, 1e3, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, self.pv)
         forget(self.x, self.n)
-        self.state = View(X, self.x)
-        self.counts = View(N, self.n)
 
     @property
     def peaks(self) -> dict[str, float]:

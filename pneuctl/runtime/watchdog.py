@@ -42,7 +42,7 @@ from typing import TYPE_CHECKING, Any
 from hal.contract import ALL_VALID, SensorSample, SensorStatus, ValveCommand
 from hal.model.params import ModelParams
 from pneuctl.control.jit import block, cache_dir, cached, entry_point
-from pneuctl.control.layout import FLAG, Slots, View, length
+from pneuctl.control.layout import FLAG, Slots, length
 from pneuctl.control.limits import JointLimits
 from pneuctl.runtime import causes
 from pneuctl.runtime import plausibility as pl
@@ -119,7 +119,7 @@ NEW = 256  # this cycle latched a fault (its cause is the code)
 CLEARED = 512  # this cycle's clean sample cleared a latch a reset was waiting on
 CAUSE = 255  # the code's bits
 # request_reset's outcomes
-NO_FAULT, REFUSED, RESET_CLEARED, RESET_PENDING = 1, 2, 3, 4
+RESET_NO_FAULT, RESET_REFUSED, RESET_CLEARED, RESET_WAITS = 1, 2, 3, 4
 
 
 @block
@@ -247,18 +247,18 @@ def settle(wn, cause):
 
 @block
 def reset_request(wn):
-    """A reset asked for at a cycle boundary: NO_FAULT, REFUSED (a cause is present),
-    RESET_CLEARED (enough clean cycles already) or RESET_PENDING (it clears later)."""
+    """A reset asked for at a cycle boundary: RESET_NO_FAULT, RESET_REFUSED (a cause is present),
+    RESET_CLEARED (enough clean cycles already) or RESET_WAITS (it clears later)."""
     if wn[WN.LATCHED] == 0:
-        return NO_FAULT
+        return RESET_NO_FAULT
     if wn[WN.CURRENT] != 0:
-        return REFUSED
+        return RESET_REFUSED
     wn[WN.RESET_PENDING] = 1
     if wn[WN.CLEAN] >= wn[WN.CLEAR_CYCLES]:
         wn[WN.LATCHED] = 0
         wn[WN.RESET_PENDING] = 0
         return RESET_CLEARED
-    return RESET_PENDING
+    return RESET_WAITS
 
 
 @block
@@ -353,7 +353,6 @@ class Watchdog:
         wk[WK.P_LO], wk[WK.P_HI], wk[WK.X_MAX], wk[WK.INV_2R] = self.p_lo, self.p_hi, self.x_max, self.inv_2r
         if self.q_soft is not None:
             wk[WK.SOFT], (wk[WK.Q_LO], wk[WK.Q_HI]) = 1.0, self.q_soft
-        self.state = View(WN, wn)
         self.fault: str | None = None  # the latched cause, as a one-line text
         self.new_fault = False  # True after the call that latched it
         self.texts = {"estop": ESTOP_TEXT, "driver": "", "transient": "", "write": ""}  # what Python knows
@@ -512,9 +511,9 @@ class Watchdog:
         """Ask to clear the latch: refused while a cause is present; otherwise it clears once
         no cause has been seen for clear_cycles consecutive cycles."""
         r = reset_request(self.wn)
-        if r == NO_FAULT:
+        if r == RESET_NO_FAULT:
             return False, "reset: no fault latched"
-        if r == REFUSED:
+        if r == RESET_REFUSED:
             return False, f"reset refused: the cause is still present ({self.current})"
         if r == RESET_CLEARED:
             self.fault = None
