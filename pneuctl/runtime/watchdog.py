@@ -409,13 +409,7 @@ class Watchdog:
     def text(self, code: int, texts: dict[str, str] | None = None) -> str | None:
         """The text of a cause code, from the values the step left in the record (and the
         texts only Python knows: `texts`, by default the latest)."""
-        if texts is None or texts is self.texts:
-            return causes.text(code & CAUSE, self.cv.tolist(), self)
-        latest, self.texts = self.texts, texts
-        try:
-            return causes.text(code & CAUSE, self.cv.tolist(), self)
-        finally:
-            self.texts = latest
+        return causes.text(code & CAUSE, self.cv.tolist(), self, self.texts if texts is None else texts)
 
     # --- the loop's inputs, from Python ---------------------------------------------------------
     def read_failed(self, text: str, transient: bool) -> int:
