@@ -38,6 +38,8 @@ from pneuctl.operator.server.status import StatusView
 
 MAX_ID = 64  # characters of a request id echoed back
 MAX_OUT = 1 << 20  # bytes of replies a client may leave unread before it is closed
+COMMAND_RESERVE = 2  # connections beyond max_clients for command-level peers when no slot can be freed
+MAX_LEAVING = 16  # dismissed connections whose last line is still going out
 
 
 @dataclass
@@ -49,6 +51,9 @@ class Client:
     buf: bytearray = field(default_factory=bytearray)
     out: bytearray = field(default_factory=bytearray)
     last: float = 0.0  # monotonic time of the last request
+    commanded: bool = False  # it has sent a command (not only status): not an observer's slot
+    mid_line: bool = False  # the socket took only a part of the line `out` begins with
+    leaving: float = 0.0  # monotonic time it was dismissed (its last line still going out), else 0
     closing: bool = False
 
 
@@ -63,6 +68,7 @@ class OperatorServer:
         self.op = op
         self.limits = limits
         self.clients: dict[int, Client] = {}
+        self.leaving: dict[int, Client] = {}  # dismissed: no slot, only their last line to send
         self.waiting: dict[int, tuple[Client, Any, str, float]] = {}  # token -> (client, id, text, deadline)
         self.sel = selectors.DefaultSelector()
         # CLOCK_MONOTONIC is the machine's: the loop process's start, not this process's (its
@@ -94,14 +100,14 @@ class OperatorServer:
                         self._from_loop()
                     else:
                         c = key.data
-                        if mask & selectors.EVENT_READ:
+                        if mask & selectors.EVENT_READ and not (c.closing or c.leaving):
                             self._read(c)
                         if mask & selectors.EVENT_WRITE and not c.closing:
                             self._flush(c)
                 self._housekeeping()
         finally:
             self._answer_all("the loop stopped before it took the command")
-            for c in list(self.clients.values()):
+            for c in [*self.clients.values(), *self.leaving.values()]:
                 self._flush(c)
                 self._close(c)
             sel.close()
@@ -158,14 +164,39 @@ class OperatorServer:
         if level is None:
             self._refuse_connection(sock, peer, access.refused(peer))
             return
-        if len(self.clients) >= self.op.max_clients:
-            self._refuse_connection(sock, peer, f"too many clients: {self.op.max_clients} are connected "
-                                                f"(operator.max_clients)")
+        if len(self.clients) >= self.op.max_clients and not self._make_room(level):
+            self._refuse_connection(sock, peer, f"too many clients: {len(self.clients)} are connected "
+                                                f"(operator.max_clients {self.op.max_clients})")
             return
         now = time.monotonic()
         c = Client(sock, peer, level, TokenBucket(float(self.op.burst), now), last=now)
         self.clients[sock.fileno()] = c
         self.sel.register(sock, selectors.EVENT_READ, c)
+
+    def _make_room(self, level: str) -> bool:
+        """Whether a peer of `level` may connect although the table is full: observers never
+        crowd out a commanding user's estop or stop (docs/design.md, "Operator interface").
+
+        A command-level peer's connection is admitted at the cost of the client that holds its
+        slot with the least claim to it: an observe-level peer before a command-level one, one
+        that only ever asked for status before one that commanded, the longest idle first; a
+        client whose command the loop has not answered yet is never evicted. When every slot
+        holds such a client, a command-level peer still gets one of COMMAND_RESERVE slots
+        beyond max_clients."""
+        if level != COMMAND:
+            return False
+        waiting = {id(w[0]) for w in self.waiting.values()}
+        victims = [c for c in self.clients.values() if id(c) not in waiting]
+        if victims:
+            c = min(victims, key=lambda c: (c.level == COMMAND, c.commanded, c.last))
+            why = (f"closed to make room for a commanding client: {self.op.max_clients} connections at most "
+                   f"(operator.max_clients), and this one was the longest idle "
+                   f"{'observer' if not c.commanded else 'client'}")
+            self.refused += 1
+            self._audit("operator refused", c.peer, why=why)
+            self._dismiss(c, why, drop=True)
+            return True
+        return len(self.clients) < self.op.max_clients + COMMAND_RESERVE
 
     def _refuse_connection(self, sock: socket.socket, peer: Peer, why: str) -> None:
         self.refused += 1
@@ -207,9 +238,7 @@ class OperatorServer:
               f"connection closed"
         self.refused += 1
         self._audit("operator refused", c.peer, why=why)
-        self._send(c, {"id": None, "ok": False, "error": why})
-        self._flush(c)
-        self._close(c)
+        self._dismiss(c, why)
 
     def _request(self, c: Client, line: bytes) -> None:
         self.requests += 1
@@ -250,6 +279,7 @@ class OperatorServer:
         if c.level != COMMAND:
             self._refuse(c, rid, access.observe_only(c.peer, text), text)
             return
+        c.commanded = True
         st = self.link.status()
         if not st["running"]:
             self._refuse(c, rid, "the loop is not running yet" if st["seq"] == 0 else "the loop has stopped", text)
@@ -282,16 +312,20 @@ class OperatorServer:
                 c.bucket.logged_at(now)
             busy = any(w[0] is c for w in self.waiting.values())
             if not busy and now - c.last > self.op.idle_timeout:
-                self._send(c, {"id": None, "ok": False, "error": f"idle for {self.op.idle_timeout:g} s: closed"})
-                self._flush(c)
+                self._dismiss(c, f"idle for {self.op.idle_timeout:g} s: closed")
+        for c in list(self.leaving.values()):
+            if now - c.leaving > self.op.idle_timeout:  # its peer does not read the line
                 self._close(c)
 
     # --- output ---------------------------------------------------------------------------------
     def _send(self, c: Client, msg: dict | bytes) -> None:
-        if c.closing:
+        if c.closing or c.leaving:
             return
         c.out += msg if isinstance(msg, bytes) else _line(msg)
-        if len(c.out) > MAX_OUT:  # it does not read its replies
+        if len(c.out) > MAX_OUT:  # it does not read its replies: a line saying so would never arrive
+            self.refused += 1
+            self._audit("operator refused", c.peer, why=f"does not read its replies ({len(c.out)} bytes unread, "
+                                                         f"at most {MAX_OUT}): closed")
             self._close(c)
             return
         self._flush(c)
@@ -301,16 +335,39 @@ class OperatorServer:
             return
         try:
             n = c.sock.send(c.out)
-            del c.out[:n]
+            if n:
+                c.mid_line = c.out[n - 1] != 0x0A
+                del c.out[:n]
         except (BlockingIOError, InterruptedError):
             pass
         except OSError:
             self._close(c)
             return
+        if c.leaving and not c.out:
+            self._close(c)  # its last line is out
+            return
+        events = (0 if c.leaving else selectors.EVENT_READ) | (selectors.EVENT_WRITE if c.out else 0)
         try:
-            self.sel.modify(c.sock, selectors.EVENT_READ | (selectors.EVENT_WRITE if c.out else 0), c)
+            self.sel.modify(c.sock, events, c)
         except (KeyError, ValueError, OSError):
             pass
+
+    def _dismiss(self, c: Client, why: str, drop: bool = False) -> None:
+        """Close `c` with a last line saying why. Its slot is free at once; its socket stays
+        until that line is out (or the peer closes, or idle_timeout), so a client whose socket
+        is full still gets it once it reads (`drop`: after the rest of the line it had begun to
+        get, without the replies not yet sent, which it has no more use for)."""
+        if c.closing or c.leaving:
+            return
+        if drop:
+            c.out = bytearray(c.out[:c.out.find(b"\n") + 1] if c.mid_line else b"")
+        c.out += _line({"id": None, "ok": False, "error": why})
+        c.leaving = time.monotonic()
+        self.clients.pop(c.sock.fileno(), None)
+        while len(self.leaving) >= MAX_LEAVING:  # the longest waiting gives up its line
+            self._close(next(iter(self.leaving.values())))
+        self.leaving[c.sock.fileno()] = c
+        self._flush(c)
 
     def _close(self, c: Client) -> None:
         if c.closing:
@@ -321,6 +378,7 @@ class OperatorServer:
         except (KeyError, ValueError, OSError):
             pass
         self.clients.pop(c.sock.fileno(), None)
+        self.leaving.pop(c.sock.fileno(), None)
         c.sock.close()
         if c.bucket.limited:
             self._audit("operator refused", c.peer, why=c.bucket.why(self.op.rate))
