@@ -129,3 +129,44 @@ def test_status_events_keep_transitions_and_commands_in_view_of_overrun_summarie
         assert events[1]["lost_samples"] == 57  # the latest
     finally:
         listen.close()
+
+
+def _resident_kb(addr: int) -> int:
+    """Rss of this process's mapping that holds address `addr` (/proc/self/smaps)."""
+    inside = False
+    for line in open("/proc/self/smaps"):
+        head = line.split()[0]
+        if "-" in head and ":" not in head:
+            lo, hi = (int(x, 16) for x in head.split("-"))
+            inside = lo <= addr < hi
+        elif inside and line.startswith("Rss:"):
+            return int(line.split()[1])
+    raise AssertionError(f"no mapping holds {addr:#x}")
+
+
+def test_the_server_keeps_only_the_p99_windows_pages_of_the_latency_ring_resident():
+    """The status p99 reads a window that slides through the whole shared ring; the server's
+    resident memory must not keep every page the window passed (it grew ~2 KB a request, to
+    the ring's 16 MiB) and the values it reads must be the loop's."""
+    import mmap
+
+    import numpy as np
+
+    from pneuctl.operator.server.link import RING_AT
+    from pneuctl.operator.server.status import P99_WINDOW
+
+    ring = 1 << 16  # 512 KiB
+    ls, ss = link_pair(ring)
+    loop_ring = np.frombuffer(ls.mm, dtype=np.int64, count=ring, offset=RING_AT)
+    loop_ring[:] = np.arange(ring)  # what the loop wrote: every page of the ring is in use
+    base = ss.latency.__array_interface__["data"][0] - RING_AT
+    window_kb = (8 * P99_WINDOW // mmap.PAGESIZE + 2) * mmap.PAGESIZE // 1024
+    peak = 0
+    for first in range(0, 2 * ring, P99_WINDOW // 2):  # two laps, wrapping included
+        got = ss.latencies(first, P99_WINDOW)
+        assert np.array_equal(got, np.arange(first, first + P99_WINDOW) % ring)
+        peak = max(peak, _resident_kb(base))
+    header_kb = RING_AT // 1024
+    assert peak <= header_kb + window_kb, (peak, header_kb, window_kb)  # not the ring's 512 KiB
+    assert _resident_kb(loop_ring.__array_interface__["data"][0]) >= ring * 8 // 1024  # the loop's own stays
+    ls.close()

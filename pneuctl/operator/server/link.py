@@ -224,6 +224,30 @@ class ServerSide:
         self.counter[0] += 1  # after the write: the loop reads when it sees the counter move
         return self.tokens
 
+    def latencies(self, first: int, n: int) -> np.ndarray:
+        """A copy of n wake latencies of the ring from index `first` on (wrapping), after which the
+        server lets go of the ring's pages it does not hold the window's values on: the window
+        slides through all of the ring (16 MiB for a long run) in a quarter of an hour, and every
+        page it touched would stay in this process's resident memory, which grew steadily
+        (RssShmem) although nothing grew. The values stay in the shared memory (MADV_DONTNEED
+        on a shared mapping drops only this process's page table entries)."""
+        ring = self.ring
+        idx = (np.arange(first, first + n) % ring) if ring else np.arange(0)
+        out = self.latency[idx]
+        if ring and n:
+            page = mmap.PAGESIZE
+            lo, hi = RING_AT + 8 * (first % ring), RING_AT + 8 * ((first + n - 1) % ring + 1)
+            keep_lo, keep_hi = lo // page * page, -(-hi // page) * page  # the pages of the window's ends
+            end = -(-shared_size(ring) // page) * page
+            if keep_lo < keep_hi:  # not wrapped: drop before and after it
+                spans = [(RING_AT, keep_lo), (keep_hi, end)]
+            else:  # wrapped: drop between its end and its start
+                spans = [(keep_hi, keep_lo)]
+            for a, b in spans:
+                if b > a:
+                    self.mm.madvise(mmap.MADV_DONTNEED, a, min(b, len(self.mm)) - a)
+        return out
+
     def messages(self) -> list[dict] | None:
         """What the loop wrote (replies and events); None at EOF (the loop is gone)."""
         try:

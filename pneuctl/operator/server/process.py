@@ -17,6 +17,7 @@ import socket
 import subprocess
 import sys
 import time
+import tracemalloc
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -90,8 +91,29 @@ def main(argv: list[str]) -> int:
                             JointLimits(**spec["limits"]), period=spec["period"], record=spec["record"],
                             events=spec["events"], loop_pid=spec["loop_pid"], started=spec["started"])
     signal.signal(signal.SIGTERM, server.stop)
+    if os.environ.get("PNEUCTL_OPERATOR_MEMORY") == "1":  # scripts/soak_operator.py asks what grew
+        signal.signal(signal.SIGUSR1, _memory_top)
     server.serve()
     return 0
+
+
+def _memory_top(*_: object, last: list = []) -> None:  # noqa: B006 - the previous snapshot, kept between calls
+    """SIGUSR1 with PNEUCTL_OPERATOR_MEMORY=1 (scripts/soak_operator.py): the first starts tracing
+    allocations (from then on: the imports' are not traced), each next one prints what was
+    allocated since the one before and is still held, by line, the ten largest, as one line on
+    stderr, with the traced total."""
+    if not tracemalloc.is_tracing():
+        tracemalloc.start()
+        print("pneuctl operator memory: tracing", file=sys.stderr, flush=True)
+        return
+    snap = tracemalloc.take_snapshot().filter_traces([tracemalloc.Filter(False, tracemalloc.__file__)])
+    diff = snap.compare_to(last[0], "lineno")[:10] if last else snap.statistics("lineno")[:10]
+    last[:] = [snap]
+    traced, _ = tracemalloc.get_traced_memory()
+    print(f"pneuctl operator memory: traced {traced} B"
+          + "".join(f" | {s.traceback[0].filename.rsplit('/', 2)[-1]}:{s.traceback[0].lineno} "
+                    f"{getattr(s, 'size_diff', s.size):+d} B in {getattr(s, 'count_diff', s.count):+d}" for s in diff),
+          file=sys.stderr, flush=True)
 
 
 if __name__ == "__main__":

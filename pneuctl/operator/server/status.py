@@ -86,8 +86,7 @@ class StatusView:
             v = None
         else:
             m = min(ran, n, P99_WINDOW)
-            idx = np.arange(ran - m, ran) % n
-            v = round(float(np.percentile(self.link.latency[idx], 99)) / 1e3, 1)
+            v = round(float(np.percentile(self.link.latencies(ran - m, m), 99)) / 1e3, 1)
         self._p99 = (now, v)
         return v
 
