@@ -488,23 +488,26 @@ def _client(socket_path: str | None, config_file: str | None):
     except Unreachable as e:
         click.echo(f"pneuctl: {e}", err=True)
         sys.exit(EXIT_UNREACHABLE)
+    except ValueError as e:  # a path the system cannot take (a NUL in --socket)
+        _fail([f"--socket: {e}"])
 
 
 def _send(text: str, socket_path: str | None, config_file: str | None) -> None:
     """Send one command; print the loop's answer; exit 0, EXIT_REFUSED or EXIT_UNREACHABLE."""
     from pneuctl.operator.client import Unreachable
+    from pneuctl.operator.replies import printable
 
     c = _client(socket_path, config_file)
     try:
         with c:
-            r = c.request(text)
+            r = c.command(text)
     except Unreachable as e:
-        click.echo(f"pneuctl: {e}", err=True)
+        click.echo(f"pneuctl: {printable(e)}", err=True)
         sys.exit(EXIT_UNREACHABLE)
-    if r.get("ok"):
-        click.echo(f"ok (cycle {r.get('cycle')}): {r.get('message', '')}")
+    if r["ok"]:
+        click.echo(f"ok (cycle {r['cycle']}): {printable(r['message'])}")
         return
-    click.echo(f"refused: {r.get('error', '?')}", err=True)
+    click.echo(f"refused: {printable(r['error'])}", err=True)
     sys.exit(EXIT_REFUSED)
 
 
@@ -559,20 +562,20 @@ def status_cmd(socket_path: str | None, config_file: str | None, as_json: bool) 
     """The running loop's state, fault, angle, torques, tank, rho and loop statistics."""
     import json
 
-    from pneuctl.operator.client import Unreachable
+    from pneuctl.operator.client import Refused, Unreachable
+    from pneuctl.operator.replies import printable
     from pneuctl.operator.view import event_line, status_lines
 
     c = _client(socket_path, config_file)
     try:
         with c:
-            r = c.request("status")
+            st = c.status()
     except Unreachable as e:
-        click.echo(f"pneuctl: {e}", err=True)
+        click.echo(f"pneuctl: {printable(e)}", err=True)
         sys.exit(EXIT_UNREACHABLE)
-    if not r.get("ok"):
-        click.echo(f"refused: {r.get('error', '?')}", err=True)
+    except Refused as e:
+        click.echo(f"refused: {printable(e)}", err=True)
         sys.exit(EXIT_REFUSED)
-    st = r["status"]
     if as_json:
         click.echo(json.dumps(st, indent=2))
         return
@@ -589,7 +592,8 @@ def status_cmd(socket_path: str | None, config_file: str | None, as_json: bool) 
 @_socket_options
 def watch_cmd(socket_path: str | None, config_file: str | None) -> None:
     """A live view of the running loop (~10 Hz); it only observes. Ctrl-C quits."""
-    from pneuctl.operator.client import Unreachable
+    from pneuctl.operator.client import Refused, Unreachable
+    from pneuctl.operator.replies import printable
     from pneuctl.operator.view import Watch
 
     c = _client(socket_path, config_file)
@@ -597,8 +601,11 @@ def watch_cmd(socket_path: str | None, config_file: str | None) -> None:
         with c:
             Watch(str(c.path)).run(c)
     except Unreachable as e:
-        click.echo(f"pneuctl watch: {e}", err=True)
+        click.echo(f"pneuctl watch: {printable(e)}", err=True)
         sys.exit(EXIT_UNREACHABLE)
+    except Refused as e:
+        click.echo(f"pneuctl watch: refused: {printable(e)}", err=True)
+        sys.exit(EXIT_REFUSED)
 
 
 if __name__ == "__main__":

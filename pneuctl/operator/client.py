@@ -6,7 +6,9 @@
 
 Every way of not reaching a loop is an `Unreachable` with one line: no socket (no loop is
 running), a stale socket (nobody listens), a socket that belongs to another user, access
-refused by the loop's credential check, a loop that closed the connection.
+refused by the loop's credential check, a loop that closed the connection, and a reply that is
+not what a loop sends (pneuctl.operator.replies). A request the loop answered with a refusal
+is `Refused` (`status`, `command`), its reason in one line.
 """
 
 from __future__ import annotations
@@ -20,13 +22,19 @@ import socket
 from pathlib import Path
 from typing import Any
 
+from pneuctl.operator import replies
 from pneuctl.operator.endpoint import runtime_dir, socket_path
 
 MAX_REPLY = 1 << 20  # bytes of one reply line (a status with events is ~3 KB)
+MAX_OTHERS = 1000  # lines with another request's id read while waiting for ours
 
 
 class Unreachable(Exception):
     """No loop to talk to, or the loop refused this client: one line."""
+
+
+class Refused(Exception):
+    """The loop answered the request with a refusal: its reason, one line."""
 
 
 def find_socket(socket: str | None = None, config: str | None = None) -> Path:
@@ -91,12 +99,31 @@ class Client:
             raise Unreachable(f"{self.path}: {reply.get('error', 'refused')}") from None
         except TimeoutError:
             raise Unreachable(f"{self.path}: the loop does not read its socket (timed out)") from None
-        while True:
+        for _ in range(MAX_OTHERS):
             reply = self._line()
             if reply.get("id") == rid:
                 return reply
-            if reply.get("id") is None and not reply.get("ok", False):  # the connection's own refusal
-                raise Unreachable(f"{self.path}: {reply.get('error', 'refused')}")
+            if reply.get("id") is None and reply.get("ok") is not True:  # the connection's own refusal
+                raise Unreachable(f"{self.path}: {self._checked(replies.refusal, reply)}")
+        raise Unreachable(f"{self.path}: {MAX_OTHERS} replies to other requests and none to this one; not a loop's "
+                          f"operator socket")
+
+    def status(self, events: bool = True) -> dict:
+        """The loop's status, checked (pneuctl.operator.replies.status); Refused or Unreachable."""
+        r = self.request("status", events=events)
+        if r.get("ok") is not True:
+            raise Refused(self._checked(replies.refusal, r))
+        return self._checked(replies.status, r)
+
+    def command(self, text: str) -> dict:
+        """Send a command; its reply, checked (ok, cycle, message or error)."""
+        return self._checked(replies.command, self.request(text))
+
+    def _checked(self, check, reply: dict):
+        try:
+            return check(reply)
+        except replies.BadReply as e:
+            raise Unreachable(f"{self.path}: not a loop's reply: {e}") from None
 
     def _line(self) -> dict:
         while True:
@@ -106,7 +133,7 @@ class Client:
                 del self._buf[:i + 1]
                 try:
                     out = json.loads(line)
-                except ValueError:
+                except (ValueError, RecursionError):  # RecursionError: nested deeper than Python parses
                     raise Unreachable(f"{self.path}: not a loop's operator socket (a reply that is not JSON)") from None
                 if not isinstance(out, dict):
                     raise Unreachable(f"{self.path}: not a loop's operator socket (a reply that is not an object)")

@@ -7,11 +7,13 @@ is built here from the successive snapshots (the loop keeps no history for it).
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from typing import Any, Callable
 
 from pneuctl.operator.client import Client
+from pneuctl.operator.replies import printable
 
 SPARK = "▁▂▃▄▅▆▇█"
 TRACE = 60  # samples of the torque trace (6 s at 10 Hz)
@@ -24,10 +26,11 @@ def _n(x: Any, fmt: str = ".4f", unit: str = "") -> str:
 
 
 def status_lines(st: dict) -> list[str]:
-    """`pneuctl status` in words, one aspect a line."""
-    fault = st.get("fault") or "none"
+    """`pneuctl status` in words, one aspect a line (`st` checked: pneuctl.operator.replies.status)."""
+    fault = printable(st.get("fault") or "none")
     return [
-        f"state       {st['state']} (mode {st['mode']}, PID {'on' if st['pid_enabled'] else 'off'}), fault {fault}",
+        f"state       {printable(st['state'])} (mode {printable(st['mode'])}, "
+        f"PID {'on' if st['pid_enabled'] else 'off'}), fault {fault}",
         f"angle       q {_n(st['q'])} rad, q_d {_n(st['q_d'])} rad, q_d2 {_n(st['q_d2'])} rad",
         f"torque      desired tau_d_f {_n(st['tau_d_f'], '.3f')} N m, estimated tau_ext_hat "
         f"{_n(st['tau_ext_hat'], '.3f')} N m, command tau_d {_n(st['tau_d'], '.3f')} N m",
@@ -38,7 +41,7 @@ def status_lines(st: dict) -> list[str]:
         f"loop        cycle {st['cycle']} ({st['t']:.3f} s), {st['missed']} missed in {st['overruns']} overruns, "
         f"wake latency p99 {_n(st['latency_p99_us'], '.1f')} us (last 1 s), uptime {st['uptime_s']:.1f} s, "
         f"pid {st['pid']}",
-        f"recording   {st['recording'] or 'none'}",
+        f"recording   {printable(st['recording'] or 'none')}",
     ]
 
 
@@ -53,29 +56,38 @@ def event_line(e: dict) -> str:
     if kind == "command":  # an operator's or a scenario's command, with its result
         who = f"uid {e['uid']}, " if "uid" in e else ""
         cyc = f"cycle {e['cycle']}" if e.get("cycle") is not None else "not taken"
-        return (head + f"command {e.get('command')!r} {'accepted' if e.get('accepted') else 'refused'} "
+        line = (head + f"command {e.get('command')!r} {'accepted' if e.get('accepted') else 'refused'} "
                 f"({who}{cyc}): {e.get('message', '')}")
-    if kind == "operator refused":
-        return head + f"operator refused uid {e.get('uid')}: {e.get('why', '')}"
-    skip = {"t", "event", "wall_time", "level"}
-    detail = ", ".join(f"{k}={v}" for k, v in e.items() if k not in skip)
-    return head + kind + (f": {detail}" if detail else "")
+    elif kind == "operator refused":
+        line = head + f"operator refused uid {e.get('uid')}: {e.get('why', '')}"
+    else:
+        skip = {"t", "event", "wall_time", "level"}
+        detail = ", ".join(f"{k}={v}" for k, v in e.items() if k not in skip)
+        line = head + str(kind) + (f": {detail}" if detail else "")
+    return printable(line, 400)
 
 
 def spark(values: list[float], lo: float, hi: float) -> str:
     if not values:
         return ""
     span = hi - lo if hi > lo else 1.0
-    return "".join(SPARK[min(len(SPARK) - 1, max(0, int((v - lo) / span * (len(SPARK) - 1) + 0.5)))]
-                   for v in values)
+    return "".join(SPARK[_index((v - lo) / span * (len(SPARK) - 1) + 0.5, len(SPARK) - 1)] for v in values)
+
+
+def _index(x: float, top: int) -> int:
+    """int(x) within [0, top]: an infinity (a value far beyond the span) at its end, 0 for NaN
+    (a span so wide it overflowed)."""
+    if math.isfinite(x):
+        return min(top, max(0, int(x)))
+    return top if x > 0 else 0
 
 
 def bar(value: float | None, lo: float, hi: float, width: int = 30) -> tuple[str, int]:
     """A bar of value over [0, hi] (the tank's upper bound), and where the lower bound lo is on it."""
-    mark = max(0, min(width - 1, round(lo / hi * width))) if hi > 0 else 0
+    mark = _index(lo / hi * width + 0.5, width - 1) if hi > 0 else 0
     if value is None or hi <= 0:
         return "?" * width, mark
-    n = max(0, min(width, round(value / hi * width)))
+    n = _index(value / hi * width + 0.5, width)
     return "█" * n + "░" * (width - n), mark
 
 
@@ -101,9 +113,9 @@ class Watch:
         g = Table.grid(padding=(0, 1))
         g.add_column(style="bold cyan", no_wrap=True)
         g.add_column()
-        fault = st.get("fault")
-        state = Text(st["state"], style="bold red" if st["state"] == "FAULT" else "bold green")
-        state.append(f"   mode {st['mode']}   PID {'on' if st['pid_enabled'] else 'off'}   ", style="")
+        fault = printable(st["fault"]) if st.get("fault") else None
+        state = Text(printable(st["state"]), style="bold red" if st["state"] == "FAULT" else "bold green")
+        state.append(f"   mode {printable(st['mode'])}   PID {'on' if st['pid_enabled'] else 'off'}   ", style="")
         state.append("fault: ", style="")
         state.append(fault or "none", style="bold red" if fault else "green")
         g.add_row("state", state)
@@ -114,7 +126,7 @@ class Watch:
         vals = list(self.desired) + list(self.estimated)
         lo, hi = (min(vals), max(vals)) if vals else (0.0, 1.0)
         if hi - lo < 0.02:  # a flat trace stays flat instead of magnifying noise
-            mid = 0.5 * (hi + lo)
+            mid = 0.5 * hi + 0.5 * lo  # halves first: the sum of two huge values would overflow
             lo, hi = mid - 0.01, mid + 0.01
         trace = Text()
         trace.append(spark(list(self.desired), lo, hi), style="yellow")
@@ -141,24 +153,25 @@ class Watch:
         for e in st.get("events", [])[-6:]:
             ev.append(event_line(e)[:150] + "\n", style="red" if e.get("event") == "fault" else "")
         g.add_row("events", ev)
-        return Panel(g, title=f"pneuctl watch  {self.path}  (pid {st['pid']}, {st['period_ms']:g} ms cycle)",
+        return Panel(g, title=f"pneuctl watch  {printable(self.path)}  (pid {st['pid']}, {st['period_ms']:g} ms cycle)",
                      subtitle="Ctrl-C quits (the loop goes on)", box=box.ROUNDED, expand=False)
 
     def run(self, client: Client, period: float = 0.1, frames: int | None = None,
             console: Any = None, sleep: Callable[[float], None] = time.sleep) -> None:
-        """Poll and redraw until Ctrl-C (or `frames` frames); client errors propagate."""
+        """Poll and redraw until Ctrl-C (or `frames` frames); client errors (Unreachable, Refused)
+        propagate."""
         from rich.console import Console
         from rich.live import Live
 
         con = console or Console()
-        st = client.request("status")["status"]
+        st = client.status()
         self.add(st)
         n = 1
         with Live(self.render(st), console=con, refresh_per_second=10, auto_refresh=False) as live:
             try:
                 while frames is None or n < frames:
                     t0 = time.monotonic()
-                    st = client.request("status")["status"]
+                    st = client.status()
                     self.add(st)
                     live.update(self.render(st), refresh=True)
                     n += 1
