@@ -7,6 +7,9 @@ of the server's own behaviour (tests/test_operator_server.py) and scripts/soak_o
         s.taken                                   # [(command text, the parsed command), ...]
         s.server                                  # the OperatorServer (its tables, read-only)
 
+`events`: the audit trail's file (a run's events.jsonl); the operator section's fields as
+keyword arguments.
+
 The fake loop publishes one status block (running) and answers each command from the link's
 pipe, as the loop's hook does (pneuctl/operator/server/link.py); no real-time loop, no
 compilation, so a test of the socket's bounds costs milliseconds.
@@ -42,7 +45,7 @@ def limits() -> JointLimits:
 class ServedLoop:
     """An OperatorServer on `dir/s.sock` in a thread, and a fake loop answering its commands."""
 
-    def __init__(self, dir: Path, **operator):
+    def __init__(self, dir: Path, events: Path | None = None, **operator):
         self.path = Path(dir) / "s.sock"
         fd = os.memfd_create("test-operator-server")
         os.ftruncate(fd, shared_size(RING))
@@ -56,7 +59,8 @@ class ServedLoop:
         self.listen.bind(str(self.path))
         self.listen.listen(64)
         self.op = OperatorConfig(**operator)
-        self.server = OperatorServer(self.listen, self.link, self.op, limits(), period=4e-4, console=False)
+        self.server = OperatorServer(self.listen, self.link, self.op, limits(), period=4e-4, console=False,
+                                     events=str(events) if events else None)
         self.taken: list[tuple[str, object]] = []
         self.cycle = 100
         self._lock = threading.Lock()

@@ -7,7 +7,9 @@ loop. Counts and contents only, no times."""
 from __future__ import annotations
 
 import json
+import select
 import socket
+import time
 
 from operator_server import ServedLoop
 
@@ -101,3 +103,173 @@ def test_commanders_evict_observers_and_get_a_reserve_but_observers_never_evict(
         for c in conns:
             assert json.loads(c.makefile("rb").readline())["ok"]
             c.close()
+
+
+# --- raw traffic ---------------------------------------------------------------------------------
+
+ALLOWED = 'a request is one JSON object a line, e.g. {"id": 1, "command": "status"}'
+RAW = [  # (line, the start of the error; None: answered ok)
+    (b"\x00\x01\x02\xff\x80", "request: not UTF-8 (byte 0xff at 3); " + ALLOWED),
+    (b"\x00" * 100, "request: not JSON (Expecting value at character 0); " + ALLOWED),
+    (b"\xff\xfe\xfd{}", "request: not UTF-8 (byte 0xff at 0)"),
+    (b"", "request: not JSON (Expecting value at character 0)"),
+    (b"   ", "request: not JSON (Expecting value at character 3)"),
+    (b"[" * 4000, "request: not JSON (maximum recursion depth exceeded"),
+    (b'{"id":1,"command":"status"}{"id":2}', "request: not JSON (Extra data at character 27)"),
+    (b'"status"', "request: a JSON string, not an object; " + ALLOWED),
+    (b"null", "request: a JSON null, not an object"),
+    (b"[1, 2]", "request: a JSON array, not an object"),
+    (b"42", "request: a JSON number, not an object"),
+    (b'{"id": 1.5, "command": "status"}', "request: id must be an integer or a string (got '1.5')"),
+    (b'{"id": 1e400, "command": "status"}', "request: id must be an integer or a string (got 'Infinity')"),
+    (b'{"id": NaN, "command": "status"}', "request: id must be an integer or a string (got 'NaN')"),
+    (b'{"id": true, "command": "status"}', "request: id must be an integer or a string (got 'true')"),
+    (b'{"id": [1], "command": "status"}', "request: id must be an integer or a string (got '[1]')"),
+    (b'{"id": ' + b"9" * 1000 + b', "command": "status"}', "request: id must be an integer of at most 18 digits"),
+    (b'{"id": "' + b"x" * 100 + b'", "command": "status"}', "request: id longer than 64 characters"),
+    (b'{"id": 1}', 'request: needs "command": a string (got \'null\'); ' + ALLOWED),
+    (b'{"id": 1, "command": ["estop"]}', 'request: needs "command": a string (got \'["estop"]\')'),
+    (b'{"id": 1, "command": 7}', 'request: needs "command": a string (got \'7\')'),
+    (b'{"id": 1, "command": ""}', "command: unknown command ''"),
+    (b'{"id": 1, "command": "status\\u0000"}', "command: unknown command 'status\\x00'"),
+    (b'{"id": 1, "command": "set torque nan"}', "torque: must be finite (got 'nan')"),
+    (b'{"id": 1, "command": "set torque -inf"}', "torque: must be finite (got '-inf')"),
+    (b'{"id": 1, "command": "set torque 1e999"}', "torque: must be finite (got '1e999')"),
+    (b'{"id": 1, "command": "set torque 1e300"}', "torque: must be in [-0.522, 0.522] N m"),
+    (b'{"id": 1, "command": "set torque 0.3Nm"}', "torque: must be a number (got '0.3Nm')"),
+    (b'{"id": 1, "command": "set torque 300mNm"}', "torque: must be a number (got '300mNm')"),
+    (b'{"id": 1, "command": "set torque 0.3 N m"}', "set torque: needs one value in N m"),
+    (b'{"id": 1, "command": "set position 10deg"}', "position: must be a number (got '10deg')"),
+    (b'{"id": 1, "command": "set torque"}', "set torque: needs a value in N m first (got nothing)"),
+    (b'{"id": 1, "command": "set torque \'\'"}', "torque: must be a number (got '')"),
+    (b'{"id": 1, "command": "set impedance --stiffness NaN"}', "stiffness: must be finite (got 'NaN')"),
+    (b'{"id": 1, "command": "set trajectory --to 0.1 --duration 0"}', "duration: must be > 0 s (got 0)"),
+    (b'{"id": 1, "command": "set trajectory --to 0.1 --duration 1e300"}', "duration: must be <= 600"),
+    (b'{"id": 1, "command": "set torque 0.1 --sine 0.1,inf"}', "sine frequency: must be finite (got 'inf')"),
+    (b'{"id": 1, "command": "set torque ' + b"1" * 300 + b'"}', "command: longer than 256 characters (got 311)"),
+    (b'{"id": 1, "command": "estop now"}', "estop: takes no arguments (got now)"),
+    (b'{"id": 1, "command": "status", "events": "no"}', None),
+    (b'\xef\xbb\xbf{"id": 1, "command": "status"}', None),  # a UTF-8 byte order mark
+    (b'{"id": 1, "command": "status"}\r', None),
+    (b'{"id": -0, "command": "status"}', None),
+]
+
+
+def test_raw_traffic_of_every_bad_kind_gets_one_line_each_and_never_reaches_the_loop(tmp_path):
+    with ServedLoop(tmp_path, rate=10000, burst=10000) as s:
+        sock = raw(s.path)
+        f = sock.makefile("rb")
+        sock.sendall(b"".join(line + b"\n" for line, _ in RAW))  # pipelined: one reply a line, in order
+        for line, want in RAW:
+            r = json.loads(f.readline())
+            if want is None:
+                assert r["ok"] and "status" in r, (line, r)
+            else:
+                assert not r["ok"] and r["error"].startswith(want) and "\n" not in r["error"], (line, r)
+                assert len(r["error"]) < 700
+        # a half line, then the connection closed: nothing of it is taken
+        half = raw(s.path)
+        half.sendall(b'{"id": 1, "command": "est')
+        half.close()
+        sock.sendall(b'{"id": 2, "command": "status"}\n')
+        assert json.loads(f.readline())["id"] == 2
+        s.wait(lambda: len(s.server.clients) == 1, "the half line's connection closed")
+        assert s.taken == []  # nothing reached the loop
+        sock.close()
+
+
+def test_a_client_that_never_reads_is_closed_and_audited_and_others_are_served(tmp_path):
+    from pneuctl.operator.server.server import MAX_OUT
+
+    events = tmp_path / "events.jsonl"
+    with ServedLoop(tmp_path, events=events, rate=10000, burst=10000) as s:
+        deaf = raw(s.path)
+        deaf.setblocking(False)
+        end = time.monotonic() + 120
+        while s.server.requests == 0 or s.server.clients:  # status requests until the server closes it
+            assert time.monotonic() < end, "never closed"
+            try:
+                deaf.send(b'{"id": 1, "command": "status"}\n' * 100)
+            except BlockingIOError:
+                select.select([], [deaf], [], 0.05)  # its buffer is full: until the server reads more
+            except OSError:
+                break
+        s.wait(lambda: not s.server.clients, "the deaf client closed")
+        with Client.connect(s.path) as c:
+            assert c.status()["cycle"] == 100
+        text = events.read_text()
+        assert f"at most {MAX_OUT}): closed" in text and "does not read its replies" in text
+        deaf.close()
+
+
+def test_an_idle_connection_is_told_why_it_is_closed(tmp_path):
+    with ServedLoop(tmp_path, idle_timeout=0.2) as s:
+        assert lines_until_closed(raw(s.path)) == [{"id": None, "ok": False, "error": "idle for 0.2 s: closed"}]
+
+
+def test_a_flood_of_refused_connections_is_summed_in_the_audit_trail(tmp_path, monkeypatch):
+    from pneuctl.operator.server import server as srv
+    from pneuctl.operator.server.server import DOOR_BURST
+
+    monkeypatch.setattr(srv, "access_level", lambda peer, op, owner_uid=None: None)  # nobody may connect
+    events = tmp_path / "events.jsonl"
+    n = 300
+    with ServedLoop(tmp_path, events=events) as s:
+        for _ in range(n):
+            got = lines_until_closed(raw(s.path))
+            assert len(got) == 1 and got[0]["error"].startswith("access refused: uid")
+
+        def audited():
+            lines = [json.loads(x) for x in events.read_text().splitlines()]
+            counted = sum(int(e["why"].split()[0]) if e["why"][0].isdigit() else 1 for e in lines)
+            return lines if counted == n else None
+
+        lines = s.wait(audited, "every refusal counted in the audit trail")
+    assert len(lines) < DOOR_BURST + 20  # one by one at first, then summed (at most one a second)
+    assert lines[DOOR_BURST]["why"].endswith("more connections refused: access refused: uid "
+                                             f"{lines[0]['uid']} (gid {lines[0]['gid']}) may not use this "
+                                             "loop (operator.command_uids/gids, observe_uids/gids)")
+
+
+def test_reconnecting_gets_no_new_request_budget(tmp_path):
+    """The budget is the process's: a client that reconnects to get a fresh burst does not."""
+    with ServedLoop(tmp_path, rate=0.001, burst=5) as s:
+        ok = 0
+        for _ in range(10):
+            sock = raw(s.path)
+            f = sock.makefile("rb")
+            sock.sendall(b'{"id": 1, "command": "status"}\n' * 5)
+            ok += sum(bool(json.loads(f.readline())["ok"]) for _ in range(5))
+            sock.close()
+        assert ok == 5
+
+
+def test_every_table_a_client_can_grow_stays_bounded(tmp_path, monkeypatch):
+    """Many processes (distinct pids) connecting, asking, commanding and leaving: the tables end
+    empty or at their bounds, whatever was sent."""
+    import itertools
+    import os
+
+    from pneuctl.operator.server import server as srv
+    from pneuctl.operator.server.access import Peer
+    from pneuctl.operator.server.server import MAX_PEERS
+    from pneuctl.operator.server.status import RECENT
+
+    pids = itertools.count(10_000)
+    monkeypatch.setattr(srv, "peer_of", lambda sock: Peer(next(pids), os.geteuid(), os.getegid()))
+    with ServedLoop(tmp_path, rate=10000, burst=10000, max_clients=4) as s:
+        socks = []
+        for i in range(1000):
+            c = raw(s.path)
+            c.sendall(b'{"id": 1, "command": "status"}\n{"id": 2, "command": "set torque 0.1"}\n{"bad"\n')
+            if i % 3:
+                c.close()  # at once, its replies unread
+            else:
+                socks.append(c)  # kept open: a newcomer evicts it
+        for c in socks:
+            c.close()
+        s.wait(lambda: not s.server.clients and not s.server.leaving and not s.server.waiting, "all gone")
+        sv = s.server
+        assert len(sv.buckets) <= MAX_PEERS and len(sv.doors) <= MAX_PEERS
+        assert len(sv.status.recent.events) <= RECENT
+        assert len(sv.sel.get_map()) == 2  # the listening socket and the link: no registration left

@@ -25,6 +25,7 @@ import os
 import selectors
 import socket
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,9 +38,14 @@ from pneuctl.operator.server.ratelimit import TokenBucket
 from pneuctl.operator.server.status import StatusView
 
 MAX_ID = 64  # characters of a request id echoed back
+MAX_INT_ID = 10 ** 18  # an integer id is echoed back (and audited) only below this
+REQUEST = 'a request is one JSON object a line, e.g. {"id": 1, "command": "status"}'
+_JSON = {str: "string", list: "array", int: "number", float: "number", bool: "true or false", type(None): "null"}
 MAX_OUT = 1 << 20  # bytes of replies a client may leave unread before it is closed
 COMMAND_RESERVE = 2  # connections beyond max_clients for command-level peers when no slot can be freed
 MAX_LEAVING = 16  # dismissed connections whose last line is still going out
+MAX_PEERS = 256  # processes (uids at the door) whose budgets are kept after they disconnect
+DOOR_RATE, DOOR_BURST = 1.0, 5  # refused connections audited one by one, per uid; the rest summed
 
 
 @dataclass
@@ -69,6 +75,9 @@ class OperatorServer:
         self.limits = limits
         self.clients: dict[int, Client] = {}
         self.leaving: dict[int, Client] = {}  # dismissed: no slot, only their last line to send
+        # a process's request budget outlives its connection: reconnecting gets no new burst
+        self.buckets: OrderedDict[tuple[int, int], TokenBucket] = OrderedDict()
+        self.doors: OrderedDict[int, list] = OrderedDict()  # uid -> [bucket, last peer, last why]
         self.waiting: dict[int, tuple[Client, Any, str, float]] = {}  # token -> (client, id, text, deadline)
         self.sel = selectors.DefaultSelector()
         # CLOCK_MONOTONIC is the machine's: the loop process's start, not this process's (its
@@ -169,7 +178,8 @@ class OperatorServer:
                                                 f"(operator.max_clients {self.op.max_clients})")
             return
         now = time.monotonic()
-        c = Client(sock, peer, level, TokenBucket(float(self.op.burst), now), last=now)
+        c = Client(sock, peer, level, _kept(self.buckets, (peer.uid, peer.pid),
+                                            lambda: TokenBucket(float(self.op.burst), now)), last=now)
         self.clients[sock.fileno()] = c
         self.sel.register(sock, selectors.EVENT_READ, c)
 
@@ -199,8 +209,14 @@ class OperatorServer:
         return len(self.clients) < self.op.max_clients + COMMAND_RESERVE
 
     def _refuse_connection(self, sock: socket.socket, peer: Peer, why: str) -> None:
+        """One line to the peer, and to the audit trail: the first DOOR_BURST of a uid's one by
+        one, then summed at most once a second (a flood of connections is no flood of lines)."""
         self.refused += 1
-        self._audit("operator refused", peer, why=why)
+        now = time.monotonic()
+        door = _kept(self.doors, peer.uid, lambda: [TokenBucket(float(DOOR_BURST), now), peer, why])
+        door[1:] = [peer, why]
+        if door[0].take(now, DOOR_RATE, DOOR_BURST):
+            self._audit("operator refused", peer, why=why)
         try:
             sock.send(_line({"id": None, "ok": False, "error": why}))
         except OSError:
@@ -251,21 +267,32 @@ class OperatorServer:
             return
         rid: Any = None
         try:
-            req = json.loads(line)
+            try:
+                req = json.loads(line.decode("utf-8-sig"))  # bytes would be guessed UTF-16 or -32 too
+            except UnicodeDecodeError as e:
+                raise ValueError(f"not UTF-8 (byte {line[e.start]:#04x} at {e.start}); {REQUEST}") from None
+            except json.JSONDecodeError as e:
+                raise ValueError(f"not JSON ({e.msg} at character {e.pos}); {REQUEST}") from None
+            except RecursionError as e:  # nested deeper than Python parses
+                raise ValueError(f"not JSON ({str(e)[:60]}); {REQUEST}") from None
             if not isinstance(req, dict):
-                raise ValueError("not a JSON object")
+                raise ValueError(f"a JSON {_JSON.get(type(req), 'value')}, not an object; {REQUEST}")
             rid = req.get("id")
             if not (rid is None or isinstance(rid, int) and not isinstance(rid, bool) or isinstance(rid, str)):
+                got = rid
                 rid = None
-                raise ValueError("id must be a number or a string")
+                raise ValueError(f"id must be an integer or a string (got {commands._echo(json.dumps(got))})")
+            if isinstance(rid, int) and not -MAX_INT_ID <= rid < MAX_INT_ID:
+                rid = None
+                raise ValueError("id must be an integer of at most 18 digits")
             if isinstance(rid, str) and len(rid) > MAX_ID:
                 rid = rid[:MAX_ID]
                 raise ValueError(f"id longer than {MAX_ID} characters")
             text = req.get("command")
             if not isinstance(text, str):
-                raise ValueError('needs "command": a string, e.g. {"id": 1, "command": "status"}')
-        except (ValueError, RecursionError) as e:  # json.JSONDecodeError is a ValueError
-            self._refuse(c, rid, f"request: {str(e)[:120]}", line[:80].decode(errors="replace"))
+                raise ValueError(f'needs "command": a string (got {commands._echo(json.dumps(text))}); {REQUEST}')
+        except ValueError as e:
+            self._refuse(c, rid, f"request: {str(e)[:200]}", line[:80].decode(errors="replace"))
             return
         try:
             cmd = commands.parse(text, self.limits)
@@ -316,6 +343,10 @@ class OperatorServer:
         for c in list(self.leaving.values()):
             if now - c.leaving > self.op.idle_timeout:  # its peer does not read the line
                 self._close(c)
+        for bucket, peer, why in self.doors.values():
+            if bucket.log_due(now):
+                self._audit("operator refused", peer, why=f"{bucket.limited} more connections refused: {why}")
+                bucket.logged_at(now)
 
     # --- output ---------------------------------------------------------------------------------
     def _send(self, c: Client, msg: dict | bytes) -> None:
@@ -392,6 +423,15 @@ class OperatorServer:
         e = audit.entry(event, peer, t, **kw)
         self.status.recent.add(e)
         self.trail.write(e, console)
+
+
+def _kept(table: OrderedDict, key: Any, new: Any) -> Any:
+    """table[key] (made by new() if missing), as the most recent of at most MAX_PEERS."""
+    v = table.pop(key, None)
+    table[key] = v = new() if v is None else v
+    while len(table) > MAX_PEERS:
+        table.popitem(last=False)
+    return v
 
 
 def _line(msg: dict) -> bytes:
