@@ -72,8 +72,9 @@ class OperatorConfig(Strict):
     max_message: int = Field(4096, ge=256, le=65536, description="longest request line, bytes (longer ones are "
                              "refused unread and the connection closed)")
     max_clients: int = Field(8, ge=1, le=256, description="connections at once")
-    rate: float = Field(50.0, gt=0, le=10000.0, description="requests per second per client, sustained")
-    burst: int = Field(50, ge=1, le=10000, description="requests a client may send at once above the rate")
+    rate: float = Field(50.0, gt=0, le=10000.0, description="requests per second per client process (its "
+                        "connections share them), sustained")
+    burst: int = Field(50, ge=1, le=10000, description="requests a client process may send at once above the rate")
     idle_timeout: float = Field(300.0, gt=0, le=86400.0, description="a connection with no request for this "
                                 "long is closed, s")
     reply_timeout: float = Field(2.0, gt=0, le=60.0, description="how long a command waits for the loop to take "

@@ -1,10 +1,13 @@
-"""Requests per second per client: a token bucket, and how its refusals are answered and logged.
+"""Requests per second per client process: a token bucket, and how its refusals are answered
+and logged.
 
-A client gets `operator.rate` tokens a second, at most `operator.burst` saved up, and each
-request takes one. A request above the rate is answered with one prepared line (a refusal
-that costs one send: nothing parsed, nothing formatted) and counted, and the counts go into
-the audit trail summed, at most one event a second per client (LOG_INTERVAL), so a flood of
-requests cannot become a flood of audit lines.
+A client process gets `operator.rate` tokens a second, at most `operator.burst` saved up, and
+each request takes one; its connections share the bucket, which outlives them (the server
+keeps the last processes' buckets), so reconnecting buys no new burst. A request above the
+rate is answered with one prepared line (a refusal that costs one send: nothing parsed,
+nothing formatted) and counted, and the counts go into the audit trail summed, at most one
+event a second per client (LOG_INTERVAL), so a flood of requests cannot become a flood of
+audit lines.
 """
 
 from __future__ import annotations

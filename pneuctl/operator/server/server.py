@@ -75,7 +75,8 @@ class OperatorServer:
         self.limits = limits
         self.clients: dict[int, Client] = {}
         self.leaving: dict[int, Client] = {}  # dismissed: no slot, only their last line to send
-        # a process's request budget outlives its connection: reconnecting gets no new burst
+        # the request budget is a process's: its connections share it, and it outlives them, so
+        # reconnecting (or connecting many times) gets no new burst
         self.buckets: OrderedDict[tuple[int, int], TokenBucket] = OrderedDict()
         self.doors: OrderedDict[int, list] = OrderedDict()  # uid -> [bucket, last peer, last why]
         self.waiting: dict[int, tuple[Client, Any, str, float]] = {}  # token -> (client, id, text, deadline)
