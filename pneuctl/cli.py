@@ -486,10 +486,10 @@ def _client(socket_path: str | None, config_file: str | None):
     except ConfigError as e:
         _fail(e.lines)
     except Unreachable as e:
-        click.echo(f"pneuctl: {e}", err=True)
+        from pneuctl.operator.replies import printable
+
+        click.echo(f"pneuctl: {printable(e)}", err=True)
         sys.exit(EXIT_UNREACHABLE)
-    except ValueError as e:  # a path the system cannot take (a NUL in --socket)
-        _fail([f"--socket: {e}"])
 
 
 def _send(text: str, socket_path: str | None, config_file: str | None) -> None:

@@ -152,3 +152,21 @@ def test_odd_but_valid_values_are_shown_and_control_characters_escaped(tmp_path)
     con.file.close()
     assert "\x1b[2J" not in (tmp_path / "screen").read_text()
     assert spark([1e308, -1e308, float("nan")], -1e308, 1e308) and bar(1e308, 1e-300, 1e-300)[0] == "█" * 30
+
+
+def test_what_socket_names_is_said_in_one_line(tmp_path):
+    """--socket naming a file that is no socket, a FIFO, a device, a path with control
+    characters or too long for a Unix socket: one line each, naming what it is (a connect to a
+    non-socket says only "refused", which read as a stale socket)."""
+    import os
+
+    (tmp_path / "file").write_text("x")
+    os.mkfifo(tmp_path / "fifo")
+    cases = {str(tmp_path / "file"): "file: a regular file, not a loop's operator socket",
+             str(tmp_path / "fifo"): "fifo: a named pipe (FIFO), not a loop's operator socket",
+             "/dev/zero": "/dev/zero: a character device, not a loop's operator socket",
+             str(tmp_path / "a\x1b[2Jb"): "a\\x1b[2Jb (no socket there)",
+             "x" * 200: "x" * 100 + "...: cannot connect (AF_UNIX path too long)"}
+    for path, needle in cases.items():
+        for cmd in ("status", "estop", "watch"):
+            one_line(CliRunner().invoke(main, [cmd, "--socket", path]), 3, needle)

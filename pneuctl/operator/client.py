@@ -60,30 +60,35 @@ class Client:
     def __init__(self, sock: socket.socket, path: Path):
         self.sock = sock
         self.path = path
+        self.where = _shown(path)  # the path as messages show it
         self._buf = bytearray()
         self._ids = itertools.count(1)
 
     @classmethod
     def connect(cls, path: str | Path, timeout: float = 5.0) -> Client:
         path = Path(path)
+        where = _shown(path)
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         s.settimeout(timeout)
         try:
             s.connect(os.fspath(path))
         except FileNotFoundError:
             s.close()
-            raise Unreachable(f"no loop is running at {path} (no socket there)") from None
+            raise Unreachable(f"no loop is running at {where} (no socket there)") from None
         except ConnectionRefusedError:
             s.close()
-            raise Unreachable(f"no loop is running at {path} (a stale socket: nobody listens on it)") from None
+            what = _not_a_socket(path)
+            if what:
+                raise Unreachable(f"{where}: {what}, not a loop's operator socket") from None
+            raise Unreachable(f"no loop is running at {where} (a stale socket: nobody listens on it)") from None
         except PermissionError:
             s.close()
             raise Unreachable(_someone_elses(path)) from None
-        except OSError as e:
+        except (OSError, ValueError) as e:  # ValueError: a NUL in the path
             s.close()
-            if e.errno == errno.ENOTSOCK or e.errno == errno.ECONNREFUSED:
-                raise Unreachable(f"{path}: not a loop's operator socket") from None
-            raise Unreachable(f"{path}: cannot connect ({e.strerror or e})") from None
+            if getattr(e, "errno", None) in (errno.ENOTSOCK, errno.ECONNREFUSED):
+                raise Unreachable(f"{where}: not a loop's operator socket") from None
+            raise Unreachable(f"{where}: cannot connect ({getattr(e, 'strerror', None) or e})") from None
         return cls(s, path)
 
     def request(self, command: str, **extra: Any) -> dict:
@@ -96,16 +101,16 @@ class Client:
         except (BrokenPipeError, ConnectionResetError):
             # closed before we spoke: a refused peer is told why at the door, read that first
             reply = self._line()
-            raise Unreachable(f"{self.path}: {reply.get('error', 'refused')}") from None
+            raise Unreachable(f"{self.where}: {self._checked(replies.refusal, reply)}") from None
         except TimeoutError:
-            raise Unreachable(f"{self.path}: the loop does not read its socket (timed out)") from None
+            raise Unreachable(f"{self.where}: the loop does not read its socket (timed out)") from None
         for _ in range(MAX_OTHERS):
             reply = self._line()
             if reply.get("id") == rid:
                 return reply
             if reply.get("id") is None and reply.get("ok") is not True:  # the connection's own refusal
-                raise Unreachable(f"{self.path}: {self._checked(replies.refusal, reply)}")
-        raise Unreachable(f"{self.path}: {MAX_OTHERS} replies to other requests and none to this one; not a loop's "
+                raise Unreachable(f"{self.where}: {self._checked(replies.refusal, reply)}")
+        raise Unreachable(f"{self.where}: {MAX_OTHERS} replies to other requests and none to this one; not a loop's "
                           f"operator socket")
 
     def status(self, events: bool = True) -> dict:
@@ -123,7 +128,7 @@ class Client:
         try:
             return check(reply)
         except replies.BadReply as e:
-            raise Unreachable(f"{self.path}: not a loop's reply: {e}") from None
+            raise Unreachable(f"{self.where}: not a loop's reply: {e}") from None
 
     def _line(self) -> dict:
         while True:
@@ -134,16 +139,17 @@ class Client:
                 try:
                     out = json.loads(line)
                 except (ValueError, RecursionError):  # RecursionError: nested deeper than Python parses
-                    raise Unreachable(f"{self.path}: not a loop's operator socket (a reply that is not JSON)") from None
+                    raise Unreachable(f"{self.where}: not a loop's operator socket (a reply that is not "
+                                      f"JSON)") from None
                 if not isinstance(out, dict):
-                    raise Unreachable(f"{self.path}: not a loop's operator socket (a reply that is not an object)")
+                    raise Unreachable(f"{self.where}: not a loop's operator socket (a reply that is not an object)")
                 return out
             if len(self._buf) > MAX_REPLY:
-                raise Unreachable(f"{self.path}: a reply longer than {MAX_REPLY} bytes")
+                raise Unreachable(f"{self.where}: a reply longer than {MAX_REPLY} bytes")
             try:
                 data = self.sock.recv(65536)
             except TimeoutError:
-                raise Unreachable(f"{self.path}: the loop did not answer in time") from None
+                raise Unreachable(f"{self.where}: the loop did not answer in time") from None
             except (ConnectionResetError, BrokenPipeError):
                 data = b""
             if not data:
@@ -151,7 +157,7 @@ class Client:
             self._buf += data
 
     def _closed_why(self) -> str:
-        return f"{self.path}: the loop closed the connection (it stopped, or refused this client)"
+        return f"{self.where}: the loop closed the connection (it stopped, or refused this client)"
 
     def close(self) -> None:
         self.sock.close()
@@ -161,6 +167,26 @@ class Client:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _shown(path: Path) -> str:
+    """A path for a message: control characters escaped, cut to 120 characters."""
+    return replies.printable(os.fspath(path), 120)
+
+
+def _not_a_socket(path: Path) -> str | None:
+    """What the path names when it is no socket (connect says only "refused" then)."""
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISSOCK(mode):
+        return None
+    return ("a regular file" if stat.S_ISREG(mode) else "a named pipe (FIFO)" if stat.S_ISFIFO(mode) else
+            "a character device" if stat.S_ISCHR(mode) else "a block device" if stat.S_ISBLK(mode) else
+            "a directory" if stat.S_ISDIR(mode) else "not a socket")
 
 
 def _someone_elses(path: Path) -> str:
