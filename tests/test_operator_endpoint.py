@@ -145,3 +145,38 @@ def test_a_socket_of_another_process_that_listens_is_not_taken(tmp_path):
         assert (d / "x.sock").exists()
     finally:
         live.close()
+
+
+CLAIMER = """
+import sys
+from hal.configfile import ConfigError
+from pneuctl.operator.endpoint import claim
+try:
+    c = claim(__import__("pathlib").Path(sys.argv[1]))
+except ConfigError as e:
+    print("refused", e, flush=True)
+    sys.exit(0)
+print("claimed", flush=True)
+sys.stdin.read()  # hold it until the test closes our stdin
+c.release()
+"""
+
+
+def test_loops_claiming_one_socket_at_once_one_wins_the_others_refuse_in_one_line(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "race" / "x.sock"  # its directory created by whichever comes first
+    procs = [subprocess.Popen([sys.executable, "-c", CLAIMER, str(path)], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True) for _ in range(6)]
+    try:
+        first = [p.stdout.readline().strip() for p in procs]
+    finally:
+        for p in procs:
+            p.stdin.close()
+            p.wait(60)
+    assert sum(x == "claimed" for x in first) == 1, first
+    for x in first:
+        assert x == "claimed" or x.startswith("refused ") and ("another loop (pid " in x or
+                                                               "a process is listening on this socket" in x), x
+    assert mode(tmp_path / "race") == 0o700
