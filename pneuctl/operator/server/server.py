@@ -12,10 +12,13 @@ reply carries the cycle the loop took it at, or the loop's reason for refusing i
 is answered here (pneuctl.operator.server.status).
 
 Bounded everything a client can make it do: the line length (longer lines are refused
-after reading at most max_message + 1 bytes, and the connection is closed), clients at once,
-requests per second per client (pneuctl.operator.server.ratelimit), idle connections, unread
-replies (a client that does not read is closed). A client error never reaches the loop.
-Every command handled and every refusal is audited (pneuctl.operator.server.audit).
+after reading at most max_message + 1 bytes, and the connection is closed), clients at once
+(a commanding peer evicts an observer from a full table: an estop always gets in; see
+`_make_room`), requests per second per client process (pneuctl.operator.server.ratelimit),
+idle connections, unread replies (a client that does not read is closed), the audit lines of
+refused connections (summed per uid), the tables kept for processes that left. A client
+error never reaches the loop. Every command handled and every refusal is audited
+(pneuctl.operator.server.audit).
 """
 
 from __future__ import annotations
