@@ -4,8 +4,10 @@ the run's console.
 Every command the server handles, accepted or refused (by the server: malformed JSON,
 unknown, out of range, observe-only, superseded in its slot; or by the loop), is a `command`
 event with the peer's uid, gid and pid, the command, `accepted`, the message and the cycle;
-refused connections, over-long lines and rate-limit refusals (summed per client, at most one
-event a second) are `operator refused` events. The server appends whole lines to the file
+refused connections (the first five of a uid one by one, then summed, at most one event a
+second), evictions from a full table, clients closed for not reading their replies, over-long
+lines and rate-limit refusals (summed per client, at most one event a second) are `operator
+refused` events. The server appends whole lines to the file
 the loop's recorder appends to (O_APPEND: each write lands whole at the end), in the
 recorder's JSON format. The loop itself writes no event for an operator's command, so the
 operator's traffic costs the loop's process no rendering.
