@@ -273,3 +273,24 @@ def test_every_table_a_client_can_grow_stays_bounded(tmp_path, monkeypatch):
         assert len(sv.buckets) <= MAX_PEERS and len(sv.doors) <= MAX_PEERS
         assert len(sv.status.recent.events) <= RECENT
         assert len(sv.sel.get_map()) == 2  # the listening socket and the link: no registration left
+
+
+def test_one_wake_up_accepts_every_connection_waiting(tmp_path):
+    """The backlog is drained at once: accepting one connection a wake-up let a flood of them
+    keep a commanding user's connect waiting in the kernel's queue."""
+    s = ServedLoop(tmp_path, max_clients=32)
+    waiting = [raw(s.path) for _ in range(20)]  # queued in the backlog before the server runs
+    wakeups = []
+    select_ = s.server.sel.select
+
+    def counted(timeout=None):
+        ready = select_(timeout)
+        wakeups.append(sum(key.data == "listen" for key, _ in ready))
+        return ready
+
+    s.server.sel.select = counted
+    with s:
+        s.wait(lambda: len(s.server.clients) == 20, "all 20 accepted")
+        assert sum(wakeups) == 1, wakeups
+    for w in waiting:
+        w.close()

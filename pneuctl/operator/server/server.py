@@ -46,6 +46,7 @@ REQUEST = 'a request is one JSON object a line, e.g. {"id": 1, "command": "statu
 _JSON = {str: "string", list: "array", int: "number", float: "number", bool: "true or false", type(None): "null"}
 MAX_OUT = 1 << 20  # bytes of replies a client may leave unread before it is closed
 COMMAND_RESERVE = 2  # connections beyond max_clients for command-level peers when no slot can be freed
+ACCEPT_BATCH = 64  # connections accepted in one wake-up
 MAX_LEAVING = 16  # dismissed connections whose last line is still going out
 MAX_PEERS = 256  # processes (uids at the door) whose budgets are kept after they disconnect
 DOOR_RATE, DOOR_BURST = 1.0, 5  # refused connections audited one by one, per uid; the rest summed
@@ -161,12 +162,18 @@ class OperatorServer:
             self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
 
     def _accept(self) -> None:
-        try:
-            sock, _ = self.listen.accept()
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            return  # e.g. EMFILE: the client sees its connection refused
+        """Every connection waiting in the backlog (at most ACCEPT_BATCH): one a wake-up would
+        let a flood of connections fill the backlog, and a commanding user's connect wait."""
+        for _ in range(ACCEPT_BATCH):
+            try:
+                sock, _ = self.listen.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return  # e.g. EMFILE: the client sees its connection refused
+            self._admit(sock)
+
+    def _admit(self, sock: socket.socket) -> None:
         sock.setblocking(False)
         try:
             peer = peer_of(sock)
