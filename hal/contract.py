@@ -207,6 +207,20 @@ class Simulation(Protocol):
         """Take the contact away (a contact loss)."""
 
 
+SafeOutcome = Literal["acknowledged", "unacknowledged", "not sent"]
+
+
+@dataclass(frozen=True)
+class SafeConfirmation:
+    """What a driver knows of the exit path's safe command (`Driver.confirm_safe`): the device
+    said it holds it (`acknowledged`), it did not say so in time (`unacknowledged`), or the
+    command never left the host although `write` returned (`not sent`, e.g. a bus-off
+    controller that transmits nothing); `detail` says how the driver knows, in a few words."""
+
+    outcome: SafeOutcome
+    detail: str = ""
+
+
 DoctorStatus = Literal["PASS", "WARN", "FAIL"]
 
 
@@ -385,6 +399,12 @@ class Driver(ABC):
         """Called when a reset is accepted: (True, "") when the hardware allows outputs again,
         (False, reason) to refuse the reset (e.g. a hardware watchdog still expired)."""
         return True, ""
+
+    def confirm_safe(self, timeout: float) -> SafeConfirmation | None:
+        """After the exit path's safe command was written (while ACTIVE): whether the device
+        holds it, waiting at most `timeout` s (not the hot path). None: this driver cannot
+        tell (the default); the runtime then reports the command as sent. Must not raise."""
+        return None
 
     def diagnostics(self) -> dict[str, int | float | str]:
         """A small mapping of counters and states (error frames, bus state, lost samples),

@@ -15,7 +15,16 @@ from __future__ import annotations
 
 from typing import Any
 
-from hal.contract import Capabilities, CycleInfo, Driver, GroundTruth, SensorSample, Simulation, ValveCommand
+from hal.contract import (
+    Capabilities,
+    CycleInfo,
+    Driver,
+    GroundTruth,
+    SafeConfirmation,
+    SensorSample,
+    Simulation,
+    ValveCommand,
+)
 from hal.model.params import ModelParams
 from hal.sil.faults import FaultInjector
 from hal.sil.plant import Plant
@@ -106,6 +115,10 @@ class SilDriver(Driver):
         # floats for the plant's compiled read, which takes nothing else
         self._u1 = float(cmd.u1)
         self._u2 = float(cmd.u2)
+
+    def confirm_safe(self, timeout: float) -> SafeConfirmation:
+        # the simulated valves take what is written at once: the write is the acknowledgement
+        return SafeConfirmation("acknowledged", f"the simulated valves hold {self._u1:.3f}/{self._u2:.3f} V")
 
     def truth(self) -> GroundTruth:
         return self.plant.truth(self._truth)

@@ -23,7 +23,9 @@ that cycle, counted by the watchdog's policy. A failed write latches (or is coun
 once; the cycle enters FAULT in the next one, whose step gives the safe command. On every
 exit path (end, stop request, exception, KeyboardInterrupt) the driver gets the safe
 command, a last row with the state STOPPED records exactly that, and the recorder is
-flushed.
+flushed. That write never raises out of the exit path: what became of it (sent and
+acknowledged, sent, not sent and why) is kept in `safe` (pneuctl/runtime/safe_state.py) and
+said in the `stop` event, and an exception that ended the run stays the one that propagates.
 
 Nothing is logged or formatted inside a cycle's computation: events go to the recorder's
 queue (and to `events` in lockstep); the overrun summary and the driver's diagnostics are
@@ -58,6 +60,7 @@ from pneuctl.runtime.apply import CommandTarget, apply_command
 from pneuctl.runtime.channels import LoopStats, Row, channels, row_function
 from pneuctl.runtime.clock import LockstepClock
 from pneuctl.runtime.command_port import CommandPort, Reply, Request
+from pneuctl.runtime.safe_state import CONFIRM_TIMEOUT, SafeState
 from pneuctl.runtime.setpoints import SetpointGenerator
 from pneuctl.runtime.watchdog import NEW, WROTE, Watchdog
 
@@ -180,6 +183,8 @@ class ControlLoop:
         # the last events, for `status` and `watch` (forwarded by pneuctl.operator.server.link)
         self.recent: deque[dict] = deque(maxlen=RECENT_EVENTS)
         self._last_diag: dict | None = None
+        self.safe = SafeState()  # what the exit path's safe command became
+        self.running = False  # between the first cycle and the exit path (a second Ctrl-C may interrupt)
 
     def share_latency(self, ring: np.ndarray) -> None:
         """Keep the wake-up latencies in `ring` (memory another process reads: the operator
@@ -251,6 +256,7 @@ class ControlLoop:
         ran = 0
         g = None
         clock.start()
+        self.running = True
         try:
             while True:
                 k = clock.wait(k)
@@ -357,6 +363,7 @@ class ControlLoop:
             res.stopped_by = res.stopped_by or f"error: {type(e).__name__}: {e}"
             raise
         finally:
+            self.running = False
             res.cycles = ran
             res.last_k = k
             try:
@@ -365,7 +372,8 @@ class ControlLoop:
                 if self._overruns_pending:
                     self.event(k * Ts, "overruns", missed_cycles=self._overruns_pending, total_missed=res.missed)
                 self._diagnostics(k * Ts, force=True)
-                self.event(k * Ts, "stop", reason=res.stopped_by, cycles=ran, missed=res.missed)
+                self.event(k * Ts, "stop", reason=res.stopped_by, cycles=ran, missed=res.missed,
+                           safe_state=self.safe.outcome, valves=self.safe.line(self.caps))
                 if rec is not None:
                     rec.flush()  # readable now, even before the recorder is closed
                 res.wall_s = time.perf_counter() - t_wall
@@ -392,11 +400,25 @@ class ControlLoop:
 
     def _final(self, k: int, s: SensorSample, truth, g_last) -> None:
         """The exit path: the safe command to the driver, then a last row (state STOPPED) that
-        records exactly what the valves got."""
+        records exactly what the valves were given. The write's failure is noted in `safe`,
+        never raised: the exception that ended the run, if any, is the one that matters, and
+        the rest of the exit path (the row, the stop event, the flush) must still happen."""
         driver, cycle = self.driver, self.cycle
         cmd = cycle.final_step(k)
+        safe = self.safe
+        safe.u1, safe.u2 = cmd.u1, cmd.u2
         try:
-            driver.write(cmd, CycleInfo(index=k))
+            safe.written = True
+            try:
+                driver.write(cmd, CycleInfo(index=k))
+            except Exception as e:  # the bus is gone, a full transmit buffer, a device unplugged, a bug
+                safe.error = _text(e)
+            else:
+                safe.sent = True
+                try:
+                    safe.confirmation = driver.confirm_safe(CONFIRM_TIMEOUT)
+                except Exception as e:  # the contract says it must not raise; a driver's bug must not cost the row
+                    safe.notes.append(f"confirm_safe raised {type(e).__name__}: {_text(e)}")
         finally:
             rec = self.recorder
             if rec is not None and rec.records_rows:
