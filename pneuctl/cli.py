@@ -12,7 +12,8 @@ import click
 from hal.configfile import ConfigError
 from pneuctl.system import startup
 
-EXIT_USAGE = 2
+EXIT_USAGE = 2  # a bad config or argument, or a run that could not start (one line: why)
+EXIT_INTERRUPTED = 130  # a second Ctrl-C (the shell's 128 + SIGINT)
 
 
 class _Seconds(click.ParamType):
@@ -310,7 +311,7 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None, ov
     startup.hold()  # no garbage collection until the session is open (pneuctl/system/startup.py)
     from pneuctl.config import load_config
     from pneuctl.recording.directory import refuse_if_recorded
-    from pneuctl.runtime.run import run
+    from pneuctl.runtime.run import StartupError, run
     from pneuctl.system.realtime import RealtimeError
 
     try:
@@ -322,17 +323,27 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None, ov
     _check_duration(duration, cfg.loop.period)
     try:
         summary = run(cfg, duration, record_dir, config_file=config_file, overwrite=overwrite)
-    except (RealtimeError, ConfigError) as e:
-        _fail([str(e)] if isinstance(e, RealtimeError) else e.lines)
-    except Exception as e:
-        click.echo(f"pneuctl run: stopped by an error: {type(e).__name__}: {e}; the valves were commanded to "
-                   f"the safe state" + _recording_note(record_dir), err=True)
-        raise SystemExit(1) from e
+    except (RealtimeError, StartupError) as e:
+        _fail([str(e)])
+    except ConfigError as e:
+        _fail(e.lines)
+    except KeyboardInterrupt:  # a second Ctrl-C before the loop started: everything started is stopped
+        click.echo("pneuctl run: interrupted during start-up; nothing was left running", err=True)
+        raise SystemExit(EXIT_INTERRUPTED) from None
     for line in summary.lines():
         click.echo(line)
+    e = summary.error
+    if isinstance(e, KeyboardInterrupt):
+        click.echo(f"pneuctl run: interrupted (a second Ctrl-C); {summary.valves}" + _recording_note(record_dir),
+                   err=True)
+        raise SystemExit(EXIT_INTERRUPTED)
+    if e is not None:
+        click.echo(f"pneuctl run: stopped by an error: {type(e).__name__}: {_cut(str(e), 300)}; {summary.valves}"
+                   + _recording_note(record_dir), err=True)
+        raise SystemExit(1)
     if summary.result.stopped_by.startswith("recording failed"):
-        click.echo(f"pneuctl run: {summary.result.stopped_by}; the valves were commanded to the safe state and "
-                   f"the recording up to the failure is readable", err=True)
+        click.echo(f"pneuctl run: {summary.result.stopped_by}; {summary.valves}; the recording up to the failure "
+                   f"is readable", err=True)
         raise SystemExit(1)
     if summary.result.faults:
         raise SystemExit(3)

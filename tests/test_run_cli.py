@@ -283,6 +283,118 @@ def test_kill_9_leaves_a_loadable_recording(tmp_path):
     assert (rec / "config.json").exists()
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            out.append(int(d.name))
+    return out
+
+
+def _wait_for_event(proc: subprocess.Popen, rec: Path, name: str, timeout: float = TIMEOUT) -> dict:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        hit = [e for e in read_events(rec) if e["event"] == name]
+        if hit:
+            return hit[0]
+        assert proc.poll() is None, f"the run ended before its {name!r} event"
+        time.sleep(0.05)
+    pytest.fail(f"no {name!r} event after {timeout} s")
+
+
+def _rows(rec: Path) -> int:
+    return len(load(rec)["t"])
+
+
+def test_kill_9_of_the_operator_server_is_said_once_and_the_loop_goes_on(tmp_path):
+    cfg = tmp_path / "hold.yaml"
+    cfg.write_text(f"extends: {SIL_YAML}\nwatchdog: {{on_fault: hold}}\noperator: {{socket: {tmp_path / 'op.sock'}}}\n")
+    rec = tmp_path / "rec"
+    proc, log = _start(tmp_path, str(cfg), rec)
+    try:
+        _wait_for_rows(proc, rec, 500)
+        kids = _children(proc.pid)
+        assert len(kids) == 1, kids  # the operator server's process
+        os.kill(kids[0], signal.SIGKILL)
+        e = _wait_for_event(proc, rec, "operator server gone")
+        assert e["level"] == "warning"
+        assert "killed by signal 9" in e["detail"] and "the loop goes on" in e["detail"], e
+        _wait_for_rows(proc, rec, _rows(rec) + 500)  # it did
+        assert proc.poll() is None
+        st = pneuctl("status", "--config", cfg)  # refused at once, not left waiting in a dead listener's backlog
+        assert st.returncode == 3, st.stdout + st.stderr
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    out = log.read_text()
+    summary = json.loads((rec / "summary.json").read_text())
+    assert summary["stopped_by"] == "SIGTERM"
+    check_exit(rc, summary, out)
+    assert "Traceback" not in out
+    assert out.count("operator server gone") == 1, out  # one line on the console
+    assert summary["safe_state"]["outcome"] == "acknowledged"
+    check_rows(load(rec), summary)
+
+
+def test_ctrl_c_on_the_terminal_stops_the_run_and_reaches_only_the_loop(tmp_path):
+    """A terminal sends SIGINT to its foreground process group: the loop's; the operator server
+    runs in a group of its own and is stopped by the loop, after the loop's exit path."""
+    cfg = tmp_path / "hold.yaml"
+    cfg.write_text(f"extends: {SIL_YAML}\nwatchdog: {{on_fault: hold}}\noperator: {{socket: {tmp_path / 'op.sock'}}}\n")
+    rec = tmp_path / "rec"
+    log = tmp_path / "out.txt"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([PNEUCTL, "run", "--config", str(cfg), "--record", str(rec)], cwd=REPO, stdout=out,
+                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        _wait_for_rows(proc, rec, 500)
+        os.killpg(proc.pid, signal.SIGINT)
+        rc = proc.wait(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = log.read_text()
+    summary = json.loads((rec / "summary.json").read_text())
+    assert summary["stopped_by"] == "Ctrl-C", text
+    check_exit(rc, summary, text)
+    assert "Traceback" not in text and "KeyboardInterrupt" not in text
+    assert re.search(r"^valves +the safe command 5.000/5.000 V was sent and acknowledged", text, re.M), text
+    check_rows(load(rec), summary)
+
+
+def test_an_exception_in_a_hook_ends_the_run_through_the_exit_path(tmp_path):
+    from pneuctl.runtime.run import run
+
+    def hook(k, t):
+        if k == 200:
+            raise RuntimeError("a hook's bug")
+
+    f = tmp_path / "hook.yaml"  # in this process: no real-time settings for the test runner
+    f.write_text(f"extends: {SIL_YAML}\noperator: {{socket: {tmp_path / 'op.sock'}}}\n"
+                 "loop: {realtime: {priority: 0, lock_memory: false, cpu_dma_latency: null}}\n")
+    cfg = load_config(f)
+    rec = tmp_path / "rec"
+    summary = run(cfg, 5.0, rec, console=None, before_cycle=hook)
+    assert isinstance(summary.error, RuntimeError) and summary.result.cycles == 200
+    assert summary.safe["outcome"] == "acknowledged"
+    saved = json.loads((rec / "summary.json").read_text())
+    assert saved["error"] == "RuntimeError: a hook's bug" and saved["safe_state"]["outcome"] == "acknowledged"
+    tel = load(rec)
+    assert tel["state"][-1] == State.STOPPED and (tel["u1"][-1], tel["u2"][-1]) == (5.0, 5.0)
+    ev = read_events(rec)
+    assert ev[-1]["event"] == "stop" and ev[-1]["reason"] == "error: RuntimeError: a hook's bug"
+
+
 # --- a fault that stops the run ------------------------------------------------------------------
 
 

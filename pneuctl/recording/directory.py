@@ -7,6 +7,9 @@ first one's pid. A directory that already holds a recording is refused unless th
 asks to overwrite it; overwriting first removes every file a run writes there (telemetry,
 events, config, summary, metrics, figures), so old and new files can never mix. The lock is
 released by the kernel when the process dies, so a crashed run never leaves a stale lock.
+
+A run that fails to start after it opened its directory (`discard`) removes what it wrote
+there, and the directories it created, so a refused start leaves no half recording behind.
 """
 
 from __future__ import annotations
@@ -51,13 +54,19 @@ def _holds(p: Path, old: list[str]) -> str:
 class RecordingDir:
     """Open with `RecordingDir.open(path, overwrite)`; `close()` releases the lock."""
 
-    def __init__(self, path: Path, fd: int):
+    def __init__(self, path: Path, fd: int, created: Path | None = None):
         self.path = path
         self._fd: int | None = fd
+        self.created = created  # the outermost directory `open` made (None: it existed)
 
     @classmethod
     def open(cls, path: str | os.PathLike, overwrite: bool = False) -> RecordingDir:
         p = Path(path)
+        created = None
+        for d in (p, *p.parents):  # the outermost of the directories mkdir is about to make
+            if os.path.lexists(d):
+                break
+            created = d
         try:
             p.mkdir(parents=True, exist_ok=True)
         except FileExistsError:
@@ -88,12 +97,37 @@ class RecordingDir:
         except BaseException:
             os.close(fd)  # closing releases the lock
             raise
-        return cls(p, fd)
+        return cls(p, fd, created)
 
     def close(self) -> None:
         if self._fd is not None:
             fd, self._fd = self._fd, None
             os.close(fd)
+
+    def discard(self) -> None:
+        """A run that did not start: remove the files it wrote, then (unlocked) the lock file
+        and the directories `open` created, as far as they are empty. Never raises."""
+        for name in RECORDING_FILES:
+            try:
+                (self.path / name).unlink()
+            except OSError:
+                pass
+        self.close()
+        try:
+            (self.path / LOCK_NAME).unlink()
+        except OSError:
+            pass
+        if self.created is None:
+            return
+        d = self.path
+        while True:
+            try:
+                d.rmdir()
+            except OSError:
+                return  # not empty (someone else's files), or gone already
+            if d == self.created:
+                return
+            d = d.parent
 
     def __enter__(self) -> RecordingDir:
         return self

@@ -17,7 +17,8 @@ Leaving the `with` does both, on every path, also when `open` fails half-way.
 
 Recording directory: `telemetry` (binary rows), `events.jsonl` (structlog JSON lines),
 `config.json` (the resolved config); `pneuctl run` adds `summary.json`, `pneuctl sim`
-`metrics.json`.
+`metrics.json`. A session that never ran (`discard`, or `open` failing half-way) removes its
+recording again: a refused start leaves no half directory.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from typing import IO, Any
 
 import hal
 from hal.configfile import ConfigError
-from hal.contract import Driver
+from hal.contract import Driver, DriverError
 from pneuctl import __version__
 from pneuctl.config import Config
 from pneuctl.control.cycle import ControlCycle, safe_command_of
@@ -86,6 +87,7 @@ class Session:
         self.dir: RecordingDir | None = None
         self.overwrite = False
         self.result: LoopResult | None = None
+        self.close_error: str | None = None  # the driver's close failed (the valves' account is loop.safe)
 
     @classmethod
     def open(cls, cfg: Config, *, realtime: bool, record: Recording | str | Path | None = None,
@@ -101,7 +103,10 @@ class Session:
         try:
             self._open(realtime, rec, script or Script(), keep_stats)
         except BaseException:
-            self.__exit__()
+            try:
+                self.close()
+            finally:
+                self.discard()
             raise
         startup.started()  # a command's start-up ends here: the garbage collector is back on for the run
         return self
@@ -184,7 +189,12 @@ class Session:
         so the caller can add its summary first."""
         try:
             if self.driver is not None:
-                self.driver.close()
+                try:
+                    self.driver.close()
+                except Exception as e:  # a close that fails must not hide why the run ended, nor skip the recorder
+                    self.close_error = f"{type(e).__name__}: {e}" if not isinstance(e, DriverError) else str(e)
+                    if self.loop is not None:
+                        self.loop.safe.notes.append(f"driver close: {self.close_error}")
         finally:
             if self.recorder is not None:
                 if isinstance(self.recorder, Recorder):
@@ -196,6 +206,12 @@ class Session:
         """Unlock the recording directory (after the last file of the run is written)."""
         if self.dir is not None:
             self.dir.close()
+
+    def discard(self) -> None:
+        """After `close`, for a session whose run never started: remove its recording (the
+        files it wrote and the directories it made) and unlock. Never raises."""
+        if self.dir is not None:
+            self.dir.discard()
 
     def __enter__(self) -> Session:
         return self

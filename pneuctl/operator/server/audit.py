@@ -31,12 +31,16 @@ def entry(event: str, peer: Peer, t: float | None, **kw: Any) -> dict:
 
 
 class AuditTrail:
-    """Appends to `events` (a run's events.jsonl; None: no recording) and, with `console`,
+    """Appends to `events` (a run's events.jsonl: its path, or a descriptor opened O_APPEND that
+    this then owns, as the server's process gets it; None: no recording) and, with `console`,
     puts accepted commands on the console."""
 
-    def __init__(self, events: str | None, console: bool = True):
-        self.fd = os.open(events, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o644) \
-            if events else None
+    def __init__(self, events: str | int | None, console: bool = True):
+        if isinstance(events, int):
+            self.fd: int | None = events
+        else:
+            self.fd = os.open(events, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_CLOEXEC, 0o644) \
+                if events else None
         self.json = JsonLines()
         # accepted commands on the run's console, from a thread of its own with a bounded queue:
         # a console nobody reads (`pneuctl run | less`) must not stop the server (an estop!)

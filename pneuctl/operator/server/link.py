@@ -83,6 +83,9 @@ class LoopSide:
         self.answers: deque[Reply] = deque()  # the port's replies to our requests (reply_to)
         self.loop: Any = None
         self.replies_dropped = 0
+        # the server's process died (its end of the command pipe closed): said once, the loop goes on
+        self.server_gone = False
+        self.on_gone: Callable[[], str] | None = None  # closes what only the server served; says how it ended
         self._fault: str | None = None
         self._last_event: Any = None
         self._seq = 0
@@ -115,7 +118,9 @@ class LoopSide:
         try:
             while True:
                 data = os.read(self.cmd_r, MAX_FRAME)
-                if not data:
+                if not data:  # EOF: the server's end is closed, its process has gone
+                    if not self.server_gone:
+                        self._gone(t)
                     break
                 self.buf += data
                 if len(data) < MAX_FRAME:
@@ -133,6 +138,13 @@ class LoopSide:
             req = Request(loop.port.next_id(), cmd, text, source, audit, logged=True, reply_to=self.answers)
             self.pending[req.id] = token
             loop.port.submit(req)
+
+    def _gone(self, t: float) -> None:
+        self.server_gone = True
+        how = self.on_gone() if self.on_gone is not None else "its process exited"
+        self.loop.event(t, "operator server gone", level="warning",
+                        detail=f"the operator server stopped ({how}): commands, status and watch are unavailable "
+                               f"for the rest of this run; the loop goes on (stop it with Ctrl-C or SIGTERM)")
 
     def _replies(self) -> None:
         answers = self.answers

@@ -56,7 +56,7 @@ class OperatorServer:
     """Serve the listening socket `listen` for the loop behind `link` until the loop is gone."""
 
     def __init__(self, listen: socket.socket, link: ServerSide, op, limits: JointLimits, *, period: float,
-                 record: str | None = None, events: str | None = None, loop_pid: int = 0, console: bool = True,
+                 record: str | None = None, events: str | int | None = None, loop_pid: int = 0, console: bool = True,
                  started: float | None = None):
         self.listen = listen
         self.link = link
