@@ -197,9 +197,103 @@ def test_the_loop_refuses_to_start_without_the_node(tmp_path):
     cfg = rehearsal_config(tmp_path)
     run = subprocess.run(PNEUCTL + ["run", "--config", str(cfg), "--duration", "1"], cwd=REPO,
                          capture_output=True, text=True, timeout=120)
-    assert run.returncode != 0
+    assert run.returncode == 2, run.stdout + run.stderr  # a run that cannot start
     err = run.stderr.strip().splitlines()
-    assert any("nothing serves" in ln and "pneuctl emulate-can" in ln for ln in err), run.stderr
+    assert len(err) == 1 and "nothing serves" in err[0] and "pneuctl emulate-can" in err[0], run.stderr
+
+
+# --- the bus lost or stalled mid-run, a second host ---------------------------------------------
+
+
+def _started(loop: Proc) -> None:
+    """The loop runs: its start event is on its console, and commands flow."""
+    loop.wait_for("] start ")
+
+
+def _summary(rec: Path) -> dict:
+    return json.loads((rec / "summary.json").read_text())
+
+
+def test_the_emulator_killed_mid_run_is_a_fault_and_the_safe_command_not_sent(tmp_path, emulator):
+    cfg = rehearsal_config(tmp_path, extra=STALLS_NO_FAULT)
+    emu = emulator(cfg)
+    rec = tmp_path / "rec"
+    loop = Proc(PNEUCTL + ["run", "--config", str(cfg), "--duration", "60", "--record", str(rec)])
+    try:
+        _started(loop)
+        emu.wait_for("OPERATIONAL (reset by the host)")
+        os.kill(emu.p.pid, signal.SIGKILL)
+        rc = loop.p.wait(timeout=WAIT)
+    finally:
+        loop.stop()
+    out = "\n".join(loop.lines)
+    assert rc == 3, out  # a fault (the bus gone), not an error
+    assert "Traceback" not in out
+    s = _summary(rec)
+    assert s["error"] is None and s["faults"], s
+    assert "can: the bus is gone" in s["faults"][0][1], s["faults"]
+    safe = s["safe_state"]
+    assert safe["outcome"] == "not sent", safe
+    assert "the bus is gone" in safe["error"]
+    # what that means, as the driver declares its hardware: the node's command timeout
+    line = next(ln for ln in loop.lines if ln.startswith("valves      "))
+    assert line == f"valves      {safe['text']}"
+    assert "could not be sent" in line and "by itself 150 ms after the last command it received" in line, line
+    assert "was sent" not in line
+
+
+def test_a_stopped_emulator_is_a_fault_with_its_cause_not_an_exception(tmp_path, emulator):
+    # can-sil.yaml's watchdog: 250 missing sensor frames in a row (100 ms) are a fault; the loop
+    # stops stop_delay later, while the emulator is still stopped and its socket full
+    cfg = rehearsal_config(tmp_path)
+    emu = emulator(cfg)
+    rec = tmp_path / "rec"
+    loop = Proc(PNEUCTL + ["run", "--config", str(cfg), "--duration", "60", "--record", str(rec)])
+    try:
+        _started(loop)
+        emu.wait_for("OPERATIONAL (reset by the host)")
+        os.kill(emu.p.pid, signal.SIGSTOP)
+        try:
+            rc = loop.p.wait(timeout=WAIT)
+        finally:
+            os.kill(emu.p.pid, signal.SIGCONT)
+    finally:
+        loop.stop()
+    out = "\n".join(loop.lines)
+    assert rc == 3, out
+    assert "Traceback" not in out and "TransientDriverError" not in out, out
+    s = _summary(rec)
+    assert s["error"] is None and s["faults"], s
+    assert s["stopped_by"].startswith("fault: ") and "can: " in s["faults"][0][1], s  # the cause, from the bus
+    safe = s["safe_state"]
+    assert safe["outcome"] in ("not sent", "unacknowledged"), safe  # the node took nothing while stopped
+    assert "by itself 150 ms after the last command it received" in safe["text"]
+    if safe["outcome"] == "not sent":
+        assert "transmit buffer full" in safe["error"], safe
+
+
+def test_a_second_host_is_told_the_emulator_is_busy(tmp_path, emulator):
+    cfg = rehearsal_config(tmp_path, can="  heartbeat_timeout: 5.0\n  valve_node: {command_timeout: 1.0}\n",
+                           extra=STALLS_NO_FAULT)
+    second = tmp_path / "second.yaml"  # the same bus, an operator socket of its own
+    second.write_text(f"extends: {cfg}\noperator: {{socket: {tmp_path / 'second.sock'}}}\n")
+    emu = emulator(cfg)
+    first = Proc(PNEUCTL + ["run", "--config", str(cfg), "--duration", "60"])
+    try:
+        _started(first)
+        emu.wait_for("OPERATIONAL (reset by the host)")
+        run = subprocess.run(PNEUCTL + ["run", "--config", str(second), "--duration", "1"], cwd=REPO,
+                             capture_output=True, text=True, timeout=WAIT)
+        assert run.returncode == 2, run.stdout + run.stderr
+        err = run.stderr.strip().splitlines()
+        assert len(err) == 1 and "busy serving another host" in err[0], run.stderr
+        assert "emulate-can running" not in err[0]
+        emu.wait_for("another host was turned away")
+        assert first.p.poll() is None  # the first host is served on
+    finally:
+        rc = first.stop()
+    assert rc == 0, "\n".join(first.lines)
+    assert "faults      0" in "\n".join(first.lines)
 
 
 def test_emulate_can_refuses_the_virtual_interface(tmp_path):

@@ -8,6 +8,12 @@ connection). The node side (`serve=True`, the emulator) listens and accepts one 
 time; the host side (the driver) connects. Frames travel as a fixed 16-byte header (timestamp,
 id, flags, length) plus up to 64 data bytes; CAN FD, error frames and remote frames pass through.
 
+A second host that connects while the node side serves one is told so: the node side accepts
+it, sends one datagram flagged busy and closes it, and the host's next receive raises
+`BridgeBusyError` (the kernel accepts a connection into the listen backlog before the node
+side ever sees it, so without this the second host would wait for heartbeats that are all
+sent to the first, and blame a node that is running).
+
 Registered with python-can through its entry-point group `can.interface` (pyproject.toml), so
 `can.Bus(interface="pneuctl-unix", channel="/tmp/pneuctl-can.sock")` works like any interface.
 """
@@ -25,12 +31,16 @@ from typing import Any
 import can
 
 _HEADER = struct.Struct("<dIBB2x")  # timestamp, arbitration id, flags, data length
-_F_EXT, _F_REMOTE, _F_ERROR, _F_FD, _F_BRS, _F_ESI = 1, 2, 4, 8, 16, 32
+_F_EXT, _F_REMOTE, _F_ERROR, _F_FD, _F_BRS, _F_ESI, _F_BUSY = 1, 2, 4, 8, 16, 32, 128
 MAX_DATA = 64
 
 
 class BridgeClosedError(can.CanOperationError):
     """The other end of the bridge is gone (the host side: the node, i.e. the emulator, died)."""
+
+
+class BridgeBusyError(BridgeClosedError):
+    """The node side serves another host and turned this one away."""
 
 
 class UnixBridgeBus(can.BusABC):
@@ -44,9 +54,11 @@ class UnixBridgeBus(can.BusABC):
         self.serve = serve
         self._buf = bytearray(_HEADER.size + MAX_DATA)
         self._out = bytearray(_HEADER.size + MAX_DATA)
+        self._busy = bytearray(_HEADER.size)
         self._conn: socket.socket | None = None
         self._listen: socket.socket | None = None
         self.connections = 0  # accepted so far (node side)
+        self.turned_away = 0  # hosts told that the node side is busy (node side)
         self.peer_closed = False  # the last connection was closed by the peer
         # the node side's send found the host gone, but frames the host sent before it closed
         # may still wait in the socket: they are read (and counted) until the end of the
@@ -84,9 +96,16 @@ class UnixBridgeBus(can.BusABC):
                 if not self._accept(left):
                     return None, False
                 continue
-            r, _, _ = select.select([self._conn], [], [], left)
+            # while a host is served, a second one that connects is turned away at once; not
+            # while the served one is going (its last frames are still read), the next may be it
+            watch = [self._conn] if self._listen is None or self._send_gone else [self._conn, self._listen]
+            r, _, _ = select.select(watch, [], [], left)
             if not r:
                 return None, False
+            if self._listen is not None and self._listen in r:
+                self._turn_away()
+                if self._conn not in r:
+                    continue
             try:
                 n = self._conn.recv_into(self._buf)
             except BlockingIOError:
@@ -104,6 +123,21 @@ class UnixBridgeBus(can.BusABC):
                     return None, False
                 continue
             return _decode(self._buf, n, self.path), False
+
+    def _turn_away(self) -> None:
+        assert self._listen is not None
+        try:
+            conn, _ = self._listen.accept()
+        except OSError:  # it gave up already
+            return
+        try:
+            _HEADER.pack_into(self._busy, 0, time.time(), os.getpid(), _F_BUSY, 0)
+            conn.send(self._busy, socket.MSG_DONTWAIT)
+        except OSError:
+            pass
+        finally:
+            conn.close()
+        self.turned_away += 1
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         if self._conn is None or self._send_gone:
@@ -177,6 +211,8 @@ def _connect(path: str, timeout: float) -> socket.socket:
     end = time.monotonic() + timeout
     while True:
         s = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        # a node side that is stopped (SIGSTOP) leaves a full backlog, where a blocking connect waits for good
+        s.settimeout(max(end - time.monotonic(), 0.05))
         try:
             s.connect(path)
         except (ConnectionRefusedError, FileNotFoundError) as e:
@@ -186,6 +222,13 @@ def _connect(path: str, timeout: float) -> socket.socket:
                                                  f"`pneuctl emulate-can` (or the node side) first") from None
             time.sleep(0.02)
             continue
+        except TimeoutError:
+            s.close()
+            raise can.CanInitializationError(f"pneuctl-unix: {path} did not accept the connection within "
+                                             f"{timeout:g} s (its node side is stopped or does not serve)") from None
+        except OSError as e:  # not a socket, no permission, a path too long
+            s.close()
+            raise can.CanInitializationError(f"pneuctl-unix: cannot connect to {path} ({e.strerror or e})") from None
         s.setblocking(False)
         return s
 
@@ -207,6 +250,10 @@ def _decode(buf: bytearray, n: int, path: str) -> can.Message:
     if n < _HEADER.size:
         raise can.CanOperationError(f"pneuctl-unix: a {n}-byte datagram on {path} is no frame")
     ts, aid, flags, length = _HEADER.unpack_from(buf)
+    if flags & _F_BUSY:
+        raise BridgeBusyError(f"pneuctl-unix: the node side at {path} (pid {aid}) is busy serving another host; "
+                              f"it serves one at a time (stop the other run, or give this one its own emulator and "
+                              f"socket)")
     return can.Message(timestamp=ts, arbitration_id=aid, is_extended_id=bool(flags & _F_EXT),
                        is_remote_frame=bool(flags & _F_REMOTE), is_error_frame=bool(flags & _F_ERROR),
                        is_fd=bool(flags & _F_FD), bitrate_switch=bool(flags & _F_BRS),

@@ -59,6 +59,7 @@ from hal.contract import (
     DoctorCheck,
     Driver,
     DriverError,
+    SafeConfirmation,
     SensorSample,
     SensorStatus,
     TransientDriverError,
@@ -172,6 +173,7 @@ class CanDriver(Driver):
         self.layouts: Layouts | None = None
         self.bus: Any = None
         self._sample = SensorSample()
+        self._bus_errors: tuple[type[Exception], ...] = (OSError,)  # python-can's CanError too, once imported
         self._reset_counters()
 
     # --- configuration ------------------------------------------------------------------------
@@ -208,6 +210,8 @@ class CanDriver(Driver):
         self._reset_c: int | None = None  # counter of the last command with Reset = 1
         self._hb_ns: int | None = None  # when the last heartbeat arrived (the read's clock)
         self._hb_c: int | None = None
+        self._hb_echo: int | None = None  # the command counter the last heartbeat echoes
+        self._ack_c: int | None = None  # the command counter the last sensor frame outside a cycle echoes
         self._hb_state: int | None = None
         self._hb_code = 0
         self._hb_judge = True  # False while only heartbeats sent before our last Reset arrived
@@ -250,7 +254,8 @@ class CanDriver(Driver):
         self.bus = self._open_bus()
         self._bus_state_polled = type(self.bus).state is not _base_state()
         # the node is there: a heartbeat within the heartbeat timeout (not in the hot path)
-        if not self._wait(lambda: self._hb_c is not None, s.heartbeat_timeout):
+        if not self._lifecycle_wait(lambda: self._hb_c is not None, s.heartbeat_timeout, "waiting for the valve "
+                                    "node's heartbeat"):
             raise DriverError(f"can: no heartbeat ({lay.heartbeat.name} 0x{lay.heartbeat.frame_id:X}) from the valve "
                               f"node within {s.heartbeat_timeout * 1e3:g} ms on {s.interface}:{s.channel} (is the "
                               f"node powered, is `pneuctl emulate-can` running?)")
@@ -293,6 +298,7 @@ class CanDriver(Driver):
         self._pack = _packer(c, s)
         self._ci_c = cs["Counter"].index
         self._tx_timeout = s.tx_timeout
+        self._bus_errors = (can.CanError, OSError)  # what python-can's recv raises when the bus fails
 
     def _service(self) -> None:
         """Hook for a device living in this process (the in-process emulator): let it run."""
@@ -317,6 +323,15 @@ class CanDriver(Driver):
             if msg is not None:
                 self._dispatch_slow(msg, time.monotonic_ns())
 
+    def _lifecycle_wait(self, done: Callable[[], bool], timeout: float, doing: str) -> bool:
+        """`_wait` in a lifecycle step: a bus that fails meanwhile is a DriverError saying so (the
+        bridge's own line: the node gone, or busy serving another host)."""
+        try:
+            return self._wait(done, timeout)
+        except self._bus_errors as e:
+            raise DriverError(f"can: {self.section.interface}:{self.section.channel} failed while {doing} "
+                              f"({e})") from None
+
     def _dispatch_slow(self, msg: Any, now: int) -> None:
         """Frames outside a cycle: heartbeats and error frames count; a sensor frame (the answer to
         the reset at activation) sets the counter the first sample's index counts from."""
@@ -325,7 +340,9 @@ class CanDriver(Driver):
         elif msg.arbitration_id == self._hid and len(msg.data) == self._hlen:
             self._heartbeat(self._hunpack(msg.data), now)
         elif msg.arbitration_id == self._sid and len(msg.data) == self._slen:
-            self._last_c = self._sunpack(msg.data)[self._si_c]
+            t = self._sunpack(msg.data)
+            self._last_c = t[self._si_c]
+            self._ack_c = t[self._si_echo]
 
     # --- lifecycle ------------------------------------------------------------------------------
     def _on_activate(self) -> None:
@@ -335,8 +352,8 @@ class CanDriver(Driver):
         self._reset_next = True
         self._send(self.safe_command)
         self._hb_state = None
-        ok = self._wait(lambda: self._hb_state == self._ST_OPERATIONAL and self._hb_judge,
-                        max(self.section.heartbeat_timeout, 0.01))
+        ok = self._lifecycle_wait(lambda: self._hb_state == self._ST_OPERATIONAL and self._hb_judge,
+                                  max(self.section.heartbeat_timeout, 0.01), "resetting the valve node")
         if not ok:
             st = "no heartbeat" if self._hb_state is None else f"its heartbeat says {self._state_name()}"
             raise DriverError(f"can: the valve node did not confirm the reset at activation ({st} within "
@@ -352,6 +369,32 @@ class CanDriver(Driver):
         bus, self.bus = self.bus, None
         if bus is not None:
             bus.shutdown()
+
+    def confirm_safe(self, timeout: float) -> SafeConfirmation:
+        """The node's answer to the last command sent: a sensor frame that echoes its counter
+        (the frame was on the bus, ACKed) or a heartbeat of the valve node that does (the valve
+        node took it)."""
+        if self._bus_off:
+            return SafeConfirmation("not sent", "the CAN controller is bus-off and transmits nothing")
+        target = self._sent_c
+        if self.bus is None or target is None:
+            return SafeConfirmation("not sent", "no command went out on this bus")
+        mask, half = self._c_mask, self._c_half
+        self._ack_c = self._hb_echo = None  # only answers that come after the write count
+
+        def echoes(c: int | None) -> bool:
+            return c is not None and ((c - target) & mask) < half
+
+        try:
+            ok = self._wait(lambda: echoes(self._hb_echo) or echoes(self._ack_c), timeout)
+        except self._bus_errors as e:
+            return SafeConfirmation("unacknowledged", f"the bus failed while waiting for the node's answer: {e}")
+        if not ok:
+            return SafeConfirmation("unacknowledged", f"no frame of the nodes answered command {target} within "
+                                                      f"{timeout * 1e3:g} ms")
+        who = "the valve node's heartbeat echoes" if echoes(self._hb_echo) else "the sensor node answered"
+        return SafeConfirmation("acknowledged", f"{who} command {target}; the valve node's last heartbeat said "
+                                                f"{self._state_name()}")
 
     # --- per cycle -----------------------------------------------------------------------------
     def write(self, cmd: ValveCommand, cycle: CycleInfo) -> None:
@@ -394,7 +437,10 @@ class CanDriver(Driver):
         self._cycle_ctrl = 0
         timeout = 0.0
         while True:
-            msg = recv(timeout)
+            try:
+                msg = recv(timeout)
+            except self._bus_errors as e:
+                raise self._recv_failed(e) from None
             if msg is None:
                 if best is not None and best[self._si_echo] == sent:
                     break  # this cycle's frame is in and the queue is empty
@@ -497,6 +543,7 @@ class CanDriver(Driver):
             self.n["heartbeats_lost"] += d - 1
         self._hb_c = c
         self._hb_ns = now
+        self._hb_echo = t[self._hi_echo]
         if not self._hb_judge and self._reset_c is not None:
             # a heartbeat the node sent after it got our reset (its command echo is the reset's or later)
             if (t[self._hi_echo] - self._reset_c) & self._c_mask < self._c_half:
@@ -575,6 +622,13 @@ class CanDriver(Driver):
                                        f"(controller status 0x{ctrl:02X}); the bus is degraded")
         raise TransientDriverError(f"can: error frame ({error_class_text(cls)}; class 0x{cls:03X}): a frame on the "
                                    f"bus was destroyed this cycle ({self.n['error_frames']} error frames so far)")
+
+    def _recv_failed(self, e: Exception) -> DriverError:
+        s = self.section
+        if _gone(e):
+            return DriverError(f"can: the bus is gone: receive on {s.interface}:{s.channel} failed ({e}); the "
+                               f"valve node goes safe by its command timeout")
+        return TransientDriverError(f"can: receive on {s.interface}:{s.channel} failed ({e})")
 
     # --- texts (only on the error path) ---------------------------------------------------------
     def _tx_name(self) -> str:

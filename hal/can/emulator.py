@@ -373,6 +373,7 @@ class DeviceEmulator:
         end = None if duration is None else self.t_ns + int(duration * 1e9)
         self.start()
         conns = getattr(self.bus, "connections", None)
+        away = getattr(self.bus, "turned_away", None)
         while True:
             now = time.monotonic_ns() - origin
             if (end is not None and now >= end) or (should_stop is not None and should_stop()):
@@ -388,6 +389,10 @@ class DeviceEmulator:
             if c != conns:
                 conns = c
                 self._say("host connected")
+            a = getattr(self.bus, "turned_away", None)
+            if a != away:
+                away = a
+                self._say("another host was turned away: busy serving the one connected")
             if getattr(self.bus, "peer_closed", False):
                 self.bus.peer_closed = False
                 self._say("host disconnected")
