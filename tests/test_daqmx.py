@@ -314,6 +314,51 @@ def test_late_reads_in_a_row_become_the_configured_fault(sim_cfg, device_options
     assert dev.outputs == (5.0, 5.0)
 
 
+@pytest.fixture
+def failing_writes(monkeypatch):
+    """A device whose analog output writes fail (from `writes_fail` on), nothing else."""
+    write = SimulatedInterpreter.write_analog_f64
+
+    def failing(self, *a, **kw):
+        if getattr(self.dev, "writes_fail", False):
+            raise self._error(-200018, "DAC conversion attempted before data to be converted was available.")
+        return write(self, *a, **kw)
+
+    monkeypatch.setattr(SimulatedInterpreter, "write_analog_f64", failing)
+
+
+@pytest.mark.parametrize("how", ["device removed", "writes fail"])
+def test_a_device_lost_mid_run_is_a_fault_and_the_exit_path_says_the_safe_command_was_not_sent(sim_cfg, how,
+                                                                                               failing_writes):
+    """The device unplugged (every call fails with DeviceRemoved), or only its writes failing:
+    a fault at once, the run stops by on_fault: stop; the exit path's safe command fails too,
+    and it is said so (with what the device's watchdog does), not raised out of the run or
+    the session's close."""
+    act = (lambda s: s.driver.device.remove()) if how == "device removed" else \
+        (lambda s: setattr(s.driver.device, "writes_fail", True))
+    with _run_with(sim_cfg, 2000, {100: act}) as s:
+        res = s.run(2000)
+        loop = s.loop
+    assert len(res.faults) == 1, res.faults
+    cause = res.faults[0][1]
+    assert ("the device is gone" in cause and "-200045" in cause) if how == "device removed" else "-200018" in cause
+    assert res.stopped_by.startswith("fault:")
+    assert loop.safe.outcome == "not sent" and ("-200045" if how == "device removed" else "-200018") in loop.safe.error
+    line = loop.safe.line(loop.caps)
+    assert "could not be sent" in line and "by itself 50 ms after the last command it received" in line, line
+    stop = loop.events[-1]
+    assert stop["event"] == "stop" and stop["safe_state"] == "not sent" and stop["valves"] == line
+
+
+def test_a_clean_stop_on_the_simulated_device_sends_the_safe_command(sim_cfg):
+    with _run_with(sim_cfg, 200, {}) as s:
+        s.run(200)
+        safe = s.loop.safe
+        dev = s.driver.device
+    assert safe.outcome == "sent"  # nidaqmx's write returning is all the driver knows
+    assert dev.outputs == (5.0, 5.0)
+
+
 # --- the watchdog ----------------------------------------------------------------------------
 
 

@@ -88,6 +88,7 @@ WARNING_209803 = 209803  # as a *warning* 209803 is OutputDataTransferConditionN
 WATCHDOG_EXPIRED_CODES = {-200678: "write", -201434: "configuration", -200712: "input configuration",
                           -200681: "route"}
 TIMEOUT_CODES = {-200284, -200474}  # samples not yet acquired / wait timed out: the sample clock stopped
+DEVICE_GONE_CODES = {-200045}  # nidaqmx.error_codes.DAQmxErrors.DEVICE_REMOVED
 SAMPLES_ACQUIRED = "total_samp_per_chan_acquired"
 SATURATION_MARGIN = 1e-3  # a reading within 0.1 % of the input range's ends counts as saturated
 
@@ -602,7 +603,14 @@ class DaqmxDriver(Driver):
         if code in WATCHDOG_EXPIRED_CODES:
             self._expired = True
             return DriverError(f"hardware watchdog expired ({daq_text(e)})")
+        if code in DEVICE_GONE_CODES:
+            return DriverError(self._gone_text("read", e))
         return DriverError(daq_text(e))
+
+    def _gone_text(self, op: str, e: BaseException) -> str:
+        # its watchdog timer went with it: what the outputs do now is the device's unpowered state
+        return (f"daqmx: {op}: the device is gone ({daq_text(e)}); its outputs are no longer the host's, nor its "
+                f"watchdog's")
 
     def write(self, cmd: ValveCommand, cycle: CycleInfo) -> None:
         u1, u2 = cmd.u1, cmd.u2
@@ -638,6 +646,8 @@ class DaqmxDriver(Driver):
         if late is not None:
             self._late_writes += 1
             return TransientDriverError(f"DAQmx {code}: late write: {late}")
+        if code in DEVICE_GONE_CODES:
+            return DriverError(self._gone_text("write", e))
         return DriverError(daq_text(e))
 
     # --- faults and state -----------------------------------------------------------------------

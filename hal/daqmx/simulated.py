@@ -24,7 +24,10 @@ they would on the rig. What the device does:
   its expiration states by themselves and writes fail with DAQmx -200678 until the
   expiration is cleared (`refuse_clear` keeps it from clearing, to test a refused reset);
 - a read that comes after the next sample clock returns the newest sample and reports the
-  late-cycle code -209800 (or, with `late_as="warning"`, the warning 209800 with the data).
+  late-cycle code -209800 (or, with `late_as="warning"`, the warning 209800 with the data);
+- `remove()` unplugs it: from then on every call on its tasks fails with DAQmx's
+  DeviceRemoved (-200045), as a USB device pulled out mid-run does, reads, writes, stops and
+  clears alike; the outputs are then the device's without a host (`outputs` keeps the last).
 
 Time: in lockstep (`pneuctl sim`, tests) the device runs on simulated time: a read "waits"
 by advancing the clock one tick, the host's time is the tick's time plus a fixed transport
@@ -56,6 +59,7 @@ from hal.model.params import ModelParams
 from hal.sil.plant import Plant
 from hal.sil.simulation import section_of
 
+DEVICE_REMOVED = -200045  # nidaqmx.error_codes.DAQmxErrors.DEVICE_REMOVED
 TIMEBASE_HZ = 100e6  # sample clock timebase of an X series device: rates are 100 MHz / N
 PRODUCT = "Simulated PCIe-6363 (pneuctl)"
 AI_RANGES = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)  # bipolar input ranges, V (X series)
@@ -132,6 +136,7 @@ class SimulatedDevice:
         self.min_rate = min_rate
         self.late_as = late_as
         self.refuse_clear = refuse_clear
+        self.removed = False
         if devices is None:
             devices = {}
             for ch in cfg.named_channels().values():
@@ -170,6 +175,10 @@ class SimulatedDevice:
 
     def tick_ns(self, m: int) -> int:
         return self.origin_ns + round(m * self.period * 1e9)
+
+    def remove(self) -> None:
+        """Unplug the device: every later call on its tasks fails with DeviceRemoved."""
+        self.removed = True
 
     def stall(self, seconds: float) -> None:
         """Lockstep: the host's next read comes `seconds` late (a hung process, a host stall)."""
@@ -297,6 +306,9 @@ class SimulatedInterpreter:
         warnings.warn(self.nx.errors.DaqWarning(text, code), stacklevel=3)
 
     def _task(self, handle: _Handle) -> _SimTask:
+        if self.dev.removed:
+            raise self._error(DEVICE_REMOVED, "The device has been removed or is no longer available (simulated: "
+                              "SimulatedDevice.remove).")
         t = self.dev.tasks.get(handle.value)
         if t is None:
             raise self._error(-200088, "Task specified is invalid or does not exist.")
