@@ -17,9 +17,11 @@ EXIT_INTERRUPTED = 130  # a second Ctrl-C (the shell's 128 + SIGINT)
 
 
 class _Seconds(click.ParamType):
-    """A finite, positive duration in seconds (click's FloatRange lets nan and inf through)."""
+    """A finite, positive duration in seconds (click's FloatRange lets nan and inf through), at
+    most MAX_SECONDS (a count of cycles or nanoseconds made of more overflows)."""
 
     name = "SECONDS"
+    MAX_SECONDS = 1e9  # ~32 years
 
     def convert(self, value, param, ctx):
         if isinstance(value, float):
@@ -31,6 +33,9 @@ class _Seconds(click.ParamType):
                 self.fail(f"must be a number of seconds (got {_cut(value)!r})", param, ctx)
         if not math.isfinite(v) or v <= 0:
             self.fail(f"must be a finite number of seconds > 0 (got {_cut(value)})", param, ctx)
+        if v > self.MAX_SECONDS:
+            self.fail(f"must be at most {self.MAX_SECONDS:g} s; leave it out to run until stopped (got "
+                      f"{_cut(value)})", param, ctx)
         return v
 
 
@@ -316,7 +321,7 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None, ov
 
     try:
         cfg = load_config(config_file)
-        if record_dir:
+        if record_dir is not None:  # an empty one too: it is refused, not taken for no recording
             refuse_if_recorded(record_dir, overwrite)
     except ConfigError as e:
         _fail(e.lines)

@@ -6,7 +6,7 @@ from __future__ import annotations
 import can
 import pytest
 
-from hal.can.bridge import BridgeClosedError
+from hal.can.bridge import BridgeBusyError, BridgeClosedError
 
 
 def _pair(tmp_path):
@@ -98,3 +98,52 @@ def test_the_host_side_sees_a_dead_node_as_a_closed_bridge(tmp_path):
             host.recv(1.0)
     finally:
         host.shutdown()
+
+
+def test_a_second_host_is_told_the_node_side_is_busy_and_the_first_is_served_on(tmp_path):
+    node, host = _pair(tmp_path)
+    try:
+        host.send(can.Message(arbitration_id=1, data=b"\x01", is_extended_id=False))
+        assert node.recv(1.0) is not None  # the first host is accepted
+        second = can.Bus(interface="pneuctl-unix", channel=str(tmp_path / "can.sock"))  # into the backlog
+        try:
+            assert node.recv(0.2) is None  # the node side turns it away while it waits for frames
+            assert node.turned_away == 1
+            with pytest.raises(BridgeBusyError, match="busy serving another host"):
+                second.recv(1.0)
+        finally:
+            second.shutdown()
+        host.send(can.Message(arbitration_id=1, data=b"\x02", is_extended_id=False))
+        m = node.recv(1.0)
+        assert m is not None and m.data[0] == 2 and node.connections == 1
+        node.send(can.Message(arbitration_id=2, data=b"\x03", is_extended_id=False))
+        back = host.recv(1.0)
+        assert back is not None and back.data[0] == 3
+    finally:
+        host.shutdown()
+        node.shutdown()
+
+
+def test_a_malformed_datagram_is_dropped_by_the_node_side_and_refused_by_the_host_side(tmp_path):
+    import socket
+
+    node, host = _pair(tmp_path)
+    try:
+        host.send(can.Message(arbitration_id=1, data=b"\x01", is_extended_id=False))
+        assert node.recv(1.0) is not None
+        host._conn.send(b"\x00\x01\x02")  # type: ignore[attr-defined]  # 3 bytes: no frame
+        host.send(can.Message(arbitration_id=1, data=b"\x02", is_extended_id=False))
+        m = node.recv(1.0)
+        assert m is not None and m.data[0] == 2 and node.malformed == 1
+        node._conn.send(b"\x00\x01\x02", socket.MSG_DONTWAIT)  # type: ignore[attr-defined]
+        with pytest.raises(can.CanOperationError, match="is no frame"):
+            host.recv(1.0)
+    finally:
+        host.shutdown()
+        node.shutdown()
+
+
+def test_an_empty_channel_is_refused_on_either_side():
+    for serve in (True, False):
+        with pytest.raises(can.CanInitializationError, match="the channel is empty"):
+            can.Bus(interface="pneuctl-unix", channel="", serve=serve)

@@ -486,3 +486,17 @@ def test_config_errors_exit_2(tmp_path):
     f.write_text(f"extends: {SIL_YAML}\nloop: {{realtime: {{require: [warp_drive]}}}}\n")
     r = CliRunner().invoke(main, ["run", "--config", str(f), "--duration", "0.05"])
     assert r.exit_code == 2 and "require" in r.stderr
+
+
+@pytest.mark.parametrize("args,text", [
+    (["--record", "", "--duration", "0.05"], "--record: an empty path"),
+    (["--record", "/tmp/" + "r" * 300, "--duration", "0.05"], "cannot record there (File name too long)"),
+    (["--record", "/dev/null", "--duration", "0.05"], "/dev/null: is a file, not a directory for a recording"),
+    (["--duration", "1e308"], "must be at most 1e+09 s"),
+])
+def test_bad_run_arguments_are_one_line_before_anything_starts(tmp_path, args, text):
+    r = CliRunner().invoke(main, ["run", "--config", str(SIL_YAML), *args])
+    assert r.exit_code == 2, r.output
+    assert text in r.stderr and "Traceback" not in r.output, r.output
+    assert len([ln for ln in r.stderr.splitlines() if text in ln]) == 1
+    assert r.stdout == ""

@@ -48,6 +48,8 @@ class UnixBridgeBus(can.BusABC):
 
     def __init__(self, channel: Any = "/tmp/pneuctl-can.sock", serve: bool = False, connect_timeout: float = 1.0,
                  **kwargs: Any) -> None:
+        if not str(channel or ""):  # Linux would bind an empty path to an abstract name nobody can find
+            raise can.CanInitializationError("pneuctl-unix: the channel is empty; give the socket's path")
         super().__init__(channel=channel, **kwargs)
         self.channel_info = f"pneuctl-unix {'node side' if serve else 'host side'} at {channel}"
         self.path = str(channel)
@@ -59,6 +61,7 @@ class UnixBridgeBus(can.BusABC):
         self._listen: socket.socket | None = None
         self.connections = 0  # accepted so far (node side)
         self.turned_away = 0  # hosts told that the node side is busy (node side)
+        self.malformed = 0  # datagrams too short for a frame, dropped (node side: a controller never passes one on)
         self.peer_closed = False  # the last connection was closed by the peer
         # the node side's send found the host gone, but frames the host sent before it closed
         # may still wait in the socket: they are read (and counted) until the end of the
@@ -114,6 +117,9 @@ class UnixBridgeBus(can.BusABC):
                 # Linux reports the reset (the peer closed with frames of ours unread) before
                 # the frames the peer sent before closing; reading the error clears it, so read
                 # on: those frames come first, then the end of the stream
+                continue
+            if n and n < _HEADER.size and self.serve:
+                self.malformed += 1  # a host's bug must not stop the nodes that keep its valves safe
                 continue
             if n == 0:  # the peer closed the connection
                 self._close_conn()

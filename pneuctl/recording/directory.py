@@ -39,11 +39,21 @@ def refuse_if_recorded(path: str | os.PathLike, overwrite: bool) -> None:
     """The check `RecordingDir.open` makes, without taking the lock: for a command line that
     wants to say no before it starts printing progress."""
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ConfigError(f"{p}: is a file, not a directory for a recording")
-    old = holds_recording(p)
+    if not str(path):
+        raise ConfigError("--record: an empty path; give the directory to record into")
+    try:
+        if p.exists() and not p.is_dir():
+            raise ConfigError(f"{_cut(p)}: is a file, not a directory for a recording")
+        old = holds_recording(p)
+    except OSError as e:  # a name too long, a loop of symlinks, a component that is no directory
+        raise ConfigError(f"{_cut(p)}: cannot record there ({e.strerror or e})") from None
     if old and not overwrite:
         raise ConfigError(_holds(p, old))
+
+
+def _cut(p: Path, n: int = 120) -> str:
+    t = str(p)
+    return t if len(t) <= n else t[:n] + "..."
 
 
 def _holds(p: Path, old: list[str]) -> str:
