@@ -7,10 +7,23 @@ import os
 import sys
 from pathlib import Path
 
-import click
 
-from hal.configfile import ConfigError
-from pneuctl.system import startup
+def _interrupted_line(kind, value, tb) -> None:
+    """A Ctrl-C before any command ran (while Python imports this module): one line, not
+    Python's traceback; the process still ends by SIGINT, as the shell expects."""
+    if issubclass(kind, KeyboardInterrupt):
+        print("pneuctl: interrupted while starting; nothing was started", file=sys.stderr)
+    else:
+        sys.__excepthook__(kind, value, tb)
+
+
+if __name__ == "__main__" or Path(sys.argv[0]).name == "pneuctl":  # only as the command line, never on import
+    sys.excepthook = _interrupted_line
+
+import click  # noqa: E402  (after the hook: these imports are most of the command line's start)
+
+from hal.configfile import ConfigError  # noqa: E402
+from pneuctl.system import startup  # noqa: E402
 
 EXIT_USAGE = 2  # a bad config or argument, or a run that could not start (one line: why)
 EXIT_INTERRUPTED = 130  # a second Ctrl-C (the shell's 128 + SIGINT)
@@ -314,17 +327,20 @@ def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | Non
 def run_cmd(config_file: str, duration: float | None, record_dir: str | None, overwrite: bool) -> None:
     """Run the control loop in real time until Ctrl-C, SIGTERM, the duration or a fault."""
     startup.hold()  # no garbage collection until the session is open (pneuctl/system/startup.py)
-    from pneuctl.config import load_config
-    from pneuctl.recording.directory import refuse_if_recorded
-    from pneuctl.runtime.run import StartupError, run
-    from pneuctl.system.realtime import RealtimeError
-
     try:
+        from pneuctl.config import load_config
+        from pneuctl.recording.directory import refuse_if_recorded
+        from pneuctl.runtime.run import StartupError, run
+        from pneuctl.system.realtime import RealtimeError
+
         cfg = load_config(config_file)
         if record_dir is not None:  # an empty one too: it is refused, not taken for no recording
             refuse_if_recorded(record_dir, overwrite)
     except ConfigError as e:
         _fail(e.lines)
+    except KeyboardInterrupt:  # Ctrl-C while it imports and reads the config: nothing exists yet
+        click.echo("pneuctl run: interrupted during start-up; nothing was started", err=True)
+        raise SystemExit(EXIT_INTERRUPTED) from None
     _check_duration(duration, cfg.loop.period)
     try:
         summary = run(cfg, duration, record_dir, config_file=config_file, overwrite=overwrite)

@@ -500,3 +500,45 @@ def test_bad_run_arguments_are_one_line_before_anything_starts(tmp_path, args, t
     assert text in r.stderr and "Traceback" not in r.output, r.output
     assert len([ln for ln in r.stderr.splitlines() if text in ln]) == 1
     assert r.stdout == ""
+
+
+def test_ctrl_c_while_the_command_line_starts_is_one_line(monkeypatch, capsys):
+    import pneuctl.config
+    from pneuctl.cli import _interrupted_line
+
+    def interrupted(*a, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pneuctl.config, "load_config", interrupted)  # while it imports and reads the config
+    r = CliRunner().invoke(main, ["run", "--config", str(SIL_YAML), "--duration", "0.05"])
+    assert r.exit_code == 130, r.output
+    assert r.stderr.strip().splitlines() == ["pneuctl run: interrupted during start-up; nothing was started"]
+    _interrupted_line(KeyboardInterrupt, KeyboardInterrupt(), None)  # before any command: while Python imports
+    assert capsys.readouterr().err == "pneuctl: interrupted while starting; nothing was started\n"
+
+
+def test_a_second_ctrl_c_interrupts_start_up_or_the_loop_never_the_exit_path():
+    from pneuctl.runtime.run import _Signals
+
+    class Loop:
+        running = False
+        reason = None
+
+        def request_stop(self, reason):
+            self.reason = self.reason or reason
+
+    sig = _Signals()
+    sig._handler(signal.SIGINT, None)  # during start-up: remembered for the loop
+    loop = Loop()
+    sig.attach(loop)
+    assert loop.reason == "Ctrl-C"
+    with pytest.raises(KeyboardInterrupt):
+        sig._handler(signal.SIGINT, None)  # still starting
+    sig.starting = False
+    loop.running = True
+    with pytest.raises(KeyboardInterrupt):
+        sig._handler(signal.SIGINT, None)  # the loop runs (a hung read)
+    loop.running = False  # the exit path: the safe command and the recording must be finished
+    sig._handler(signal.SIGINT, None)
+    sig._handler(signal.SIGTERM, None)
+    assert loop.reason == "Ctrl-C"
