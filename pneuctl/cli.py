@@ -363,8 +363,8 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None, ov
                    + _recording_note(record_dir), err=True)
         raise SystemExit(1)
     if summary.result.stopped_by.startswith("recording failed"):
-        click.echo(f"pneuctl run: {summary.result.stopped_by}; {summary.valves}; the recording up to the failure "
-                   f"is readable", err=True)
+        click.echo(f"pneuctl run: {summary.result.stopped_by}; {summary.valves}" + _recording_note(record_dir),
+                   err=True)
         raise SystemExit(1)
     if summary.result.faults:
         raise SystemExit(3)

@@ -542,3 +542,22 @@ def test_a_second_ctrl_c_interrupts_start_up_or_the_loop_never_the_exit_path():
     sig._handler(signal.SIGINT, None)
     sig._handler(signal.SIGTERM, None)
     assert loop.reason == "Ctrl-C"
+
+
+def test_a_summary_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    import errno
+
+    from pneuctl.runtime.run import _write_whole
+
+    target = tmp_path / "summary.json"
+    _write_whole(target, '{"cycles": 1}')
+    assert json.loads(target.read_text()) == {"cycles": 1}
+
+    def full(self, other):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Path, "replace", full)
+    other = tmp_path / "other.json"
+    with pytest.raises(OSError):
+        _write_whole(other, '{"cycles": 2}')
+    assert not other.exists() and list(tmp_path.iterdir()) == [target]  # no cut-short file, no leftover part

@@ -198,7 +198,7 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
         try:
             if session.dir is not None:
                 try:
-                    (session.dir.path / "summary.json").write_text(json.dumps({
+                    _write_whole(session.dir.path / "summary.json", json.dumps({
                         "stopped_by": r.stopped_by, "cycles": r.cycles, "missed": r.missed,
                         "overruns": r.overruns, "worst_lateness_ms": r.worst_lateness_ns / 1e6, "faults": r.faults,
                         "wall_s": r.wall_s, "stats": stats, "recording": recording, "safe_state": safe,
@@ -293,6 +293,21 @@ class _Parts:
 
 def _text(e: BaseException) -> str:
     return str(e) or type(e).__name__
+
+
+def _write_whole(path: Path, text: str) -> None:
+    """The file whole or not at all: a full disk must not leave a summary.json cut short (a
+    reader would take it for a summary); the partial one is removed and the error raised."""
+    tmp = path.with_name(path.name + ".part")
+    try:
+        tmp.write_text(text)
+        tmp.replace(path)
+    except OSError:
+        try:
+            tmp.unlink()
+        except OSError:
+            pass
+        raise
 
 
 def _recording_counters(session: Session) -> dict:
