@@ -561,3 +561,27 @@ def test_a_summary_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
     with pytest.raises(OSError):
         _write_whole(other, '{"cycles": 2}')
     assert not other.exists() and list(tmp_path.iterdir()) == [target]  # no cut-short file, no leftover part
+
+
+@pytest.mark.parametrize("operator", [True, False])
+def test_a_callers_hook_is_attached_once_and_runs_every_cycle(tmp_path, operator):
+    from pneuctl.runtime.run import run
+
+    class Hook:
+        def __init__(self):
+            self.attached = 0
+            self.calls = 0
+
+        def attach(self, session):
+            self.attached += 1
+
+        def __call__(self, k, t):
+            self.calls += 1
+
+    f = tmp_path / "hook.yaml"
+    f.write_text(f"extends: {SIL_YAML}\noperator: {{socket: {tmp_path / 'op.sock'}, enabled: {str(operator).lower()}}}\n"
+                 "loop: {realtime: {priority: 0, lock_memory: false, cpu_dma_latency: null}}\n")
+    hook = Hook()
+    summary = run(load_config(f), 0.1, None, console=None, before_cycle=hook)
+    assert hook.attached == 1
+    assert hook.calls == summary.result.cycles > 0

@@ -231,8 +231,9 @@ class _Parts:
               overwrite: bool) -> RealtimeReport:
         if cfg.operator.enabled:
             self.claim = claim(socket_path(cfg, config_file), cfg.operator.group)
+        # with an operator server the caller's hook runs behind its link, which attaches it once the server exists
         self.session = session = Session.open(
-            cfg, realtime=True, keep_stats=keep, script=Script(before_cycle=before_cycle),
+            cfg, realtime=True, keep_stats=keep, script=Script(before_cycle=None if self.claim else before_cycle),
             record=Recording(rec, overwrite=overwrite, meta={"config_file": config_file}, console=console))
         loop = session.loop
         assert loop is not None
