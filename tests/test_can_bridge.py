@@ -147,3 +147,22 @@ def test_an_empty_channel_is_refused_on_either_side():
     for serve in (True, False):
         with pytest.raises(can.CanInitializationError, match="the channel is empty"):
             can.Bus(interface="pneuctl-unix", channel="", serve=serve)
+
+
+def test_a_reset_is_refused_once_the_bridge_is_gone(tmp_path):
+    from hal.can.config import CanConfig
+    from hal.can.driver import CanDriver
+
+    node, host = _pair(tmp_path)
+    drv = CanDriver(CanConfig(interface="pneuctl-unix", channel=str(tmp_path / "can.sock")), 4e-4)
+    drv.bus = host
+    try:
+        host.send(can.Message(arbitration_id=1, data=b"\x00", is_extended_id=False))
+        assert node.recv(1.0) is not None
+        node.shutdown()
+        with pytest.raises(BridgeClosedError):
+            host.recv(1.0)  # the host side sees the end of the stream
+        ok, why = drv.clear_fault()
+        assert not ok and "the bus is gone" in why
+    finally:
+        host.shutdown()

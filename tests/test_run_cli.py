@@ -579,7 +579,8 @@ def test_a_callers_hook_is_attached_once_and_runs_every_cycle(tmp_path, operator
             self.calls += 1
 
     f = tmp_path / "hook.yaml"
-    f.write_text(f"extends: {SIL_YAML}\noperator: {{socket: {tmp_path / 'op.sock'}, enabled: {str(operator).lower()}}}\n"
+    op = f"{{socket: {tmp_path / 'op.sock'}, enabled: {str(operator).lower()}}}"
+    f.write_text(f"extends: {SIL_YAML}\noperator: {op}\n"
                  "loop: {realtime: {priority: 0, lock_memory: false, cpu_dma_latency: null}}\n")
     hook = Hook()
     summary = run(load_config(f), 0.1, None, console=None, before_cycle=hook)

@@ -662,6 +662,9 @@ class CanDriver(Driver):
         # judged on what the last read saw (it drained the queue just before the commands are taken)
         if self.bus is None:
             return False, "the CAN bus is closed"
+        if getattr(self.bus, "connected", True) is False:  # the bridge's node side went away: it never comes back
+            return False, (f"the bus is gone ({self.section.interface}:{self.section.channel} closed); stop this run "
+                           f"and start it again once the nodes serve")
         if self._bus_off:
             return False, ("the CAN controller is still bus-off (no restart seen); on SocketCAN enable the "
                            "automatic restart (ip link set can0 type can restart-ms 100) or restart the interface")
