@@ -156,6 +156,7 @@ def test_a_reset_is_refused_once_the_bridge_is_gone(tmp_path):
     node, host = _pair(tmp_path)
     drv = CanDriver(CanConfig(interface="pneuctl-unix", channel=str(tmp_path / "can.sock")), 4e-4)
     drv.bus = host
+    drv._ST_TIMEOUT, drv._ST_FAULT = 2, 3  # the DBC's states, as _compile sets them (no node to configure against)
     try:
         host.send(can.Message(arbitration_id=1, data=b"\x00", is_extended_id=False))
         assert node.recv(1.0) is not None
