@@ -167,3 +167,30 @@ def test_a_reset_is_refused_once_the_bridge_is_gone(tmp_path):
         assert not ok and "the bus is gone" in why
     finally:
         host.shutdown()
+
+
+def test_a_host_does_not_wait_for_good_on_a_node_side_that_never_accepts(tmp_path):
+    # a stopped emulator (SIGSTOP) leaves its listen backlog full: a blocking connect waited there for good
+    import socket
+
+    path = str(tmp_path / "can.sock")
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+    listener.bind(path)
+    listener.listen(0)
+    queued = []
+    try:
+        while True:  # fill the backlog: the next connect would block
+            c = socket.socket(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+            c.setblocking(False)
+            queued.append(c)
+            try:
+                c.connect(path)
+            except BlockingIOError:
+                break
+            assert len(queued) < 100
+        with pytest.raises(can.CanInitializationError, match="did not accept the connection within 0.3 s"):
+            can.Bus(interface="pneuctl-unix", channel=path, connect_timeout=0.3)
+    finally:
+        for c in queued:
+            c.close()
+        listener.close()

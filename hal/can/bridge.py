@@ -228,10 +228,14 @@ def _connect(path: str, timeout: float) -> socket.socket:
                                                  f"`pneuctl emulate-can` (or the node side) first") from None
             time.sleep(0.02)
             continue
-        except TimeoutError:
+        except (BlockingIOError, TimeoutError):  # a full backlog: EAGAIN at once (Unix sockets), or the timeout
             s.close()
-            raise can.CanInitializationError(f"pneuctl-unix: {path} did not accept the connection within "
-                                             f"{timeout:g} s (its node side is stopped or does not serve)") from None
+            if time.monotonic() >= end:
+                raise can.CanInitializationError(f"pneuctl-unix: {path} did not accept the connection within "
+                                                 f"{timeout:g} s (its node side is stopped or does not serve)"
+                                                 ) from None
+            time.sleep(0.02)
+            continue
         except OSError as e:  # not a socket, no permission, a path too long
             s.close()
             raise can.CanInitializationError(f"pneuctl-unix: cannot connect to {path} ({e.strerror or e})") from None
