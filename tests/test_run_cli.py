@@ -385,7 +385,7 @@ def test_an_exception_in_a_hook_ends_the_run_through_the_exit_path(tmp_path):
     cfg = load_config(f)
     rec = tmp_path / "rec"
     summary = run(cfg, 5.0, rec, console=None, before_cycle=hook)
-    assert isinstance(summary.error, RuntimeError) and summary.result.cycles == 200
+    assert isinstance(summary.error, RuntimeError) and summary.result.last_k == 200  # the slot it raised in
     assert summary.safe["outcome"] == "acknowledged"
     saved = json.loads((rec / "summary.json").read_text())
     assert saved["error"] == "RuntimeError: a hook's bug" and saved["safe_state"]["outcome"] == "acknowledged"
