@@ -250,8 +250,7 @@ class _Parts:
         for w in report.warnings:
             loop.event(0.0, "realtime setting refused", level="warning", detail=w)
         session.driver.activate()  # type: ignore[union-attr]  # its first write: the safe command
-        loop.event(0.0, "start", driver=cfg.driver, period_ms=cfg.loop.period * 1e3,
-                   duration_s=duration,
+        loop.event(0.0, "start", driver=cfg.driver, period_ms=cfg.loop.period * 1e3, duration_s=duration,
                    record=str(rec) if rec else None, realtime=", ".join(report.applied) or "none",
                    version=__version__, operator_socket=str(self.claim.path) if self.claim else None)
         if self.claim is not None and self.claim.replaced_stale:
