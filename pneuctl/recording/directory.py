@@ -7,6 +7,9 @@ first one's pid. A directory that already holds a recording is refused unless th
 asks to overwrite it; overwriting first removes every file a run writes there (telemetry,
 events, config, summary, metrics, figures), so old and new files can never mix. The lock is
 released by the kernel when the process dies, so a crashed run never leaves a stale lock.
+
+A run that fails to start after it opened its directory (`discard`) removes what it wrote
+there, and the directories it created, so a refused start leaves no half recording behind.
 """
 
 from __future__ import annotations
@@ -36,11 +39,21 @@ def refuse_if_recorded(path: str | os.PathLike, overwrite: bool) -> None:
     """The check `RecordingDir.open` makes, without taking the lock: for a command line that
     wants to say no before it starts printing progress."""
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise ConfigError(f"{p}: is a file, not a directory for a recording")
-    old = holds_recording(p)
+    if not str(path):
+        raise ConfigError("--record: an empty path; give the directory to record into")
+    try:
+        if p.exists() and not p.is_dir():
+            raise ConfigError(f"{_cut(p)}: is a file, not a directory for a recording")
+        old = holds_recording(p)
+    except OSError as e:  # a name too long, a loop of symlinks, a component that is no directory
+        raise ConfigError(f"{_cut(p)}: cannot record there ({e.strerror or e})") from None
     if old and not overwrite:
         raise ConfigError(_holds(p, old))
+
+
+def _cut(p: Path, n: int = 120) -> str:
+    t = str(p)
+    return t if len(t) <= n else t[:n] + "..."
 
 
 def _holds(p: Path, old: list[str]) -> str:
@@ -51,13 +64,19 @@ def _holds(p: Path, old: list[str]) -> str:
 class RecordingDir:
     """Open with `RecordingDir.open(path, overwrite)`; `close()` releases the lock."""
 
-    def __init__(self, path: Path, fd: int):
+    def __init__(self, path: Path, fd: int, created: Path | None = None):
         self.path = path
         self._fd: int | None = fd
+        self.created = created  # the outermost directory `open` made (None: it existed)
 
     @classmethod
     def open(cls, path: str | os.PathLike, overwrite: bool = False) -> RecordingDir:
         p = Path(path)
+        created = None
+        for d in (p, *p.parents):  # the outermost of the directories mkdir is about to make
+            if os.path.lexists(d):
+                break
+            created = d
         try:
             p.mkdir(parents=True, exist_ok=True)
         except FileExistsError:
@@ -88,12 +107,37 @@ class RecordingDir:
         except BaseException:
             os.close(fd)  # closing releases the lock
             raise
-        return cls(p, fd)
+        return cls(p, fd, created)
 
     def close(self) -> None:
         if self._fd is not None:
             fd, self._fd = self._fd, None
             os.close(fd)
+
+    def discard(self) -> None:
+        """A run that did not start: remove the files it wrote, then (unlocked) the lock file
+        and the directories `open` created, as far as they are empty. Never raises."""
+        for name in RECORDING_FILES:
+            try:
+                (self.path / name).unlink()
+            except OSError:
+                pass
+        self.close()
+        try:
+            (self.path / LOCK_NAME).unlink()
+        except OSError:
+            pass
+        if self.created is None:
+            return
+        d = self.path
+        while True:
+            try:
+                d.rmdir()
+            except OSError:
+                return  # not empty (someone else's files), or gone already
+            if d == self.created:
+                return
+            d = d.parent
 
     def __enter__(self) -> RecordingDir:
         return self
