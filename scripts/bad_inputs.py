@@ -741,7 +741,10 @@ def run_operator(tmp: Path, failures: list[Outcome]) -> list[Outcome]:
                 s = socket.socket(socket.AF_UNIX)
                 s.settimeout(10)
                 s.connect(str(lp.sock))
-                s.sendall(payload)
+                try:
+                    s.sendall(payload)
+                except BrokenPipeError:  # refused mid-line (too long): the reply may still be there
+                    pass
                 if not payload.endswith(b"\n"):
                     s.close()
                     out.append(Outcome(case, "clean", "closed mid-line"))
@@ -753,7 +756,7 @@ def run_operator(tmp: Path, failures: list[Outcome]) -> list[Outcome]:
                         if not b:
                             break
                         buf += b
-                except ConnectionResetError:
+                except (ConnectionResetError, BrokenPipeError):
                     pass
                 s.close()
                 line = buf.split(b"\n")[0]
