@@ -7,18 +7,34 @@ import os
 import sys
 from pathlib import Path
 
-import click
 
-from hal.configfile import ConfigError
-from pneuctl.system import startup
+def _interrupted_line(kind, value, tb) -> None:
+    """A Ctrl-C before any command ran (while Python imports this module): one line, not
+    Python's traceback; the process still ends by SIGINT, as the shell expects."""
+    if issubclass(kind, KeyboardInterrupt):
+        print("pneuctl: interrupted while starting; nothing was started", file=sys.stderr)
+    else:
+        sys.__excepthook__(kind, value, tb)
 
-EXIT_USAGE = 2
+
+if __name__ == "__main__" or Path(sys.argv[0]).name == "pneuctl":  # only as the command line, never on import
+    sys.excepthook = _interrupted_line
+
+import click  # noqa: E402  (after the hook: these imports are most of the command line's start)
+
+from hal.configfile import ConfigError  # noqa: E402
+from pneuctl.system import startup  # noqa: E402
+
+EXIT_USAGE = 2  # a bad config or argument, or a run that could not start (one line: why)
+EXIT_INTERRUPTED = 130  # a second Ctrl-C (the shell's 128 + SIGINT)
 
 
 class _Seconds(click.ParamType):
-    """A finite, positive duration in seconds (click's FloatRange lets nan and inf through)."""
+    """A finite, positive duration in seconds (click's FloatRange lets nan and inf through), at
+    most MAX_SECONDS (a count of cycles or nanoseconds made of more overflows)."""
 
     name = "SECONDS"
+    MAX_SECONDS = 1e9  # ~32 years
 
     def convert(self, value, param, ctx):
         if isinstance(value, float):
@@ -30,6 +46,9 @@ class _Seconds(click.ParamType):
                 self.fail(f"must be a number of seconds (got {_cut(value)!r})", param, ctx)
         if not math.isfinite(v) or v <= 0:
             self.fail(f"must be a finite number of seconds > 0 (got {_cut(value)})", param, ctx)
+        if v > self.MAX_SECONDS:
+            self.fail(f"must be at most {self.MAX_SECONDS:g} s; leave it out to run until stopped (got "
+                      f"{_cut(value)})", param, ctx)
         return v
 
 
@@ -308,31 +327,44 @@ def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | Non
 def run_cmd(config_file: str, duration: float | None, record_dir: str | None, overwrite: bool) -> None:
     """Run the control loop in real time until Ctrl-C, SIGTERM, the duration or a fault."""
     startup.hold()  # no garbage collection until the session is open (pneuctl/system/startup.py)
-    from pneuctl.config import load_config
-    from pneuctl.recording.directory import refuse_if_recorded
-    from pneuctl.runtime.run import run
-    from pneuctl.system.realtime import RealtimeError
-
     try:
+        from pneuctl.config import load_config
+        from pneuctl.recording.directory import refuse_if_recorded
+        from pneuctl.runtime.run import StartupError, run
+        from pneuctl.system.realtime import RealtimeError
+
         cfg = load_config(config_file)
-        if record_dir:
+        if record_dir is not None:  # an empty one too: it is refused, not taken for no recording
             refuse_if_recorded(record_dir, overwrite)
     except ConfigError as e:
         _fail(e.lines)
+    except KeyboardInterrupt:  # Ctrl-C while it imports and reads the config: nothing exists yet
+        click.echo("pneuctl run: interrupted during start-up; nothing was started", err=True)
+        raise SystemExit(EXIT_INTERRUPTED) from None
     _check_duration(duration, cfg.loop.period)
     try:
         summary = run(cfg, duration, record_dir, config_file=config_file, overwrite=overwrite)
-    except (RealtimeError, ConfigError) as e:
-        _fail([str(e)] if isinstance(e, RealtimeError) else e.lines)
-    except Exception as e:
-        click.echo(f"pneuctl run: stopped by an error: {type(e).__name__}: {e}; the valves were commanded to "
-                   f"the safe state" + _recording_note(record_dir), err=True)
-        raise SystemExit(1) from e
+    except (RealtimeError, StartupError) as e:
+        _fail([str(e)])
+    except ConfigError as e:
+        _fail(e.lines)
+    except KeyboardInterrupt:  # a second Ctrl-C before the loop started: everything started is stopped
+        click.echo("pneuctl run: interrupted during start-up; nothing was left running", err=True)
+        raise SystemExit(EXIT_INTERRUPTED) from None
     for line in summary.lines():
         click.echo(line)
+    e = summary.error
+    if isinstance(e, KeyboardInterrupt):
+        click.echo(f"pneuctl run: interrupted (a second Ctrl-C); {summary.valves}" + _recording_note(record_dir),
+                   err=True)
+        raise SystemExit(EXIT_INTERRUPTED)
+    if e is not None:
+        click.echo(f"pneuctl run: stopped by an error: {type(e).__name__}: {_cut(str(e), 300)}; {summary.valves}"
+                   + _recording_note(record_dir), err=True)
+        raise SystemExit(1)
     if summary.result.stopped_by.startswith("recording failed"):
-        click.echo(f"pneuctl run: {summary.result.stopped_by}; the valves were commanded to the safe state and "
-                   f"the recording up to the failure is readable", err=True)
+        click.echo(f"pneuctl run: {summary.result.stopped_by}; {summary.valves}" + _recording_note(record_dir),
+                   err=True)
         raise SystemExit(1)
     if summary.result.faults:
         raise SystemExit(3)

@@ -283,6 +283,118 @@ def test_kill_9_leaves_a_loadable_recording(tmp_path):
     assert (rec / "config.json").exists()
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+            out.append(int(d.name))
+    return out
+
+
+def _wait_for_event(proc: subprocess.Popen, rec: Path, name: str, timeout: float = TIMEOUT) -> dict:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        hit = [e for e in read_events(rec) if e["event"] == name]
+        if hit:
+            return hit[0]
+        assert proc.poll() is None, f"the run ended before its {name!r} event"
+        time.sleep(0.05)
+    pytest.fail(f"no {name!r} event after {timeout} s")
+
+
+def _rows(rec: Path) -> int:
+    return len(load(rec)["t"])
+
+
+def test_kill_9_of_the_operator_server_is_said_once_and_the_loop_goes_on(tmp_path):
+    cfg = tmp_path / "hold.yaml"
+    cfg.write_text(f"extends: {SIL_YAML}\nwatchdog: {{on_fault: hold}}\noperator: {{socket: {tmp_path / 'op.sock'}}}\n")
+    rec = tmp_path / "rec"
+    proc, log = _start(tmp_path, str(cfg), rec)
+    try:
+        _wait_for_rows(proc, rec, 500)
+        kids = _children(proc.pid)
+        assert len(kids) == 1, kids  # the operator server's process
+        os.kill(kids[0], signal.SIGKILL)
+        e = _wait_for_event(proc, rec, "operator server gone")
+        assert e["level"] == "warning"
+        assert "killed by signal 9" in e["detail"] and "the loop goes on" in e["detail"], e
+        _wait_for_rows(proc, rec, _rows(rec) + 500)  # it did
+        assert proc.poll() is None
+        st = pneuctl("status", "--config", cfg)  # refused at once, not left waiting in a dead listener's backlog
+        assert st.returncode == 3, st.stdout + st.stderr
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    out = log.read_text()
+    summary = json.loads((rec / "summary.json").read_text())
+    assert summary["stopped_by"] == "SIGTERM"
+    check_exit(rc, summary, out)
+    assert "Traceback" not in out
+    assert out.count("operator server gone") == 1, out  # one line on the console
+    assert summary["safe_state"]["outcome"] == "acknowledged"
+    check_rows(load(rec), summary)
+
+
+def test_ctrl_c_on_the_terminal_stops_the_run_and_reaches_only_the_loop(tmp_path):
+    """A terminal sends SIGINT to its foreground process group: the loop's; the operator server
+    runs in a group of its own and is stopped by the loop, after the loop's exit path."""
+    cfg = tmp_path / "hold.yaml"
+    cfg.write_text(f"extends: {SIL_YAML}\nwatchdog: {{on_fault: hold}}\noperator: {{socket: {tmp_path / 'op.sock'}}}\n")
+    rec = tmp_path / "rec"
+    log = tmp_path / "out.txt"
+    with open(log, "w") as out:
+        proc = subprocess.Popen([PNEUCTL, "run", "--config", str(cfg), "--record", str(rec)], cwd=REPO, stdout=out,
+                                stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    try:
+        _wait_for_rows(proc, rec, 500)
+        os.killpg(proc.pid, signal.SIGINT)
+        rc = proc.wait(timeout=TIMEOUT)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = log.read_text()
+    summary = json.loads((rec / "summary.json").read_text())
+    assert summary["stopped_by"] == "Ctrl-C", text
+    check_exit(rc, summary, text)
+    assert "Traceback" not in text and "KeyboardInterrupt" not in text
+    assert re.search(r"^valves +the safe command 5.000/5.000 V was sent and acknowledged", text, re.M), text
+    check_rows(load(rec), summary)
+
+
+def test_an_exception_in_a_hook_ends_the_run_through_the_exit_path(tmp_path):
+    from pneuctl.runtime.run import run
+
+    def hook(k, t):
+        if k == 200:
+            raise RuntimeError("a hook's bug")
+
+    f = tmp_path / "hook.yaml"  # in this process: no real-time settings for the test runner
+    f.write_text(f"extends: {SIL_YAML}\noperator: {{socket: {tmp_path / 'op.sock'}}}\n"
+                 "loop: {realtime: {priority: 0, lock_memory: false, cpu_dma_latency: null}}\n")
+    cfg = load_config(f)
+    rec = tmp_path / "rec"
+    summary = run(cfg, 5.0, rec, console=None, before_cycle=hook)
+    assert isinstance(summary.error, RuntimeError) and summary.result.last_k == 200  # the slot it raised in
+    assert summary.safe["outcome"] == "acknowledged"
+    saved = json.loads((rec / "summary.json").read_text())
+    assert saved["error"] == "RuntimeError: a hook's bug" and saved["safe_state"]["outcome"] == "acknowledged"
+    tel = load(rec)
+    assert tel["state"][-1] == State.STOPPED and (tel["u1"][-1], tel["u2"][-1]) == (5.0, 5.0)
+    ev = read_events(rec)
+    assert ev[-1]["event"] == "stop" and ev[-1]["reason"] == "error: RuntimeError: a hook's bug"
+
+
 # --- a fault that stops the run ------------------------------------------------------------------
 
 
@@ -374,3 +486,103 @@ def test_config_errors_exit_2(tmp_path):
     f.write_text(f"extends: {SIL_YAML}\nloop: {{realtime: {{require: [warp_drive]}}}}\n")
     r = CliRunner().invoke(main, ["run", "--config", str(f), "--duration", "0.05"])
     assert r.exit_code == 2 and "require" in r.stderr
+
+
+@pytest.mark.parametrize("args,text", [
+    (["--record", "", "--duration", "0.05"], "--record: an empty path"),
+    (["--record", "/tmp/" + "r" * 300, "--duration", "0.05"], "cannot record there (File name too long)"),
+    (["--record", "/dev/null", "--duration", "0.05"], "/dev/null: is a file, not a directory for a recording"),
+    (["--duration", "1e308"], "must be at most 1e+09 s"),
+])
+def test_bad_run_arguments_are_one_line_before_anything_starts(tmp_path, args, text):
+    r = CliRunner().invoke(main, ["run", "--config", str(SIL_YAML), *args])
+    assert r.exit_code == 2, r.output
+    assert text in r.stderr and "Traceback" not in r.output, r.output
+    assert len([ln for ln in r.stderr.splitlines() if text in ln]) == 1
+    assert r.stdout == ""
+
+
+def test_ctrl_c_while_the_command_line_starts_is_one_line(monkeypatch, capsys):
+    import pneuctl.config
+    from pneuctl.cli import _interrupted_line
+
+    def interrupted(*a, **kw):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(pneuctl.config, "load_config", interrupted)  # while it imports and reads the config
+    r = CliRunner().invoke(main, ["run", "--config", str(SIL_YAML), "--duration", "0.05"])
+    assert r.exit_code == 130, r.output
+    assert r.stderr.strip().splitlines() == ["pneuctl run: interrupted during start-up; nothing was started"]
+    _interrupted_line(KeyboardInterrupt, KeyboardInterrupt(), None)  # before any command: while Python imports
+    assert capsys.readouterr().err == "pneuctl: interrupted while starting; nothing was started\n"
+
+
+def test_a_second_ctrl_c_interrupts_start_up_or_the_loop_never_the_exit_path():
+    from pneuctl.runtime.run import _Signals
+
+    class Loop:
+        running = False
+        reason = None
+
+        def request_stop(self, reason):
+            self.reason = self.reason or reason
+
+    sig = _Signals()
+    sig._handler(signal.SIGINT, None)  # during start-up: remembered for the loop
+    loop = Loop()
+    sig.attach(loop)
+    assert loop.reason == "Ctrl-C"
+    with pytest.raises(KeyboardInterrupt):
+        sig._handler(signal.SIGINT, None)  # still starting
+    sig.starting = False
+    loop.running = True
+    with pytest.raises(KeyboardInterrupt):
+        sig._handler(signal.SIGINT, None)  # the loop runs (a hung read)
+    loop.running = False  # the exit path: the safe command and the recording must be finished
+    sig._handler(signal.SIGINT, None)
+    sig._handler(signal.SIGTERM, None)
+    assert loop.reason == "Ctrl-C"
+
+
+def test_a_summary_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
+    import errno
+
+    from pneuctl.runtime.run import _write_whole
+
+    target = tmp_path / "summary.json"
+    _write_whole(target, '{"cycles": 1}')
+    assert json.loads(target.read_text()) == {"cycles": 1}
+
+    def full(self, other):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(Path, "replace", full)
+    other = tmp_path / "other.json"
+    with pytest.raises(OSError):
+        _write_whole(other, '{"cycles": 2}')
+    assert not other.exists() and list(tmp_path.iterdir()) == [target]  # no cut-short file, no leftover part
+
+
+@pytest.mark.parametrize("operator", [True, False])
+def test_a_callers_hook_is_attached_once_and_runs_every_cycle(tmp_path, operator):
+    from pneuctl.runtime.run import run
+
+    class Hook:
+        def __init__(self):
+            self.attached = 0
+            self.calls = 0
+
+        def attach(self, session):
+            self.attached += 1
+
+        def __call__(self, k, t):
+            self.calls += 1
+
+    f = tmp_path / "hook.yaml"
+    op = f"{{socket: {tmp_path / 'op.sock'}, enabled: {str(operator).lower()}}}"
+    f.write_text(f"extends: {SIL_YAML}\noperator: {op}\n"
+                 "loop: {realtime: {priority: 0, lock_memory: false, cpu_dma_latency: null}}\n")
+    hook = Hook()
+    summary = run(load_config(f), 0.1, None, console=None, before_cycle=hook)
+    assert hook.attached == 1
+    assert hook.calls == summary.result.cycles > 0
