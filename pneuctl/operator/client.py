@@ -6,7 +6,9 @@
 
 Every way of not reaching a loop is an `Unreachable` with one line: no socket (no loop is
 running), a stale socket (nobody listens), a socket that belongs to another user, access
-refused by the loop's credential check, a loop that closed the connection.
+refused by the loop's credential check, a loop that closed the connection, and a reply that is
+not what a loop sends (pneuctl.operator.replies). A request the loop answered with a refusal
+is `Refused` (`status`, `command`), its reason in one line.
 """
 
 from __future__ import annotations
@@ -20,13 +22,19 @@ import socket
 from pathlib import Path
 from typing import Any
 
+from pneuctl.operator import replies
 from pneuctl.operator.endpoint import runtime_dir, socket_path
 
 MAX_REPLY = 1 << 20  # bytes of one reply line (a status with events is ~3 KB)
+MAX_OTHERS = 1000  # lines with another request's id read while waiting for ours
 
 
 class Unreachable(Exception):
     """No loop to talk to, or the loop refused this client: one line."""
+
+
+class Refused(Exception):
+    """The loop answered the request with a refusal: its reason, one line."""
 
 
 def find_socket(socket: str | None = None, config: str | None = None) -> Path:
@@ -52,30 +60,35 @@ class Client:
     def __init__(self, sock: socket.socket, path: Path):
         self.sock = sock
         self.path = path
+        self.where = _shown(path)  # the path as messages show it
         self._buf = bytearray()
         self._ids = itertools.count(1)
 
     @classmethod
     def connect(cls, path: str | Path, timeout: float = 5.0) -> Client:
         path = Path(path)
+        where = _shown(path)
         s = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
         s.settimeout(timeout)
         try:
             s.connect(os.fspath(path))
         except FileNotFoundError:
             s.close()
-            raise Unreachable(f"no loop is running at {path} (no socket there)") from None
+            raise Unreachable(f"no loop is running at {where} (no socket there)") from None
         except ConnectionRefusedError:
             s.close()
-            raise Unreachable(f"no loop is running at {path} (a stale socket: nobody listens on it)") from None
+            what = _not_a_socket(path)
+            if what:
+                raise Unreachable(f"{where}: {what}, not a loop's operator socket") from None
+            raise Unreachable(f"no loop is running at {where} (a stale socket: nobody listens on it)") from None
         except PermissionError:
             s.close()
             raise Unreachable(_someone_elses(path)) from None
-        except OSError as e:
+        except (OSError, ValueError) as e:  # ValueError: a NUL in the path
             s.close()
-            if e.errno == errno.ENOTSOCK or e.errno == errno.ECONNREFUSED:
-                raise Unreachable(f"{path}: not a loop's operator socket") from None
-            raise Unreachable(f"{path}: cannot connect ({e.strerror or e})") from None
+            if getattr(e, "errno", None) in (errno.ENOTSOCK, errno.ECONNREFUSED):
+                raise Unreachable(f"{where}: not a loop's operator socket") from None
+            raise Unreachable(f"{where}: cannot connect ({getattr(e, 'strerror', None) or e})") from None
         return cls(s, path)
 
     def request(self, command: str, **extra: Any) -> dict:
@@ -88,15 +101,34 @@ class Client:
         except (BrokenPipeError, ConnectionResetError):
             # closed before we spoke: a refused peer is told why at the door, read that first
             reply = self._line()
-            raise Unreachable(f"{self.path}: {reply.get('error', 'refused')}") from None
+            raise Unreachable(f"{self.where}: {self._checked(replies.refusal, reply)}") from None
         except TimeoutError:
-            raise Unreachable(f"{self.path}: the loop does not read its socket (timed out)") from None
-        while True:
+            raise Unreachable(f"{self.where}: the loop does not read its socket (timed out)") from None
+        for _ in range(MAX_OTHERS):
             reply = self._line()
             if reply.get("id") == rid:
                 return reply
-            if reply.get("id") is None and not reply.get("ok", False):  # the connection's own refusal
-                raise Unreachable(f"{self.path}: {reply.get('error', 'refused')}")
+            if reply.get("id") is None and reply.get("ok") is not True:  # the connection's own refusal
+                raise Unreachable(f"{self.where}: {self._checked(replies.refusal, reply)}")
+        raise Unreachable(f"{self.where}: {MAX_OTHERS} replies to other requests and none to this one; not a loop's "
+                          f"operator socket")
+
+    def status(self, events: bool = True) -> dict:
+        """The loop's status, checked (pneuctl.operator.replies.status); Refused or Unreachable."""
+        r = self.request("status", events=events)
+        if r.get("ok") is not True:
+            raise Refused(self._checked(replies.refusal, r))
+        return self._checked(replies.status, r)
+
+    def command(self, text: str) -> dict:
+        """Send a command; its reply, checked (ok, cycle, message or error)."""
+        return self._checked(replies.command, self.request(text))
+
+    def _checked(self, check, reply: dict):
+        try:
+            return check(reply)
+        except replies.BadReply as e:
+            raise Unreachable(f"{self.where}: not a loop's reply: {e}") from None
 
     def _line(self) -> dict:
         while True:
@@ -106,17 +138,18 @@ class Client:
                 del self._buf[:i + 1]
                 try:
                     out = json.loads(line)
-                except ValueError:
-                    raise Unreachable(f"{self.path}: not a loop's operator socket (a reply that is not JSON)") from None
+                except (ValueError, RecursionError):  # RecursionError: nested deeper than Python parses
+                    raise Unreachable(f"{self.where}: not a loop's operator socket (a reply that is not "
+                                      f"JSON)") from None
                 if not isinstance(out, dict):
-                    raise Unreachable(f"{self.path}: not a loop's operator socket (a reply that is not an object)")
+                    raise Unreachable(f"{self.where}: not a loop's operator socket (a reply that is not an object)")
                 return out
             if len(self._buf) > MAX_REPLY:
-                raise Unreachable(f"{self.path}: a reply longer than {MAX_REPLY} bytes")
+                raise Unreachable(f"{self.where}: a reply longer than {MAX_REPLY} bytes")
             try:
                 data = self.sock.recv(65536)
             except TimeoutError:
-                raise Unreachable(f"{self.path}: the loop did not answer in time") from None
+                raise Unreachable(f"{self.where}: the loop did not answer in time") from None
             except (ConnectionResetError, BrokenPipeError):
                 data = b""
             if not data:
@@ -124,7 +157,7 @@ class Client:
             self._buf += data
 
     def _closed_why(self) -> str:
-        return f"{self.path}: the loop closed the connection (it stopped, or refused this client)"
+        return f"{self.where}: the loop closed the connection (it stopped, or refused this client)"
 
     def close(self) -> None:
         self.sock.close()
@@ -134,6 +167,26 @@ class Client:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _shown(path: Path) -> str:
+    """A path for a message: control characters escaped, cut to 120 characters."""
+    return replies.printable(os.fspath(path), 120)
+
+
+def _not_a_socket(path: Path) -> str | None:
+    """What the path names when it is no socket (connect says only "refused" then)."""
+    import stat
+
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return None
+    if stat.S_ISSOCK(mode):
+        return None
+    return ("a regular file" if stat.S_ISREG(mode) else "a named pipe (FIFO)" if stat.S_ISFIFO(mode) else
+            "a character device" if stat.S_ISCHR(mode) else "a block device" if stat.S_ISBLK(mode) else
+            "a directory" if stat.S_ISDIR(mode) else "not a socket")
 
 
 def _someone_elses(path: Path) -> str:

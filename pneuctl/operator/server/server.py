@@ -12,10 +12,13 @@ reply carries the cycle the loop took it at, or the loop's reason for refusing i
 is answered here (pneuctl.operator.server.status).
 
 Bounded everything a client can make it do: the line length (longer lines are refused
-after reading at most max_message + 1 bytes, and the connection is closed), clients at once,
-requests per second per client (pneuctl.operator.server.ratelimit), idle connections, unread
-replies (a client that does not read is closed). A client error never reaches the loop.
-Every command handled and every refusal is audited (pneuctl.operator.server.audit).
+after reading at most max_message + 1 bytes, and the connection is closed), clients at once
+(a commanding peer evicts an observer from a full table: an estop always gets in; see
+`_make_room`), requests per second per client process (pneuctl.operator.server.ratelimit),
+idle connections, unread replies (a client that does not read is closed), the audit lines of
+refused connections (summed per uid), the tables kept for processes that left. A client
+error never reaches the loop. Every command handled and every refusal is audited
+(pneuctl.operator.server.audit).
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ import os
 import selectors
 import socket
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,7 +41,15 @@ from pneuctl.operator.server.ratelimit import TokenBucket
 from pneuctl.operator.server.status import StatusView
 
 MAX_ID = 64  # characters of a request id echoed back
+MAX_INT_ID = 10 ** 18  # an integer id is echoed back (and audited) only below this
+REQUEST = 'a request is one JSON object a line, e.g. {"id": 1, "command": "status"}'
+_JSON = {str: "string", list: "array", int: "number", float: "number", bool: "true or false", type(None): "null"}
 MAX_OUT = 1 << 20  # bytes of replies a client may leave unread before it is closed
+COMMAND_RESERVE = 2  # connections beyond max_clients for command-level peers when no slot can be freed
+ACCEPT_BATCH = 64  # connections accepted in one wake-up
+MAX_LEAVING = 16  # dismissed connections whose last line is still going out
+MAX_PEERS = 256  # processes (uids at the door) whose budgets are kept after they disconnect
+DOOR_RATE, DOOR_BURST = 1.0, 5  # refused connections audited one by one, per uid; the rest summed
 
 
 @dataclass
@@ -49,6 +61,9 @@ class Client:
     buf: bytearray = field(default_factory=bytearray)
     out: bytearray = field(default_factory=bytearray)
     last: float = 0.0  # monotonic time of the last request
+    commanded: bool = False  # it has sent a command (not only status): not an observer's slot
+    mid_line: bool = False  # the socket took only a part of the line `out` begins with
+    leaving: float = 0.0  # monotonic time it was dismissed (its last line still going out), else 0
     closing: bool = False
 
 
@@ -63,6 +78,11 @@ class OperatorServer:
         self.op = op
         self.limits = limits
         self.clients: dict[int, Client] = {}
+        self.leaving: dict[int, Client] = {}  # dismissed: no slot, only their last line to send
+        # the request budget is a process's: its connections share it, and it outlives them, so
+        # reconnecting (or connecting many times) gets no new burst
+        self.buckets: OrderedDict[tuple[int, int], TokenBucket] = OrderedDict()
+        self.doors: OrderedDict[int, list] = OrderedDict()  # uid -> [bucket, last peer, last why]
         self.waiting: dict[int, tuple[Client, Any, str, float]] = {}  # token -> (client, id, text, deadline)
         self.sel = selectors.DefaultSelector()
         # CLOCK_MONOTONIC is the machine's: the loop process's start, not this process's (its
@@ -94,14 +114,14 @@ class OperatorServer:
                         self._from_loop()
                     else:
                         c = key.data
-                        if mask & selectors.EVENT_READ:
+                        if mask & selectors.EVENT_READ and not (c.closing or c.leaving):
                             self._read(c)
                         if mask & selectors.EVENT_WRITE and not c.closing:
                             self._flush(c)
                 self._housekeeping()
         finally:
             self._answer_all("the loop stopped before it took the command")
-            for c in list(self.clients.values()):
+            for c in [*self.clients.values(), *self.leaving.values()]:
                 self._flush(c)
                 self._close(c)
             sel.close()
@@ -142,12 +162,18 @@ class OperatorServer:
             self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
 
     def _accept(self) -> None:
-        try:
-            sock, _ = self.listen.accept()
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            return  # e.g. EMFILE: the client sees its connection refused
+        """Every connection waiting in the backlog (at most ACCEPT_BATCH): one a wake-up would
+        let a flood of connections fill the backlog, and a commanding user's connect wait."""
+        for _ in range(ACCEPT_BATCH):
+            try:
+                sock, _ = self.listen.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return  # e.g. EMFILE: the client sees its connection refused
+            self._admit(sock)
+
+    def _admit(self, sock: socket.socket) -> None:
         sock.setblocking(False)
         try:
             peer = peer_of(sock)
@@ -158,18 +184,50 @@ class OperatorServer:
         if level is None:
             self._refuse_connection(sock, peer, access.refused(peer))
             return
-        if len(self.clients) >= self.op.max_clients:
-            self._refuse_connection(sock, peer, f"too many clients: {self.op.max_clients} are connected "
-                                                f"(operator.max_clients)")
+        if len(self.clients) >= self.op.max_clients and not self._make_room(level):
+            self._refuse_connection(sock, peer, f"too many clients: {len(self.clients)} are connected "
+                                                f"(operator.max_clients {self.op.max_clients})")
             return
         now = time.monotonic()
-        c = Client(sock, peer, level, TokenBucket(float(self.op.burst), now), last=now)
+        c = Client(sock, peer, level, _kept(self.buckets, (peer.uid, peer.pid),
+                                            lambda: TokenBucket(float(self.op.burst), now)), last=now)
         self.clients[sock.fileno()] = c
         self.sel.register(sock, selectors.EVENT_READ, c)
 
+    def _make_room(self, level: str) -> bool:
+        """Whether a peer of `level` may connect although the table is full: observers never
+        crowd out a commanding user's estop or stop (docs/design.md, "Operator interface").
+
+        A command-level peer's connection is admitted at the cost of the client that holds its
+        slot with the least claim to it: an observe-level peer before a command-level one, one
+        that only ever asked for status before one that commanded, the longest idle first; a
+        client whose command the loop has not answered yet is never evicted. When every slot
+        holds such a client, a command-level peer still gets one of COMMAND_RESERVE slots
+        beyond max_clients."""
+        if level != COMMAND:
+            return False
+        waiting = {id(w[0]) for w in self.waiting.values()}
+        victims = [c for c in self.clients.values() if id(c) not in waiting]
+        if victims:
+            c = min(victims, key=lambda c: (c.level == COMMAND, c.commanded, c.last))
+            why = (f"closed to make room for a commanding client: {self.op.max_clients} connections at most "
+                   f"(operator.max_clients), and this one was the longest idle "
+                   f"{'observer' if not c.commanded else 'client'}")
+            self.refused += 1
+            self._audit("operator refused", c.peer, why=why)
+            self._dismiss(c, why, drop=True)
+            return True
+        return len(self.clients) < self.op.max_clients + COMMAND_RESERVE
+
     def _refuse_connection(self, sock: socket.socket, peer: Peer, why: str) -> None:
+        """One line to the peer, and to the audit trail: the first DOOR_BURST of a uid's one by
+        one, then summed at most once a second (a flood of connections is no flood of lines)."""
         self.refused += 1
-        self._audit("operator refused", peer, why=why)
+        now = time.monotonic()
+        door = _kept(self.doors, peer.uid, lambda: [TokenBucket(float(DOOR_BURST), now), peer, why])
+        door[1:] = [peer, why]
+        if door[0].take(now, DOOR_RATE, DOOR_BURST):
+            self._audit("operator refused", peer, why=why)
         try:
             sock.send(_line({"id": None, "ok": False, "error": why}))
         except OSError:
@@ -207,9 +265,7 @@ class OperatorServer:
               f"connection closed"
         self.refused += 1
         self._audit("operator refused", c.peer, why=why)
-        self._send(c, {"id": None, "ok": False, "error": why})
-        self._flush(c)
-        self._close(c)
+        self._dismiss(c, why)
 
     def _request(self, c: Client, line: bytes) -> None:
         self.requests += 1
@@ -222,21 +278,32 @@ class OperatorServer:
             return
         rid: Any = None
         try:
-            req = json.loads(line)
+            try:
+                req = json.loads(line.decode("utf-8-sig"))  # bytes would be guessed UTF-16 or -32 too
+            except UnicodeDecodeError as e:
+                raise ValueError(f"not UTF-8 (byte {line[e.start]:#04x} at {e.start}); {REQUEST}") from None
+            except json.JSONDecodeError as e:
+                raise ValueError(f"not JSON ({e.msg} at character {e.pos}); {REQUEST}") from None
+            except RecursionError as e:  # nested deeper than Python parses
+                raise ValueError(f"not JSON ({str(e)[:60]}); {REQUEST}") from None
             if not isinstance(req, dict):
-                raise ValueError("not a JSON object")
+                raise ValueError(f"a JSON {_JSON.get(type(req), 'value')}, not an object; {REQUEST}")
             rid = req.get("id")
             if not (rid is None or isinstance(rid, int) and not isinstance(rid, bool) or isinstance(rid, str)):
+                got = rid
                 rid = None
-                raise ValueError("id must be a number or a string")
+                raise ValueError(f"id must be an integer or a string (got {commands._echo(json.dumps(got))})")
+            if isinstance(rid, int) and not -MAX_INT_ID <= rid < MAX_INT_ID:
+                rid = None
+                raise ValueError("id must be an integer of at most 18 digits")
             if isinstance(rid, str) and len(rid) > MAX_ID:
                 rid = rid[:MAX_ID]
                 raise ValueError(f"id longer than {MAX_ID} characters")
             text = req.get("command")
             if not isinstance(text, str):
-                raise ValueError('needs "command": a string, e.g. {"id": 1, "command": "status"}')
-        except (ValueError, RecursionError) as e:  # json.JSONDecodeError is a ValueError
-            self._refuse(c, rid, f"request: {str(e)[:120]}", line[:80].decode(errors="replace"))
+                raise ValueError(f'needs "command": a string (got {commands._echo(json.dumps(text))}); {REQUEST}')
+        except ValueError as e:
+            self._refuse(c, rid, f"request: {str(e)[:200]}", line[:80].decode(errors="replace"))
             return
         try:
             cmd = commands.parse(text, self.limits)
@@ -250,6 +317,7 @@ class OperatorServer:
         if c.level != COMMAND:
             self._refuse(c, rid, access.observe_only(c.peer, text), text)
             return
+        c.commanded = True
         st = self.link.status()
         if not st["running"]:
             self._refuse(c, rid, "the loop is not running yet" if st["seq"] == 0 else "the loop has stopped", text)
@@ -282,16 +350,24 @@ class OperatorServer:
                 c.bucket.logged_at(now)
             busy = any(w[0] is c for w in self.waiting.values())
             if not busy and now - c.last > self.op.idle_timeout:
-                self._send(c, {"id": None, "ok": False, "error": f"idle for {self.op.idle_timeout:g} s: closed"})
-                self._flush(c)
+                self._dismiss(c, f"idle for {self.op.idle_timeout:g} s: closed")
+        for c in list(self.leaving.values()):
+            if now - c.leaving > self.op.idle_timeout:  # its peer does not read the line
                 self._close(c)
+        for bucket, peer, why in self.doors.values():
+            if bucket.log_due(now):
+                self._audit("operator refused", peer, why=f"{bucket.limited} more connections refused: {why}")
+                bucket.logged_at(now)
 
     # --- output ---------------------------------------------------------------------------------
     def _send(self, c: Client, msg: dict | bytes) -> None:
-        if c.closing:
+        if c.closing or c.leaving:
             return
         c.out += msg if isinstance(msg, bytes) else _line(msg)
-        if len(c.out) > MAX_OUT:  # it does not read its replies
+        if len(c.out) > MAX_OUT:  # it does not read its replies: a line saying so would never arrive
+            self.refused += 1
+            self._audit("operator refused", c.peer, why=f"does not read its replies ({len(c.out)} bytes unread, "
+                                                         f"at most {MAX_OUT}): closed")
             self._close(c)
             return
         self._flush(c)
@@ -301,16 +377,39 @@ class OperatorServer:
             return
         try:
             n = c.sock.send(c.out)
-            del c.out[:n]
+            if n:
+                c.mid_line = c.out[n - 1] != 0x0A
+                del c.out[:n]
         except (BlockingIOError, InterruptedError):
             pass
         except OSError:
             self._close(c)
             return
+        if c.leaving and not c.out:
+            self._close(c)  # its last line is out
+            return
+        events = (0 if c.leaving else selectors.EVENT_READ) | (selectors.EVENT_WRITE if c.out else 0)
         try:
-            self.sel.modify(c.sock, selectors.EVENT_READ | (selectors.EVENT_WRITE if c.out else 0), c)
+            self.sel.modify(c.sock, events, c)
         except (KeyError, ValueError, OSError):
             pass
+
+    def _dismiss(self, c: Client, why: str, drop: bool = False) -> None:
+        """Close `c` with a last line saying why. Its slot is free at once; its socket stays
+        until that line is out (or the peer closes, or idle_timeout), so a client whose socket
+        is full still gets it once it reads (`drop`: after the rest of the line it had begun to
+        get, without the replies not yet sent, which it has no more use for)."""
+        if c.closing or c.leaving:
+            return
+        if drop:
+            c.out = bytearray(c.out[:c.out.find(b"\n") + 1] if c.mid_line else b"")
+        c.out += _line({"id": None, "ok": False, "error": why})
+        c.leaving = time.monotonic()
+        self.clients.pop(c.sock.fileno(), None)
+        while len(self.leaving) >= MAX_LEAVING:  # the longest waiting gives up its line
+            self._close(next(iter(self.leaving.values())))
+        self.leaving[c.sock.fileno()] = c
+        self._flush(c)
 
     def _close(self, c: Client) -> None:
         if c.closing:
@@ -321,6 +420,7 @@ class OperatorServer:
         except (KeyError, ValueError, OSError):
             pass
         self.clients.pop(c.sock.fileno(), None)
+        self.leaving.pop(c.sock.fileno(), None)
         c.sock.close()
         if c.bucket.limited:
             self._audit("operator refused", c.peer, why=c.bucket.why(self.op.rate))
@@ -334,6 +434,15 @@ class OperatorServer:
         e = audit.entry(event, peer, t, **kw)
         self.status.recent.add(e)
         self.trail.write(e, console)
+
+
+def _kept(table: OrderedDict, key: Any, new: Any) -> Any:
+    """table[key] (made by new() if missing), as the most recent of at most MAX_PEERS."""
+    v = table.pop(key, None)
+    table[key] = v = new() if v is None else v
+    while len(table) > MAX_PEERS:
+        table.popitem(last=False)
+    return v
 
 
 def _line(msg: dict) -> bytes:
