@@ -13,27 +13,46 @@ from hal.configfile import ConfigError
 from pneuctl.system import startup
 
 EXIT_USAGE = 2
+EXIT_FAULT = 3  # a fault latched (run), or a scenario did not go as it declares (sim)
 
 
-class _Seconds(click.ParamType):
-    """A finite, positive duration in seconds (click's FloatRange lets nan and inf through)."""
+class Number(click.ParamType):
+    """Every numeric option's type: a finite number (click's FloatRange lets nan and inf
+    through, and a huge --seconds would hold the machine) inside [lo, hi] (`lo_open`: above
+    lo), or one line naming the option, the value and what is allowed."""
 
-    name = "SECONDS"
+    def __init__(self, lo: float | None = None, hi: float | None = None, *, integer: bool = False,
+                 lo_open: bool = False, unit: str = ""):
+        self.lo, self.hi, self.integer, self.lo_open, self.unit = lo, hi, integer, lo_open, unit
+        self.name = "INTEGER" if integer else (unit.upper() or "NUMBER")
+
+    def _what(self) -> str:
+        kind = "an integer" if self.integer else "a finite number" + (f" of {self.unit}" if self.unit else "")
+        if self.lo is not None and self.hi is not None:
+            return f"{kind} in {'(' if self.lo_open else '['}{self.lo:g}, {self.hi:g}]"
+        if self.lo is not None:
+            return f"{kind} {'>' if self.lo_open else '>='} {self.lo:g}"
+        return kind if self.hi is None else f"{kind} <= {self.hi:g}"
 
     def convert(self, value, param, ctx):
-        if isinstance(value, float):
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
             v = value
         else:
             try:
-                v = float(value)
+                v = int(str(value).strip(), 10) if self.integer else float(value)
             except ValueError:
-                self.fail(f"must be a number of seconds (got {_cut(value)!r})", param, ctx)
-        if not math.isfinite(v) or v <= 0:
-            self.fail(f"must be a finite number of seconds > 0 (got {_cut(value)})", param, ctx)
+                noun = "an integer" if self.integer else "a number" + (f" of {self.unit}" if self.unit else "")
+                self.fail(f"must be {noun} (got {_cut(value)!r})", param, ctx)
+        if self.integer and not isinstance(v, int):
+            self.fail(f"must be {self._what()} (got {_cut(value)})", param, ctx)
+        bad = (not math.isfinite(v) or (self.lo is not None and (v <= self.lo if self.lo_open else v < self.lo))
+               or (self.hi is not None and v > self.hi))
+        if bad:
+            self.fail(f"must be {self._what()} (got {_cut(value)})", param, ctx)
         return v
 
 
-SECONDS = _Seconds()
+SECONDS = Number(0.0, None, lo_open=True, unit="seconds")  # a duration: finite, > 0
 
 
 def _cut(value, n: int = 40) -> str:
@@ -153,7 +172,7 @@ def check_config(file: str) -> None:
 @main.command("demo")
 @click.option("--config", "config_file", default="config/sil.yaml", show_default=True,
               type=click.Path(dir_okay=False), help="SIL config to run")
-@click.option("--duration", default=1.2, show_default=True, type=click.FloatRange(min=0.1, max=60.0),
+@click.option("--duration", default=1.2, show_default=True, type=Number(0.1, 60.0, unit="seconds"),
               help="simulated seconds")
 def demo(config_file: str, duration: float) -> None:
     """Open-loop SIL demo: valve steps drive the joint into a contact, then the contact is removed."""
@@ -199,7 +218,8 @@ class _Progress:
 @click.argument("scenario", type=click.Path(dir_okay=False))
 @click.option("--out", "out_dir", required=True, type=click.Path(), help="output directory")
 @click.option("--plot", is_flag=True, help="also write paper-style figures (PNG)")
-@click.option("--seed", type=click.IntRange(min=0), default=None, help="override the scenario's seed")
+@click.option("--seed", type=Number(0, 2 ** 63 - 1, integer=True), default=None,
+              help="override the scenario's seed")
 @click.option("--duration", type=SECONDS, default=None,
               help="run only this many seconds of the scenario (at most its duration)")
 @click.option("--overwrite", is_flag=True, help="replace a recording already in --out (default: refuse)")
@@ -261,7 +281,7 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
               help="directory for report.md, its figures and the runs")
 @click.option("--quick", is_flag=True, help="short runs, one frequency (5 Hz): a check that it works, not the "
               "results (~15 s)")
-@click.option("--jobs", type=click.IntRange(min=1), default=None,
+@click.option("--jobs", type=Number(1, 64, integer=True), default=None,
               help="runs in parallel processes [default: the CPUs]")
 @click.option("--readme", "readme", type=click.Path(dir_okay=False), default=None,
               help="also write the results block into this README, between its markers (not with --quick)")
@@ -335,13 +355,13 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None, ov
                    f"the recording up to the failure is readable", err=True)
         raise SystemExit(1)
     if summary.result.faults:
-        raise SystemExit(3)
+        raise SystemExit(EXIT_FAULT)
 
 
 @main.command("doctor")
 @click.option("--config", "config_file", default=None, type=click.Path(dir_okay=False),
               help="the rig config to check for (its loop period, real-time settings, driver and channels)")
-@click.option("--seconds", default=2.0, show_default=True, type=click.FloatRange(min=0.1, max=60.0),
+@click.option("--seconds", default=2.0, show_default=True, type=Number(0.1, 60.0, unit="seconds"),
               help="length of the latency test of the loop's clock")
 def doctor_cmd(config_file: str | None, seconds: float) -> None:
     """Check this machine before a bench day: one line per check, PASS / WARN / FAIL and what to do.
@@ -374,7 +394,7 @@ def doctor_cmd(config_file: str | None, seconds: float) -> None:
               "Ctrl-C / SIGTERM)")
 @click.option("--interface", default=None, help="override can.interface (e.g. socketcan)")
 @click.option("--channel", default=None, help="override can.channel (e.g. vcan0)")
-@click.option("--priority", type=click.IntRange(0, 99), default=85, show_default=True,
+@click.option("--priority", type=Number(0, 99, integer=True), default=85, show_default=True,
               help="SCHED_FIFO priority (0: normal scheduling); above the loop's 80: the nodes are hardware of "
               "their own that never wait for the host's CPU (the emulator blocks between frames)")
 def emulate_can(config_file: str, duration: float | None, interface: str | None, channel: str | None,
