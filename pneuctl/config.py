@@ -32,9 +32,10 @@ from hal.configfile import (
     shorten,
     validate,
 )
-from hal.model.params import ModelParams, PlantConfig, Strict, plausible
+from hal.model.params import ModelParams, PlantConfig, Strict, derived, plausible
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
 from pneuctl.control.limits import JointLimits, LimitError, LimitsConfig
+from pneuctl.schema.bounds import controller_problems, watchdog_problems
 from pneuctl.schema.realtime import RealtimeConfig
 from pneuctl.schema.watchdog import WatchdogConfig, plausibility_limits, sensor_model_of
 
@@ -49,10 +50,15 @@ class LoopConfig(Strict):
 
 
 class SetpointConfig(Strict):
-    position: float = Field(0.0, description="desired trajectory q_d2 at start, rad")
-    torque: float = Field(0.0, description="desired contact torque tau_d_f at start, N m")
+    position: Annotated[float, derived("inside the soft angle limits (Config._limit_problems)", lower=True)] = Field(
+        0.0, description="desired trajectory q_d2 at start, rad")
+    torque: Annotated[float, derived("within +-tau_max (Config._limit_problems)", lower=True)] = Field(
+        0.0, description="desired contact torque tau_d_f at start, N m")
     stiffness_ramp: float = Field(0.0, ge=0, le=60.0, description="a commanded stiffness change follows a quintic "
                                   "ramp over this long, s (0: the new stiffness from the next cycle)")
+
+
+Id = Annotated[int, Field(ge=0, le=2 ** 32 - 2)]  # a uid or gid: uid_t, without (uid_t) -1
 
 
 class OperatorConfig(Strict):
@@ -63,12 +69,12 @@ class OperatorConfig(Strict):
     socket: str | None = Field(None, description="path of the Unix socket; default "
                                "$XDG_RUNTIME_DIR/pneuctl/NAME.sock (NAME: the config's name), else a private "
                                "directory under /run or the temp folder")
-    group: int | str | None = Field(None, description="a group (name or gid) that may reach the socket "
+    group: Id | str | None = Field(None, description="a group (name or gid) that may reach the socket "
                                     "(directory 0710, socket 0660); default owner-only (0700, 0600)")
-    command_uids: list[int] = Field([], description="uids allowed to command, besides the loop's own user")
-    command_gids: list[int] = Field([], description="gids whose members may command")
-    observe_uids: list[int] = Field([], description="uids allowed to observe (status, watch)")
-    observe_gids: list[int] = Field([], description="gids whose members may observe")
+    command_uids: list[Id] = Field([], description="uids allowed to command, besides the loop's own user")
+    command_gids: list[Id] = Field([], description="gids whose members may command")
+    observe_uids: list[Id] = Field([], description="uids allowed to observe (status, watch)")
+    observe_gids: list[Id] = Field([], description="gids whose members may observe")
     max_message: int = Field(4096, ge=256, le=65536, description="longest request line, bytes (longer ones are "
                              "refused unread and the connection closed)")
     max_clients: int = Field(8, ge=1, le=256, description="connections at once")
@@ -157,6 +163,8 @@ class Config(Strict):
                              f"model (got {F_P:g})"))
         else:
             problems += self._limit_problems()
+            problems += controller_problems(self, C, JointLimits.from_config(self).tau_max)
+        problems += watchdog_problems(self, C)
         if problems:
             raise FieldProblems(problems)
         return self

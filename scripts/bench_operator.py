@@ -105,7 +105,7 @@ def main() -> None:
     cfg.write_text(f"extends: {ROOT / 'config' / 'sil.yaml'}\nname: bench\n"
                    f"operator: {{socket: {sock}, rate: {4 * args.rate:g}, burst: {int(4 * args.rate)}}}\n"
                    # a host stall is no fault here: the run must last all its windows
-                   f"watchdog: {{late_max: 5.0, late_cycles: 1000000}}\n")
+                   f"watchdog: {{late_max: 5.0, late_cycles: 25000}}\n")
     pneuctl = str(Path(sys.executable).with_name("pneuctl"))
     log = open(base / "run.log", "w")
     # no --duration: the bench stops it with a `stop` when the windows are done

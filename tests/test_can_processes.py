@@ -88,7 +88,7 @@ def rehearsal_config(tmp_path: Path, interface: str = "pneuctl-unix", channel: s
 # A host stall of either process (these VMs stall for 100 ms and more) is no fault in these
 # tests: lateness never is one, and frames may stay away for 1 s in a row (can-sil.yaml: 100 ms)
 # before the missing sensor frames are; a sensor path that stops for good still is one.
-STALLS_NO_FAULT = ("watchdog: {late_max: 5.0, late_cycles: 1000000, transient_cycles: 2500, transient_max: 10000,\n"
+STALLS_NO_FAULT = ("watchdog: {late_max: 5.0, late_cycles: 25000, transient_cycles: 2500, transient_max: 10000,\n"
                    "           transient_window: 10.0}\n")
 
 

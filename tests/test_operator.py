@@ -154,11 +154,11 @@ CONTACT = """
 sil: {contact: {enabled: true}}
 setpoints: {position: -0.8, torque: 0.2}
 supervisor: {mode: impedance}
-watchdog: {on_fault: hold, late_max: 5.0, late_cycles: 1000000}   # host stalls are no fault here
+watchdog: {on_fault: hold, late_max: 5.0, late_cycles: 25000}   # host stalls are no fault here
 """
 
 
-LENIENT = "watchdog: {late_max: 5.0, late_cycles: 1000000}\n"  # host stalls are no fault here
+LENIENT = "watchdog: {late_max: 5.0, late_cycles: 25000}\n"  # host stalls are no fault here
 
 
 @pytest.fixture
@@ -553,7 +553,7 @@ def test_the_audit_trail_holds_every_command(new_loop):
 
 # The safe voltages let the link sag (0.2 -> -0.6 rad in 4 s): the contact below it catches it,
 # or it would sag out of its soft limits, a cause of its own that a late reset would meet.
-_HOLD = "setpoints: {position: 0.2}\nwatchdog: {on_fault: hold, late_max: 5.0, late_cycles: 1000000}\n"
+_HOLD = "setpoints: {position: 0.2}\nwatchdog: {on_fault: hold, late_max: 5.0, late_cycles: 25000}\n"
 HOLD = _HOLD + "sil: {contact: {enabled: true}}\n"
 FAULTY = _HOLD + "sil: {contact: {enabled: true}, faults: [{at: 2.0, kind: drop, channel: x1, duration: 4.0}]}\n"
 

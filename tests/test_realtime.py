@@ -198,7 +198,7 @@ def test_stall_is_counted_and_skipped(tmp_path):
 def test_stall_with_a_tolerant_watchdog_is_not_a_fault_by_itself(tmp_path):
     """late_max far above the stall (and above the host's own stalls, 100 ms and more on these
     VMs): the skip is reported as overruns, and no fault latches."""
-    cfg = load_config(_rt_config(tmp_path, "watchdog: {on_fault: hold, late_max: 5.0, late_cycles: 1000000}\n"
+    cfg = load_config(_rt_config(tmp_path, "watchdog: {on_fault: hold, late_max: 5.0, late_cycles: 25000}\n"
                                  "sil: {faults: [{at: 0.05, kind: stall, duration: 0.02}]}\n"))
     s = run(cfg, 0.15, tmp_path / "rec")
     assert s.result.missed >= 48 and s.result.faults == []

@@ -237,7 +237,7 @@ def rt_run(tmp_path_factory):
                  "name: events-test\n"
                  "loop: {realtime: {lock_memory: false, cpu_dma_latency: null, spin_time: 0}}\n"
                  "supervisor: {realign_time: 0.05}\n"
-                 "watchdog: {on_fault: hold, late_max: 10.0, late_cycles: 10000000}\n"
+                 "watchdog: {on_fault: hold, late_max: 10.0, late_cycles: 25000}\n"
                  "sil: {faults: [{at: 0.1, kind: timeout, duration: 0.1}]}\n")
     cfg = load_config(f)
     Ts = cfg.loop.period

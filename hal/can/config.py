@@ -11,6 +11,9 @@ from hal.model.params import Strict, plausible
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent.parent / "config"  # relative DBC paths are read from here
 
+# a DBC unit is bar, mbar, mm, um or V: SI per unit spans 1e-6 .. 1e5; 1e9 is a typing error
+_SCALE = "a DBC unit (bar, mm, um, V) is at most 1e5 SI units: beyond 1e9 is a typing error"
+
 CHANNELS = ("p11", "p12", "p21", "p22", "x1", "x2")
 
 
@@ -31,8 +34,10 @@ class ChannelMap(Strict):
     (SI value = DBC physical value x scale + offset), e.g. a gauge sensor: offset = p_atm."""
 
     signal: str
-    scale: float = Field(1.0, description="SI units per DBC physical unit (e.g. 1e5 for a signal in bar)")
-    offset: float = Field(0.0, description="added after scaling, SI (e.g. 101300 Pa for a gauge sensor)")
+    scale: Annotated[float, plausible(-1.0e9, 1.0e9, _SCALE)] = Field(
+        1.0, description="SI units per DBC physical unit (e.g. 1e5 for a signal in bar); not 0")
+    offset: Annotated[float, plausible(-1.0e9, 1.0e9, _SCALE)] = Field(
+        0.0, description="added after scaling, SI (e.g. 101300 Pa for a gauge sensor)")
 
     @model_validator(mode="after")
     def _nonzero(self):
@@ -67,9 +72,11 @@ class BusFaultEvent(Strict):
     """A fault the device emulator injects, from `at` (s of the emulator's time) for `duration`
     (omitted: to the end; 0: one frame). See hal.can.emulator for what each does."""
 
-    at: float = Field(ge=0, description="start, s of the emulator's time")
+    at: Annotated[float, plausible(None, 1.0e7, "longer than any run (115 days)")] = Field(
+        ge=0, description="start, s of the emulator's time")
     kind: BusFault
-    duration: float | None = Field(None, ge=0, description="s; omitted = to the end; 0 = one frame")
+    duration: Annotated[float | None, plausible(None, 1.0e7, "longer than any run (115 days)")] = Field(
+        None, ge=0, description="s; omitted = to the end; 0 = one frame")
     delay: float = Field(1.0e-3, gt=0, le=1.0, description="delay: how late each sensor frame is sent, s")
     code: int = Field(1, ge=1, le=255, description="node_fault: the fault code the heartbeat reports")
 

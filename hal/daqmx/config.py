@@ -16,7 +16,17 @@ from typing import Annotated, Any, Literal, Self
 
 from pydantic import Field, model_validator
 
-from hal.model.params import Strict, plausible
+from hal.model.params import Strict, derived, plausible
+
+_AI = plausible(
+    -100.0, 100.0, "DAQ inputs read at most +-60 V; beyond +-100 V is a typing error")
+_AO = plausible(-24.0, 24.0, "valve inputs are 0..10 V or +-10 V and 24 V is the supply: beyond +-24 V is a "
+                "typing error")
+_PA = plausible(
+    -1.0e6, 1.0e8, "transducers read -10 bar .. 1000 bar; beyond is a typing error")
+Volts = Annotated[float, _AI]
+OutVolts = Annotated[float, _AO]
+Pascals = Annotated[float, _PA]
 
 # "Dev1/ai0", "cDAQ1Mod2/ctr0", "PXI1Slot3/ao1": a device name, a slash, a channel name.
 # A range ("Dev1/ai0:3") or a list is not one channel: every input is named on its own so a
@@ -53,8 +63,8 @@ class PressureChannels(Strict):
 class PressureSensor(Strict):
     """A linear transducer through two points: `voltage[i]` reads `pressure[i]`."""
 
-    voltage: tuple[float, float] = Field((0.0, 10.0), description="sensor output at the two points, V")
-    pressure: tuple[float, float] = Field((0.0, 1.0e6), description="pressure at those two outputs, Pa "
+    voltage: tuple[Volts, Volts] = Field((0.0, 10.0), description="sensor output at the two points, V")
+    pressure: tuple[Pascals, Pascals] = Field((0.0, 1.0e6), description="pressure at those two outputs, Pa "
                                           "(absolute or gauge, as `reference` says)")
     reference: Literal["absolute", "gauge"] = Field(
         "absolute", description="what the sensor reads: absolute pressure, or gauge (relative to the ambient "
@@ -73,7 +83,7 @@ class PressureInputs(Strict):
     channels: PressureChannels
     terminal: Literal["default", "rse", "nrse", "differential", "pseudo_differential"] = Field(
         "default", description="input terminal configuration (NI's TerminalConfiguration)")
-    range: tuple[float, float] = Field((0.0, 10.0), description="input range, V (the channel's min_val, "
+    range: tuple[Volts, Volts] = Field((0.0, 10.0), description="input range, V (the channel's min_val, "
                                        "max_val); a reading within 0.1 % of its ends counts as saturated (the "
                                        "channel is invalid)")
     sensor: PressureSensor = PressureSensor()
@@ -91,7 +101,9 @@ class Encoder(Strict):
     distance_per_pulse: Annotated[float, plausible(1.0e-9, 1.0e-2, "linear encoders resolve 1 nm .. 10 mm "
                                                    "per pulse")] = Field(
         gt=0, description="piston travel per encoder pulse (one period of signal A), m")
-    position_at_start: float = Field(0.0, description="piston position x_p when the counter starts, m (0 = mid "
+    position_at_start: Annotated[float, derived("within the stroke (hal/daqmx/driver.py, check_start)",
+                                                lower=True)] = Field(
+        0.0, description="piston position x_p when the counter starts, m (0 = mid "
                                      "stroke; the counter counts from there)")
     invert: bool = Field(False, description="the counter counts down when x_p grows (A and B swapped)")
 
@@ -108,7 +120,7 @@ class ValveChannels(Strict):
 
 class Valves(Strict):
     channels: ValveChannels
-    range: tuple[float, float] = Field((0.0, 10.0), description="output limits, V: the channels' range, and "
+    range: tuple[OutVolts, OutVolts] = Field((0.0, 10.0), description="output limits, V: the channels' range, and "
                                        "every command is clamped into it")
 
     @model_validator(mode="after")

@@ -50,6 +50,33 @@ def plausible(lo: float | None, hi: float | None, why: str) -> AfterValidator:
     return AfterValidator(Plausible(lo, hi, why))
 
 
+class Derived:
+    """Marks a numeric field whose bound comes from other fields (a stroke margin below half
+    the stroke, a threshold below tau_max): the validator named in `why` checks it, and
+    tests/test_value_ranges.py counts it as the field's bound."""
+
+    def __init__(self, why: str, lower: bool = False, upper: bool = True):
+        self.why, self.lower, self.upper = why, lower, upper
+
+
+def derived(why: str, lower: bool = False, upper: bool = True) -> Derived:
+    """`Annotated[float, derived("below tau_max (checked with the controller's model)")]`."""
+    return Derived(why, lower, upper)
+
+
+class Cycles:
+    """Marks an int field that counts loop cycles: at the config's loop.period it must last at
+    most `seconds` (a count is a time at the loop rate; checked by the root config, which
+    knows the period). `why` appears in the message."""
+
+    def __init__(self, seconds: float, why: str):
+        self.seconds, self.why = seconds, why
+
+
+def cycle_count(seconds: float, why: str) -> Cycles:
+    return Cycles(seconds, why)
+
+
 class Strict(BaseModel):
     """Base of every config section: unknown keys are errors, values are immutable."""
 
@@ -140,7 +167,8 @@ class ValveConfig(Strict):
         0.7, gt=0, description="spool damping ratio; 0.05 .. 10")
     flow_linear_above: float = Field(0.999, gt=0.5283, lt=1.0,
                                      description="pressure ratio above which the flow function is linearised to 0 at 1")
-    safe_voltage: list[float] | None = Field(None, min_length=2, max_length=2,
+    safe_voltage: list[Annotated[float, derived("in [u_min, u_max] (ValveConfig._voltage_order)",
+                                                lower=True)]] | None = Field(None, min_length=2, max_length=2,
                                              description="[u1, u2] of the safe state, V, written on every fault and "
                                              "exit path and armed in hardware where it can be; default: both at "
                                              "u_center (closed valves)")
@@ -185,8 +213,10 @@ class LinkConfig(Strict):
 
 
 class TendonConfig(Strict):
-    force_min: float = Field(5.0, gt=0, description="lowest allowed tendon tension F_min, N (no slack)")
-    force_max: float = Field(34.0, gt=0, description="highest allowed tendon tension F_max, N; below what the "
+    force_min: Annotated[float, derived("below force_max (PlantConfig._tension_range)")] = Field(
+        5.0, gt=0, description="lowest allowed tendon tension F_min, N (no slack)")
+    force_max: Annotated[float, derived("below the cylinder's pull at supply (PlantConfig._tension_range)")] = Field(
+        34.0, gt=0, description="highest allowed tendon tension F_max, N; below what the "
                              "cylinder can pull at supply pressure (checked)")
 
 
@@ -196,7 +226,8 @@ class EndStopConfig(Strict):
         "cylinder torque within the margin (checked), at most 1e6, resolved by the plant's step (checked)")
     damping: Annotated[float, plausible(None, 1.0e4, "at most 1e4")] = Field(
         2.0, ge=0, description="end stop damping, N m s/rad; at most 1e4, resolved by the plant's step (checked)")
-    margin: float = Field(0.002, ge=0, description="piston travel before the stroke end where the stop engages, m")
+    margin: Annotated[float, derived("below half the stroke (PlantConfig._tension_range)")] = Field(
+        0.002, ge=0, description="piston travel before the stroke end where the stop engages, m")
 
 
 class PlantConfig(Strict):

@@ -8,22 +8,28 @@ from typing import Annotated
 from pydantic import Field, model_validator
 
 from hal.contract import SensorNoise
-from hal.model.params import ModelParams, PlantConfig, Strict, plausible
+from hal.model.params import ModelParams, PlantConfig, Strict, derived, plausible
 from hal.sil.faults import FaultEvent
+
+_IN_STROKE = derived("within the stroke (hal.sil.config.plant_problems)", lower=True)
 
 _STIFF = "the plant's step must resolve it on the link's inertia (checked)"
 
 
 class InitialState(Strict):
-    q: float = Field(0.0, description="initial joint angle, rad; within the stroke, |q| <= L / (2 r) (checked)")
+    q: Annotated[float, _IN_STROKE] = Field(
+        0.0, description="initial joint angle, rad; within the stroke, |q| <= L / (2 r) (checked)")
     dq: Annotated[float, plausible(-50.0, 50.0, "the cylinders move the link at most ~1 m/s of piston speed")] = Field(
         0.0, description="initial joint velocity, rad/s; |dq| <= 50")
-    pretension: float = Field(15.0, gt=0, description="initial tendon tension, N, split to hold the link; both "
+    pretension: Annotated[float, derived("the tensions within [F_min, F_max] (plant_problems)")] = Field(
+        15.0, gt=0, description="initial tendon tension, N, split to hold the link; both "
                               "tensions within [F_min, F_max] (checked)")
-    bore_pressure: float = Field(2.0e5, gt=0, description="initial bore-side pressures, Pa abs "
+    bore_pressure: Annotated[float, derived("every chamber within (0, p_supply] (plant_problems)")] = Field(
+        2.0e5, gt=0, description="initial bore-side pressures, Pa abs "
                                  "(rod sides are set to give the tensions); every chamber within (0, p_supply] "
                                  "(checked)")
-    pressures: list[float] | None = Field(None, min_length=4, max_length=4,
+    pressures: list[Annotated[float, derived("within (0, p_supply] (plant_problems)", lower=True)]] | None = Field(
+        None, min_length=4, max_length=4,
                                           description="[p11, p12, p21, p22], Pa abs; overrides the two above; each "
                                           "within (0, p_supply] (checked)")
     spool: list[Annotated[float, Field(ge=-1.0, le=1.0)]] = Field(
@@ -34,7 +40,8 @@ class InitialState(Strict):
 class SensorConfig(Strict):
     pressure_noise: Annotated[float, plausible(None, 1.0e5, "1 bar is 10 % of a 10 bar sensor's range")] = Field(
         1000.0, ge=0, description="pressure noise std, Pa (0.1 % of 10 bar FS); at most 1 bar")
-    pressure_min: float = Field(0.0, ge=0, description="lowest pressure the sensor reads, Pa abs; below p_atm "
+    pressure_min: Annotated[float, derived("below p_atm (plant_problems)")] = Field(
+        0.0, ge=0, description="lowest pressure the sensor reads, Pa abs; below p_atm "
                                 "(checked)")
     pressure_max: Annotated[float, plausible(None, 1.0e7,
             "transducers for pneumatics read up to tens of bar, not more")] = Field(
@@ -63,9 +70,11 @@ class SensorConfig(Strict):
 
 class ContactConfig(Strict):
     enabled: bool = Field(False, description="an environment contact is present at start")
-    angle: float | None = Field(None, description="contact angle q_c, rad: the link is blocked below it; "
+    angle: Annotated[float | None, _IN_STROKE] = Field(
+        None, description="contact angle q_c, rad: the link is blocked below it; "
                                 "within the stroke (checked)")
-    angle_deg: float | None = Field(None, description="the same in degrees (give one of angle, angle_deg)")
+    angle_deg: Annotated[float | None, _IN_STROKE] = Field(
+        None, description="the same in degrees (give one of angle, angle_deg)")
     stiffness: Annotated[float, plausible(None, 1.0e6, "at most 1e6; " + _STIFF)] = Field(
         50.0, ge=0, description="contact stiffness k_c, N m/rad; at most 1e6, " + _STIFF)
     damping: Annotated[float, plausible(None, 1.0e4, "at most 1e4; " + _STIFF)] = Field(
@@ -88,7 +97,7 @@ class SilConfig(Strict):
     step: Annotated[float, plausible(1.0e-6, None, "below 1 us a simulated second costs minutes of CPU")] = Field(
         1.0e-5, gt=0, le=1.0e-3, description="Runge-Kutta step of the plant, s; 1 us .. 1 ms, short enough for "
         "the plant's fastest dynamics (checked, hal.model.stability)")
-    seed: int = Field(1, ge=0, description="seed of the sensor noise")
+    seed: int = Field(1, ge=0, le=2 ** 63 - 1, description="seed of the sensor noise")
     initial: InitialState = InitialState()
     sensors: SensorConfig = SensorConfig()
     contact: ContactConfig = ContactConfig()

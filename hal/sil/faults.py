@@ -20,12 +20,14 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import Field, model_validator
 
 from hal.contract import CHANNEL_BIT, DriverError, SensorSample, SensorStatus, TransientDriverError
-from hal.model.params import Strict
+from hal.model.params import Strict, plausible
+
+_LONGER = "longer than any run (115 days)"
 
 MAX_STALL = 60.0  # s of wall clock a stall fault may block read()
 
@@ -36,12 +38,15 @@ _BIT = {"p11": SensorStatus.PRESSURE_INVALID, "p12": SensorStatus.PRESSURE_INVAL
 
 
 class FaultEvent(Strict):
-    at: float = Field(ge=0, description="start, s of simulated time")
+    at: Annotated[float, plausible(None, 1.0e7, _LONGER)] = Field(
+        ge=0, description="start, s of simulated time")
     kind: Literal["drop", "freeze", "spike", "nan", "stale", "timeout", "driver_error", "transient_error", "stall"]
     channel: Channel | None = Field(None, description="sensor channel for drop, freeze, spike, nan")
-    duration: float | None = Field(None, ge=0, description="s; 0 = one sample; omitted = to the end "
+    duration: Annotated[float | None, plausible(None, 1.0e7, _LONGER)] = Field(
+        None, ge=0, description="s; 0 = one sample; omitted = to the end "
                                    "(stall: how long read() hangs)")
-    value: float = Field(0.0, description="spike: added to the channel (Pa or m)")
+    value: Annotated[float, plausible(-1.0e7, 1.0e7, "100 bar, beyond what any channel reads")] = Field(
+        0.0, description="spike: added to the channel (Pa or m)")
 
     @model_validator(mode="after")
     def _needs(self):

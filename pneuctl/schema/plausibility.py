@@ -18,7 +18,7 @@ from typing import Annotated
 from pydantic import Field
 
 from hal.contract import SensorNoise
-from hal.model.params import ModelParams, Strict, plausible
+from hal.model.params import ModelParams, Strict, cycle_count, plausible
 
 # s: the shipped loop.period (docs/design.md, "Parameters"), for a watchdog built without a config
 DEFAULT_PERIOD = 4.0e-4
@@ -69,16 +69,20 @@ class EncoderRateConfig(Strict):
 
 class PressureStuckConfig(Strict):
     enabled: bool = True
-    cycles: int | None = Field(None, ge=2, le=100000, description="bit-identical readings in a row that are a "
-                               "fault; default from the ADC step and the noise")
+    cycles: Annotated[int | None, cycle_count(1.0, "a pressure frozen for a second is long past a sensor "
+                                                   "fault")] = Field(
+        None, ge=2, le=100000, description="bit-identical readings in a row that are a fault; default from the "
+        "ADC step and the noise; at most 1 s of cycles")
 
 
 class PressureDirectionConfig(Strict):
     enabled: bool = True
-    window: int = Field(25, ge=2, le=1000, description="cycles over which the measured and the model's "
-                        "pressure change are compared")
-    cycles: int = Field(10, ge=1, le=100000, description="consecutive cycles against the model's sign that are "
-                        "a fault")
+    window: Annotated[int, cycle_count(1.0, "the model's change over a second is no longer one valve state's")] = Field(
+        25, ge=2, le=1000, description="cycles over which the measured and the model's pressure change are "
+        "compared; at most 1 s of cycles")
+    cycles: Annotated[int, cycle_count(1.0, "a chamber moving against its valve for a second is long past a fault")] = (
+        Field(10, ge=1, le=100000, description="consecutive cycles against the model's sign that are a fault; "
+              "at most 1 s of cycles"))
     threshold: Annotated[float | None, plausible(None, 1.0e6, "more than the whole supply pressure")] = Field(
         None, gt=0, description="both changes must exceed it, Pa; default 3 sqrt(2) pressure noise + 2 ADC "
         "steps; at most 10 bar")
