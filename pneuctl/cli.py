@@ -274,6 +274,10 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
         for path in plot_run(out_dir):
             click.echo(f"figure: {path}")
     click.echo(f"real-time factor: {run.realtime_factor:.1f}")
+    if run.deviations:  # like `pneuctl run` after a fault: scripts and sweeps must tell
+        for line in run.deviations:
+            click.echo(f"pneuctl sim: {line}", err=True)
+        raise SystemExit(EXIT_FAULT)
 
 
 @main.command("reproduce")

@@ -251,7 +251,7 @@ def validate_config(tree: ConfigTree) -> Config:
 # Top-level keys that only a scenario has (pneuctl.experiments.scenario.Scenario; a test keeps
 # the two in step). A file with some of them and no key only a config has is a scenario.
 SCENARIO_ONLY_KEYS = frozenset({"config", "duration", "overrides", "seed", "trajectory", "torque",
-                                "environment", "commands", "faults", "metrics", "notes"})
+                                "environment", "commands", "faults", "metrics", "expect", "notes"})
 
 
 def config_only_keys() -> frozenset:

@@ -17,6 +17,8 @@ trajectory:
 faults:
   - {at: 0.8, kind: spike, channel: p12, value: 9.0e+5, duration: 0}   # one bad sample: FAULT, safe valves
   - {at: 1.2, kind: drop, channel: x1, duration: 0.5}                  # a dead encoder for 0.5 s
+expect:
+  faults: [pressure_range]     # the spike's; the drop comes while that fault is latched
 commands:
-  - {at: 1.4, command: reset}     # refused: the encoder is still dead
+  - {at: 1.4, command: reset, expect: refused}     # the encoder is still dead
   - {at: 2.0, command: reset}     # accepted: clears after watchdog.clear_cycles clean cycles

@@ -51,6 +51,8 @@ from hal.sil.faults import FaultEvent
 from pneuctl import commands
 from pneuctl.config import Config, config_only_keys, file_kind, has_keys, refuse_scenario_files, validate_config
 from pneuctl.control.limits import JointLimits, LimitError
+from pneuctl.experiments.rehearsal import rehearse
+from pneuctl.runtime.causes import Cause
 from pneuctl.runtime.setpoints import Segment, TorqueProfile, Trajectory
 
 MAX_PIECES = 100_000  # expanded trajectory pieces: a tuple of 4 floats each, ~20 MB at the limit
@@ -127,6 +129,20 @@ class EnvEvent(Strict):
 class TimedCommand(Strict):
     at: float = Field(ge=0)
     command: str
+    expect: Literal["accepted", "refused"] = Field(
+        "accepted", description="what the loop must answer: a scenario whose command is answered otherwise "
+        "fails (`pneuctl sim` exits 3); refused for a command the scenario gives to show it refused (a reset "
+        "while the fault's cause is present)")
+
+
+# what a latched fault is called in `expect.faults` and in the fault event's `kind`
+FAULT_KINDS = tuple(c.name.lower() for c in Cause if c is not Cause.NONE)
+
+
+class Expectations(Strict):
+    faults: list[Literal[FAULT_KINDS]] = Field(  # type: ignore[valid-type]
+        [], max_length=len(FAULT_KINDS), description="the faults the scenario means to latch (e.g. what its "
+        "injected faults cause); any other fault makes `pneuctl sim` exit 3, as `pneuctl run` does")
 
 
 class MetricsSpec(Strict):
@@ -153,6 +169,7 @@ class Scenario(Strict):
     faults: list[FaultEvent] = Field([], max_length=MAX_FAULTS,
                                      description="sensor / driver faults injected into the SIL driver")
     metrics: MetricsSpec = MetricsSpec()
+    expect: Expectations = Expectations()
     notes: str | None = None
 
     @model_validator(mode="after")
@@ -214,6 +231,8 @@ def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedSce
                              f"not a command a scenario can give")
         except commands.CommandError as e:
             lines.append(f"{tree.file}: commands.{i}.command: {e}")
+    lines += [f"{tree.file}: commands.{i}.command: at {t:g} s the loop would refuse it: {why}"
+              for i, t, why in rehearse(sc, cfg, limits) if sc.commands[i].expect == "accepted"]
     lines += _environment_problems(sc, cfg, tree, ctree)
     lines += problem_lines(tree, setpoint_problems(sc, limits))
     timed = ([("environment", i, e.at) for i, e in enumerate(sc.environment)]
@@ -249,6 +268,13 @@ def setpoint_problems(sc: Scenario, limits: JointLimits) -> list:
             break  # the next moves start from a wrong place: one line says enough
         q = target
     tp = sc.torque
+    if tp.frequency > 0.0:
+        try:
+            limits.torque_sine("torque", tp.offset, tp.amplitude, tp.frequency)
+        except LimitError as e:  # the same check as `set torque --sine` (its peak: below, per level)
+            what, msg = str(e).split(": ", 1)
+            if what in ("torque frequency", "torque amplitude"):
+                out.append(([("torque", what.split()[1])], msg))
     for loc, level in [(("torque", "offset"), tp.offset)] + [(("torque", "steps", i, "value"), st.value)
                                                              for i, st in enumerate(tp.steps)]:
         peak = abs(level) + abs(tp.amplitude)

@@ -31,6 +31,7 @@ class SimRun:
     metrics: dict
     events: list[dict]
     realtime_factor: float
+    deviations: list[str]  # what happened that the scenario does not expect (`pneuctl sim` exits 3)
 
 
 class ScenarioScript:
@@ -44,7 +45,7 @@ class ScenarioScript:
             timeline.append((int(round(e.at / Ts)), i, "env", e))
         for i, c in enumerate(sc.commands):
             timeline.append((int(round(c.at / Ts)), len(sc.environment) + i, "cmd",
-                             (commands.parse(c.command, limits), c.command)))
+                             (commands.parse(c.command, limits), c.command, i)))
         timeline.sort(key=lambda x: (x[0], x[1]))
         self.timeline = timeline
         self.next = 0
@@ -79,8 +80,8 @@ class ScenarioScript:
                     sim.set_contact(what.angle, what.stiffness, what.damping)
                     loop.event(t, "contact placed", angle_rad=what.angle)
             else:
-                cmd, text = what
-                loop.submit(cmd, text, source="scenario")
+                cmd, text, index = what
+                loop.submit(cmd, text, source="scenario", audit={"scenario_command": index})
             i += 1
         self.next = i
 
@@ -112,7 +113,31 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
         m["compute_us_median"] = float(sorted(tel["compute_ns"])[len(tel["compute_ns"]) // 2] / 1e3)
         with open(out / "metrics.json", "w") as f:
             json.dump(m, f, indent=2, default=float)
-    return SimRun(out, res, m, events, m["realtime_factor"])
+    return SimRun(out, res, m, events, m["realtime_factor"], deviations(ls, events, n))
+
+
+def deviations(ls: LoadedScenario, events: list[dict], n_cycles: int) -> list[str]:
+    """One line per fault the scenario does not list in `expect.faults` and per command the
+    loop answered otherwise than its `expect` says (a command superseded before the loop took
+    it was not accepted); commands after the run's end (a shorter --duration) are not judged."""
+    sc, Ts = ls.scenario, ls.config.loop.period
+    out = []
+    allowed = set(sc.expect.faults)
+    for e in events:
+        if e["event"] == "fault" and e.get("kind") not in allowed:
+            out.append(f"{ls.file}: a fault the scenario does not expect latched at {e['t']:g} s: {e['cause']} "
+                       f"(expect.faults: [{e.get('kind')}] declares it)")
+    answered = {e["scenario_command"]: e for e in events if e["event"] == "command" and "scenario_command" in e}
+    for i, c in enumerate(sc.commands):
+        if int(round(c.at / Ts)) >= n_cycles:
+            continue
+        e = answered.get(i)
+        got = "accepted" if e is not None and e["accepted"] else "refused"
+        if got != c.expect:
+            why = e["message"] if e is not None else "superseded before the loop took it"
+            out.append(f"{ls.file}: commands.{i}: {c.command!r} at {c.at:g} s was {got}, the scenario expects it "
+                       f"{c.expect}: {why}")
+    return out
 
 
 def compute_metrics(ls: LoadedScenario, tel, events: list[dict]) -> dict:

@@ -388,7 +388,7 @@ class ControlLoop:
         wd = self.watchdog
         wd.new_fault = False
         self.result.faults.append((t, wd.fault))
-        self.event(t, "fault", cause=wd.fault)
+        self.event(t, "fault", cause=wd.fault, kind=wd.fault_kind)
 
     def _final(self, k: int, s: SensorSample, truth, g_last) -> None:
         """The exit path: the safe command to the driver, then a last row (state STOPPED) that

@@ -383,6 +383,12 @@ class Watchdog:
         return self.fault is not None and int(self.wn[WN.FAULT]) == Cause.ESTOP
 
     @property
+    def fault_kind(self) -> str | None:
+        """The latched fault's cause by name (`Cause.X.name.lower()`, what a scenario's
+        `expect.faults` lists); None without a fault."""
+        return Cause(int(self.wn[WN.FAULT])).name.lower() if self.fault is not None else None
+
+    @property
     def fault_count(self) -> int:
         return int(self.wn[WN.FAULT_COUNT])
 

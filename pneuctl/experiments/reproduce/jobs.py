@@ -34,6 +34,8 @@ def run_job(job: Job) -> dict[str, Any]:
     ls = load_chain_scenario(SCENARIO_DIR / f"{job.scenario}.yaml", CHAINS[job.chain])
     t0 = time.perf_counter()
     run = run_scenario(ls, job.out, duration=job.duration, overwrite=True)
+    if run.deviations:  # a fault or a refused command: the run is not the experiment it stands for
+        raise ValueError("; ".join(run.deviations[:2]))
     figures: list[str] = []
     if job.figures:
         from pneuctl.experiments.plots import plot_run
@@ -53,7 +55,8 @@ def jobs_for(out: Path, quick: bool) -> list[Job]:
 
 
 class RunFailed(Exception):
-    """A run raised (a diverged plant, a full disk): which run, and why, in one line."""
+    """A run raised (a diverged plant, a full disk) or did not go as its scenario declares (a
+    fault latched, a command refused): which run, and why, in one line."""
 
 
 def _checked(job: Job, get: Callable[[], dict[str, Any]]) -> dict[str, Any]:
