@@ -193,6 +193,25 @@ class SensorNoise:
     encoder_noise: float  # m, standard deviation before quantisation
 
 
+@dataclass(frozen=True)
+class IoRanges:
+    """What a driver's config lets it read and write, so that one check (hal/ioranges.py)
+    compares it, before a run, with the joint's supply pressure, the watchdog's limits, the
+    stroke and the safe voltages. Each range is (lowest, highest); None: the driver does not
+    know (its inputs are not limited, or its config is broken and reported elsewhere). v3.
+
+    `blame` names, per range ("pressure", "position", "start", "output"), the config paths
+    (dotted from the root) that set it; `how` says in words how the range arises (for the
+    message, e.g. "daqmx.pressure.range 0..5 V through daqmx.pressure.sensor")."""
+
+    pressure: tuple[float, float] | None = None  # Pa abs every pressure input reads without saturating
+    position: tuple[float, float] | None = None  # m of piston position every encoder input can report
+    start: tuple[float, float] | None = None  # m: where the inputs say the two pistons are at start (x1, x2)
+    output: tuple[float, float] | None = None  # V every valve output can write
+    blame: dict[str, list[str]] = field(default_factory=dict)
+    how: dict[str, str] = field(default_factory=dict)
+
+
 class Simulation(Protocol):
     """What a scenario does to a simulated plant (`Driver.simulation`): environment events.
 
@@ -279,6 +298,15 @@ class Driver(ABC):
     def sensor_noise(cls, section: Any) -> SensorNoise | None:
         """The sensors this driver reads, from its config section (None: not known here; then
         the simulation's, for a simulated driver, else the shipped sensors). v3."""
+        return None
+
+    @classmethod
+    def io_ranges(cls, config: Any) -> IoRanges | None:
+        """What the validated root `config` lets this driver read and write (the sensors' and
+        the outputs' ranges its section gives); None: the driver declares nothing. Checked
+        against the joint and the watchdog by `hal.registry.check_start`, so a config whose
+        safe voltage the outputs cannot write, or whose supply pressure the inputs cannot
+        read, is refused by check-config, not by a run. v3."""
         return None
 
     @classmethod

@@ -30,6 +30,7 @@ from typing import Any, Protocol, cast
 
 from hal.configfile import ConfigError
 from hal.contract import ConfigCheck, DoctorCheck, Driver, SensorNoise
+from hal.ioranges import io_problems
 
 ENTRY_POINT_GROUP = "pneuctl.drivers"
 
@@ -224,9 +225,11 @@ def check_config(name: str, config: Any) -> ConfigCheck:
 def check_start(name: str, config: Any) -> list[Problem]:
     """Cross-field problems between the driver's sections and the rest of the root config
     (the simulation's: the plant must start and stay stable, the sensors must let the
-    watchdog's pressure limits trip)."""
+    watchdog's pressure limits trip), then what the driver's own inputs and outputs can do
+    (`Driver.io_ranges`, checked by hal/ioranges.py: the same check for every driver)."""
     sim = simulation(name)
-    return sim.load_checks().check_start(_section(config, sim.section), config) if sim is not None else []
+    out = sim.load_checks().check_start(_section(config, sim.section), config) if sim is not None else []
+    return out + io_problems(spec(name).load_driver().io_ranges(config), config)
 
 
 def sensor_noise(name: str, config: Any) -> SensorNoise | None:

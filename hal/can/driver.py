@@ -49,6 +49,8 @@ from typing import Any
 from hal.can.busload import BusLoad, bus_load
 from hal.can.config import CHANNELS, CanConfig
 from hal.can.frames import FrameLayout, LayoutError, Layouts, build_layouts
+from hal.can.semantics import dbc_problems
+from hal.can.semantics import io_ranges as semantic_io_ranges
 from hal.configfile import ConfigError
 from hal.contract import (
     ALL_VALID,
@@ -59,6 +61,7 @@ from hal.contract import (
     DoctorCheck,
     Driver,
     DriverError,
+    IoRanges,
     SensorSample,
     SensorStatus,
     TransientDriverError,
@@ -128,6 +131,7 @@ def check_section(section: CanConfig, period: float) -> tuple[list[tuple[str, st
     except LayoutError as e:
         return e.problems, [], None
     assert layouts is not None
+    errors += dbc_problems(section, layouts)
     load = frames_load(section, layouts, period)
     if load.split:
         for name, n, k in load.split:
@@ -184,6 +188,19 @@ class CanDriver(Driver):
     def check_config(cls, section: Any, period: float) -> ConfigCheck:
         errors, summary, _ = check_section(section or CanConfig(), period)
         return ConfigCheck(errors=errors, summary=summary)
+
+    @classmethod
+    def io_ranges(cls, config: Any) -> IoRanges | None:
+        """What the DBC's signals carry through the config's scaling (hal/can/semantics.py);
+        None while the DBC itself is refused (check_config says why)."""
+        section = getattr(config, "can", None) or CanConfig()
+        try:
+            layouts = build_layouts(section, section.dbc_path())
+        except LayoutError:
+            return None
+        if dbc_problems(section, layouts):
+            return None
+        return semantic_io_ranges(section, layouts)
 
     @classmethod
     def doctor(cls, config: Any) -> list[DoctorCheck] | None:

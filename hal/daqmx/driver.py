@@ -68,6 +68,7 @@ from hal.contract import (
     DoctorCheck,
     Driver,
     DriverError,
+    IoRanges,
     SensorSample,
     SensorStatus,
     TransientDriverError,
@@ -266,6 +267,16 @@ class DaqmxDriver(Driver):
         if wd.use != "off" and wd.timeout < 2 * period:
             out.errors.append(("watchdog.timeout", f"must be at least two loop periods, {2 * period:g} s, or "
                                f"the watchdog expires between two writes (got {wd.timeout:g})"))
+        # the tendons are rigid, x1 = -x2 (docs/design.md, "Conventions"): a start that says
+        # otherwise trips encoder_consistency at the first sample
+        e1, e2 = (EncoderScale.from_encoder(e) for e in (cfg.encoders.x1, cfg.encoders.x2))
+        count = max(e1.metres_per_tick, e2.metres_per_tick)
+        x1, x2 = cfg.encoders.x1.position_at_start, cfg.encoders.x2.position_at_start
+        if abs(x1 + x2) > count:
+            out.errors.append(("encoders.x2.position_at_start",
+                               f"must be -x1's ({-x1:g} m) within one count, {count:g} m: the tendons make x1 = -x2, "
+                               f"and a start at x1 + x2 = {x1 + x2:g} m is an encoder fault at the first sample "
+                               f"(got {x2:g})"))
         s = cfg.pressure.sensor
         ps = PressureScale.from_sensor(s, 0.0)
         lo, hi = cfg.pressure.range
@@ -281,6 +292,27 @@ class DaqmxDriver(Driver):
             f"{', '.join(cfg.valve_channels)} {cfg.valves.range[0]:g}..{cfg.valves.range[1]:g} V; watchdog "
             f"{wd.use}" + (f" ({wd.timeout * 1e3:g} ms on {cfg.watchdog_device})" if wd.use != "off" else ""))
         return out
+
+    @classmethod
+    def io_ranges(cls, config: Any) -> IoRanges | None:
+        """The pressures the input range reads through the sensors' scaling, inside the
+        saturation margin (`read` marks a reading there invalid); the output limits; where the
+        encoders put the pistons at start."""
+        cfg: DaqmxConfig | None = getattr(config, "daqmx", None)
+        if cfg is None:
+            return None
+        ps = PressureScale.from_sensor(cfg.pressure.sensor, ModelParams.from_config(config.plant).P_atm)
+        lo, hi = cfg.pressure.range
+        margin = SATURATION_MARGIN * (hi - lo)
+        p = sorted((ps.pascal(lo + margin), ps.pascal(hi - margin)))
+        e = cfg.encoders
+        return IoRanges(
+            pressure=(p[0], p[1]), output=(cfg.valves.range[0], cfg.valves.range[1]),
+            start=(e.x1.position_at_start, e.x2.position_at_start),
+            blame={"pressure": ["daqmx.pressure.range", "daqmx.pressure.sensor"], "output": ["daqmx.valves.range"],
+                   "start": ["daqmx.encoders.x1.position_at_start", "daqmx.encoders.x2.position_at_start"]},
+            how={"pressure": f"daqmx.pressure.range {lo:g}..{hi:g} V through daqmx.pressure.sensor reads "
+                             f"{p[0]:g}..{p[1]:g} Pa abs inside its {100 * SATURATION_MARGIN:g} % saturation margin"})
 
     @classmethod
     def doctor(cls, config: Any) -> list[DoctorCheck] | None:

@@ -13,7 +13,8 @@ import math
 from typing import Any
 
 from hal import registry
-from hal.contract import ConfigCheck, SensorNoise
+from hal.contract import ConfigCheck, IoRanges, SensorNoise
+from hal.ioranges import io_problems
 from hal.model.params import ModelParams
 from hal.sil.config import SilConfig, plant_problems
 
@@ -63,18 +64,17 @@ class PlantSimulation:
         wd = config.watchdog
         problems: list[registry.Problem] = list(
             plant_problems(config.plant, sil, (wd.pressure_min, "watchdog.pressure_min")))
-        P_sup = config.controller_model.P_sup
-        sn = sil.sensors
-        if P_sup + wd.pressure_margin > sn.pressure_max:
-            problems.append(([("watchdog", "pressure_margin"), ("sil", "sensors", "pressure_max")],
-                             f"the watchdog's upper pressure limit p_supply + pressure_margin = "
-                             f"{P_sup + wd.pressure_margin:g} Pa is above what the sensors read "
-                             f"({sn.pressure_max:g} Pa): it could never trip"))
-        if wd.pressure_min <= sn.pressure_min:
-            problems.append(([("watchdog", "pressure_min"), ("sil", "sensors", "pressure_min")],
-                             f"the watchdog's lower pressure limit {wd.pressure_min:g} Pa is not above what "
-                             f"the sensors read ({sn.pressure_min:g} Pa): it could never trip"))
+        # the sensors against the watchdog's limits: the check every driver's inputs get
+        problems += io_problems(PlantSimulation.io_ranges(sil), config)
         return problems
+
+    @staticmethod
+    def io_ranges(section: SilConfig | None) -> IoRanges:
+        """What the simulated sensors read (`sil.sensors`, the plant's sensor model clips there)."""
+        sn = (section or SilConfig()).sensors
+        return IoRanges(pressure=(sn.pressure_min, sn.pressure_max),
+                        blame={"pressure.high": ["sil.sensors.pressure_max"],
+                               "pressure.low": ["sil.sensors.pressure_min"]})
 
     @staticmethod
     def sensor_noise(section: SilConfig | None) -> SensorNoise:
