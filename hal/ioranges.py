@@ -30,7 +30,8 @@ Problem = tuple[list[tuple[str | int, ...]], str]
 def _locs(r: IoRanges, key: str, *more: tuple[str, ...], end: str = "") -> list[tuple[str | int, ...]]:
     """The blamed paths of a range, or of one of its ends (`blame["pressure.high"]`)."""
     paths = r.blame.get(f"{key}.{end}") if end else None
-    return [tuple(p.split(".")) for p in (paths or r.blame.get(key, []))] + list(more)
+    out: list[tuple[str | int, ...]] = [tuple(p.split(".")) for p in (paths or r.blame.get(key, []))]
+    return out + list(more)
 
 
 def _how(r: IoRanges, key: str) -> str:
