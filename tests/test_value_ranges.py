@@ -22,6 +22,7 @@ from pydantic import AfterValidator, BaseModel
 from hal.configfile import ConfigError
 from hal.model.params import Cycles, Derived, Plausible
 from pneuctl.config import config_model, load_config
+from pneuctl.experiments.scenario import Scenario
 
 ROOT = Path(__file__).resolve().parents[1]
 SIL = ROOT / "config" / "sil.yaml"
@@ -89,8 +90,8 @@ def unbounded_fields(model: type[BaseModel], prefix: str = "", seen: set | None 
         path = f"{prefix}{name}"
         tp = f.annotation
         for sub in _models(tp):
-            if (sub, path) not in seen:
-                seen.add((sub, path))
+            if sub not in seen:  # once per model: a segment holds segments
+                seen.add(sub)
                 out += unbounded_fields(sub, path + ".", seen)
         if not _numeric(tp):
             continue
@@ -105,6 +106,18 @@ def unbounded_fields(model: type[BaseModel], prefix: str = "", seen: set | None 
 def test_every_numeric_field_of_the_config_schema_has_both_bounds():
     missing = unbounded_fields(config_model())
     assert not missing, "numeric config fields without a range:\n  " + "\n  ".join(missing)
+
+
+def test_every_numeric_field_of_the_scenario_schema_has_both_bounds():
+    missing = unbounded_fields(Scenario)
+    assert not missing, "numeric scenario fields without a range:\n  " + "\n  ".join(missing)
+
+
+def test_a_boolean_is_no_number(tmp_path):
+    # pydantic reads true as 1: kp: true would be a gain of 1
+    for text in ("controller: {torque_pid: {kp: true}}\n", "watchdog: {late_cycles: false}\n",
+                 "plant: {valve: {safe_voltage: [true, 5.0]}}\n"):
+        _refused(tmp_path, text, "must be a number, not a boolean")
 
 
 def test_the_walk_sees_the_sections_of_every_driver():

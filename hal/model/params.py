@@ -9,9 +9,10 @@ The controller builds its own `ModelParams` from its own (possibly mis-tuned) co
 from __future__ import annotations
 
 import math
-from typing import Annotated, NamedTuple
+from types import UnionType
+from typing import Annotated, Any, NamedTuple, Union, get_args, get_origin
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from hal.configfile import FieldProblems
 
@@ -78,9 +79,35 @@ def cycle_count(seconds: float, why: str) -> Cycles:
 
 
 class Strict(BaseModel):
-    """Base of every config section: unknown keys are errors, values are immutable."""
+    """Base of every config section: unknown keys are errors, values are immutable, and a
+    number is a number: YAML's true/false where a number belongs is refused (pydantic would
+    read `kp: true` as 1)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_booleans_for_numbers(cls, v: Any, info: ValidationInfo) -> Any:
+        if isinstance(v, bool) or (isinstance(v, (list, tuple)) and any(isinstance(x, bool) for x in v)):
+            name = info.field_name
+            if name is not None and _numeric(cls.model_fields[name].annotation):
+                raise ValueError(f"must be a number, not a boolean (got {str(v).lower()})")
+        return v
+
+
+def _numeric(tp: Any) -> bool:
+    """An annotation of numbers (int, float, their Optional, lists and tuples of them) that
+    admits no bool."""
+    if tp is bool:
+        return False
+    if tp in (int, float):
+        return True
+    args = [a for a in get_args(tp) if a is not type(None) and a is not Ellipsis]
+    if get_origin(tp) is Annotated:
+        return _numeric(args[0])
+    if not args or any(a is bool for a in args):
+        return False
+    return all(_numeric(a) for a in args) if get_origin(tp) in (tuple, list, Union, UnionType) else False
 
 
 _VOLTS = "valve inputs are 0..10 V or +-10 V and 24 V is the supply: beyond +-24 V is a typo"

@@ -25,7 +25,7 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from hal.contract import CHANNEL_BIT, DriverError, SensorSample, SensorStatus, TransientDriverError
-from hal.model.params import Strict, plausible
+from hal.model.params import Strict, derived, plausible
 
 _LONGER = "longer than any run (115 days)"
 
@@ -42,7 +42,8 @@ class FaultEvent(Strict):
         ge=0, description="start, s of simulated time")
     kind: Literal["drop", "freeze", "spike", "nan", "stale", "timeout", "driver_error", "transient_error", "stall"]
     channel: Channel | None = Field(None, description="sensor channel for drop, freeze, spike, nan")
-    duration: Annotated[float | None, plausible(None, 1.0e7, _LONGER)] = Field(
+    duration: Annotated[float | None, derived("a stall at most MAX_STALL (checked below); any other fault "
+                                              "lasting past the run's end lasts to the end")] = Field(
         None, ge=0, description="s; 0 = one sample; omitted = to the end "
                                    "(stall: how long read() hangs)")
     value: Annotated[float, plausible(-1.0e7, 1.0e7, "100 bar, beyond what any channel reads")] = Field(

@@ -45,7 +45,7 @@ from hal.configfile import (
     problem_lines,
     validate,
 )
-from hal.model.params import Strict, plausible
+from hal.model.params import Strict, derived, plausible
 from hal.model.stability import step_problems
 from hal.sil.faults import FaultEvent
 from pneuctl import commands
@@ -101,10 +101,14 @@ def trajectory_problems(tr: Trajectory) -> list[tuple[tuple, str]]:
              f"s, more than the {MAX_PIECES} pieces a run may hold (nested repeats multiply)")]
 
 
+_BEFORE_END = derived("before the scenario's end (load_scenario)")
+_IN_STROKE = derived("within the stroke (_environment_problems)", lower=True)
+
+
 class EnvEvent(Strict):
-    at: float = Field(ge=0)
-    contact_angle: float | None = None
-    contact_angle_deg: float | None = None
+    at: Annotated[float, _BEFORE_END] = Field(ge=0)
+    contact_angle: Annotated[float | None, _IN_STROKE] = None
+    contact_angle_deg: Annotated[float | None, _IN_STROKE] = None
     stiffness: Annotated[float, plausible(None, 1.0e6, "at most 1e6, like sil.contact.stiffness")] | None = Field(
         None, ge=0, description="contact stiffness k_c, N m/rad; default: the config's sil.contact.stiffness")
     damping: Annotated[float, plausible(None, 1.0e4, "at most 1e4, like sil.contact.damping")] | None = Field(
@@ -127,7 +131,7 @@ class EnvEvent(Strict):
 
 
 class TimedCommand(Strict):
-    at: float = Field(ge=0)
+    at: Annotated[float, _BEFORE_END] = Field(ge=0)
     command: str
     expect: Literal["accepted", "refused"] = Field(
         "accepted", description="what the loop must answer: a scenario whose command is answered otherwise "
@@ -147,7 +151,8 @@ class Expectations(Strict):
 
 class MetricsSpec(Strict):
     kind: Literal["contact_loss", "tracking", "step", "none"] = "none"
-    settle: float = Field(1.0, ge=0, description="tracking: time after torque control starts before fitting, s")
+    settle: float = Field(1.0, ge=0, le=600.0, description="tracking: time after torque control starts before "
+                          "fitting, s; at most 600 s, the longest scenario")
 
 
 MAX_DURATION = 600.0  # s: 1.5e6 cycles at 0.4 ms, ~0.5 GB of telemetry (43 channels) read back whole
@@ -161,7 +166,7 @@ class Scenario(Strict):
     overrides: dict = {}
     duration: float = Field(gt=0, le=MAX_DURATION, description="simulated time, s; at most 10 min (the "
                             "telemetry of a run is read back whole for its metrics: ~0.5 GB at 0.4 ms)")
-    seed: int | None = Field(None, ge=0)
+    seed: int | None = Field(None, ge=0, le=2 ** 63 - 1)
     trajectory: Trajectory = Trajectory()
     torque: TorqueProfile = TorqueProfile()
     environment: list[EnvEvent] = []

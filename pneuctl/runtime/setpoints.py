@@ -18,20 +18,27 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from typing import Annotated
 
 from pydantic import Field, model_validator
 
-from hal.model.params import Strict
+from hal.model.params import Strict, derived
 from pneuctl.control.cycle import Setpoints
 from pneuctl.control.supervisor import smooth_step
 
+MAX_SEGMENT = 600.0  # s: a hold or move longer than the longest scenario is a typing error
+_LIMITS = derived("the joint's limits (pneuctl.experiments.scenario.setpoint_problems)", lower=True)
+_BEFORE_END = derived("before the scenario's end (pneuctl.experiments.scenario.load_scenario)")
 
 class Segment(Strict):
-    hold: float | None = Field(None, ge=0, description="hold the current angle for this long, s")
-    move_to: float | None = Field(None, description="move smoothly to this angle, rad")
-    move_to_deg: float | None = Field(None, description="the same in degrees")
-    duration: float | None = Field(None, gt=0, description="duration of the move, s")
-    repeat: int | None = Field(None, ge=1, description="repeat `segments` this many times")
+    hold: float | None = Field(None, ge=0, le=MAX_SEGMENT, description="hold the current angle for this long, s; "
+                               "at most 600 s, the longest scenario")
+    move_to: Annotated[float | None, _LIMITS] = Field(None, description="move smoothly to this angle, rad")
+    move_to_deg: Annotated[float | None, _LIMITS] = Field(None, description="the same in degrees")
+    duration: float | None = Field(None, gt=0, le=MAX_SEGMENT, description="duration of the move, s; at most 600 s")
+    repeat: Annotated[int | None, derived("the expanded pieces at most MAX_PIECES "
+                                          "(pneuctl.experiments.scenario.trajectory_problems)")] = Field(
+        None, ge=1, description="repeat `segments` this many times")
     segments: list["Segment"] | None = None
 
     @model_validator(mode="after")
@@ -48,21 +55,21 @@ class Segment(Strict):
 
 
 class Trajectory(Strict):
-    start: float = Field(0.0, description="q_d2 at t = 0, rad")
+    start: Annotated[float, _LIMITS] = Field(0.0, description="q_d2 at t = 0, rad")
     segments: list[Segment] = []
 
 
 class TorqueStep(Strict):
-    at: float = Field(ge=0)
-    value: float
+    at: Annotated[float, _BEFORE_END] = Field(ge=0)
+    value: Annotated[float, _LIMITS]
 
 
 class TorqueProfile(Strict):
     """tau_d_f(t) = (offset, or the latest step's value) + amplitude sin(2 pi frequency t)."""
 
-    offset: float = 0.0
-    amplitude: float = 0.0
-    frequency: float = Field(0.0, ge=0)
+    offset: Annotated[float, _LIMITS] = 0.0
+    amplitude: Annotated[float, _LIMITS] = 0.0
+    frequency: Annotated[float, _LIMITS] = Field(0.0, ge=0)
     steps: list[TorqueStep] = []
 
 
