@@ -160,3 +160,16 @@ def test_shipped_scenarios_pass_the_whole_check_and_declare_their_faults(path):
     sc = ls.scenario
     if sc.faults:
         assert sc.expect.faults, f"{path.name} injects faults but declares none in expect.faults"
+
+
+def test_two_commands_of_one_kind_in_one_cycle_are_refused(tmp_path):
+    # the command port keeps one request per kind: the first would never reach the loop
+    p = scenario(tmp_path, """
+        duration: 2.0
+        commands:
+          - {at: 1.0, command: "set torque 0.1"}
+          - {at: 1.0001, command: "set torque 0.2"}
+          - {at: 1.0, command: "set position 0.1"}
+        """)
+    line = refused(p, "commands.0.command", "commands.1 of the same kind lands in the same cycle")
+    assert "commands.2" not in line

@@ -18,6 +18,7 @@ from pneuctl import commands
 from pneuctl.control.impedance import damping_from_ratio
 from pneuctl.control.limits import JointLimits, LimitError
 from pneuctl.runtime.apply import CommandTarget, apply_command
+from pneuctl.runtime.command_port import KINDS
 from pneuctl.runtime.setpoints import SetpointGenerator
 
 # commands whose outcome depends on the run, not on the set points
@@ -69,20 +70,29 @@ def rehearse(scenario: Any, cfg: Any, limits: JointLimits) -> list[tuple[int, fl
     gen = SetpointGenerator(scenario.trajectory, scenario.torque)
     target = CommandTarget(cycle=cycle, setpoints=gen, limits=limits, watchdog=None, driver=None,  # type: ignore[arg-type]
                            request_stop=lambda why: None, stiffness_ramp=cfg.setpoints.stiffness_ramp)
-    timeline = sorted((int(round(c.at / Ts)), i) for i, c in enumerate(scenario.commands))
-    out = []
-    gen.update(0.0, cycle.setpoints)
-    for k, i in timeline:
-        t = k * Ts
-        if k > 0:
-            gen.update((k - 1) * Ts, cycle.setpoints)  # the set points the loop's cycle k starts from
-        text = scenario.commands[i].command
+    parsed: list[tuple[int, int, int, commands.Command]] = []
+    for i, c in enumerate(scenario.commands):
         try:
-            cmd = commands.parse(text, limits)
+            cmd = commands.parse(c.command, limits)
         except commands.CommandError:
             continue  # the parser's refusal is reported on its own
+        if not isinstance(cmd, commands.Status):
+            parsed.append((int(round(c.at / Ts)), KINDS.index(type(cmd)), i, cmd))
+    out: list[tuple[int, float, str]] = []
+    # the port holds one request per kind: of two in one cycle the later replaces the earlier,
+    # and the loop takes them in the port's order of kinds, not in the file's
+    last = {(k, kind): i for k, kind, i, _ in parsed}
+    gen.update(0.0, cycle.setpoints)
+    for k, kind, i, cmd in sorted(parsed):
+        t = k * Ts
+        if last[(k, kind)] != i:
+            out.append((i, t, f"commands.{last[(k, kind)]} of the same kind lands in the same cycle and replaces "
+                              f"it before the loop takes it"))
+            continue
         if isinstance(cmd, RUN_DEPENDENT):
             continue
+        if k > 0:
+            gen.update((k - 1) * Ts, cycle.setpoints)  # the set points the loop's cycle k starts from
         try:
             ok, msg = apply_command(target, cmd, t, "scenario")
         except LimitError as e:
