@@ -245,12 +245,12 @@ def test_refused_settings_without_require_are_warnings(monkeypatch, tmp_path):
     lib = FakeLibc(mlock=-1, prctl=-1)
     monkeypatch.setattr(rt, "_lib", lambda: lib)
     monkeypatch.setattr(rt, "PM_QOS_DEVICE", str(tmp_path / "no-such-device"))
-    rep = apply_realtime(RealtimeConfig(priority=80, cpus=[9999], lock_memory=True))
+    rep = apply_realtime(RealtimeConfig(priority=80, cpus=[8000], lock_memory=True))
     assert rep.applied == []
     assert len(rep.warnings) == 5
     fifo, aff, mlock, slack, qos = rep.warnings
     assert "SCHED_FIFO priority 80 refused" in fifo and "Operation not permitted" in fifo and "ulimit -r" in fifo
-    assert "CPU affinity [9999] refused" in aff and "this machine has CPUs" in aff
+    assert "CPU affinity [8000] refused" in aff and "this machine has CPUs" in aff
     assert "mlockall refused" in mlock and "ulimit -l" in mlock
     assert "timer slack refused" in slack
     assert "CPU wake-up latency 0 us refused" in qos and "No such file" in qos and "udev rule" in qos
@@ -263,7 +263,7 @@ def test_a_required_setting_that_is_refused_raises(monkeypatch, require, tmp_pat
     monkeypatch.setattr(rt, "_lib", lambda: FakeLibc(mlock=-1, prctl=-1))
     monkeypatch.setattr(rt, "PM_QOS_DEVICE", str(tmp_path / "no-such-device"))
     with pytest.raises(RealtimeError) as e:
-        apply_realtime(RealtimeConfig(priority=80, cpus=[9999], lock_memory=True, require=[require]))
+        apply_realtime(RealtimeConfig(priority=80, cpus=[8000], lock_memory=True, require=[require]))
     msg = str(e.value)
     assert "\n" not in msg and msg.startswith("loop.realtime: ")
     assert f"the config requires {require}" in msg and "loop.realtime.require" in msg
