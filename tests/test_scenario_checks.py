@@ -173,3 +173,9 @@ def test_two_commands_of_one_kind_in_one_cycle_are_refused(tmp_path):
         """)
     line = refused(p, "commands.0.command", "commands.1 of the same kind lands in the same cycle")
     assert "commands.2" not in line
+
+
+def test_commands_after_a_stop_are_not_judged(tmp_path):
+    body = "duration: 0.5\ncommands:\n  - {at: 0.1, command: stop}\n  - {at: 0.3, command: 'set position 0.1'}\n"
+    r = sim(tmp_path, scenario(tmp_path, body))
+    assert r.exit_code == 0, r.output

@@ -113,13 +113,15 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
         m["compute_us_median"] = float(sorted(tel["compute_ns"])[len(tel["compute_ns"]) // 2] / 1e3)
         with open(out / "metrics.json", "w") as f:
             json.dump(m, f, indent=2, default=float)
-    return SimRun(out, res, m, events, m["realtime_factor"], deviations(ls, events, n))
+    # judged up to where the loop got: a stop command or a fault stop ends it early
+    return SimRun(out, res, m, events, m["realtime_factor"], deviations(ls, events, min(n, res.last_k)))
 
 
 def deviations(ls: LoadedScenario, events: list[dict], n_cycles: int) -> list[str]:
     """One line per fault the scenario does not list in `expect.faults` and per command the
     loop answered otherwise than its `expect` says (a command superseded before the loop took
-    it was not accepted); commands after the run's end (a shorter --duration) are not judged."""
+    it was not accepted); commands after the run's end (a shorter --duration, a stop) are not
+    judged."""
     sc, Ts = ls.scenario, ls.config.loop.period
     out = []
     allowed = set(sc.expect.faults)
