@@ -20,7 +20,7 @@ import pytest
 from pydantic import AfterValidator, BaseModel
 
 from hal.configfile import ConfigError
-from hal.model.params import Cycles, Derived, Plausible
+from hal.model.params import Cycles, Derived, Plausible, Unbounded
 from pneuctl.config import config_model, load_config
 from pneuctl.experiments.scenario import Scenario
 
@@ -69,6 +69,8 @@ def _bounds(metadata) -> tuple[bool, bool]:
             lo, hi = lo or m.lower, hi or m.upper
         elif isinstance(m, Cycles):
             hi = True
+        elif isinstance(m, Unbounded):  # a declared reason stands for the missing bound
+            lo = hi = True
     return lo, hi
 
 
@@ -200,3 +202,63 @@ def test_the_shipped_values_and_the_paper_chain_pass(tmp_path):
     for f in sorted((ROOT / "config").glob("*.yaml")):
         if f.name != "joint.yaml":
             load_config(f)
+
+
+def _numeric_paths(model, prefix=(), seen=None):
+    seen = set() if seen is None else seen
+    for name, f in model.model_fields.items():
+        p = prefix + (name,)
+        if _numeric(f.annotation):
+            yield p, f.annotation
+            continue
+        for sub in _models(f.annotation):
+            if sub not in seen:
+                seen.add(sub)
+                yield from _numeric_paths(sub, p, seen)
+
+
+# the smallest item of a list of sections, to put one field of it into
+ITEMS = {("sil", "faults"): {"at": "0.1", "kind": "spike", "channel": "p11"},
+         ("can", "emulator", "faults"): {"at": "0.1", "kind": "delay"}}
+BASES = {"daqmx": ROOT / "config" / "rig.yaml", "can": ROOT / "config" / "can-sil.yaml"}
+
+
+def _field(path):
+    model = config_model()
+    for k in path[:-1]:
+        model = next(_models(model.model_fields[k].annotation))
+    return model.model_fields[path[-1]]
+
+
+def test_huge_values_are_refused_in_one_line_for_every_numeric_field(tmp_path):
+    """The markers are only true if the checks they name refuse: 1e300 and -1e300 in every
+    numeric field (a list's every element) are one clean line each, never ok, never a traceback."""
+    accepted, other = [], []
+    for path, tp in _numeric_paths(config_model()):
+        for v in ("1.0e+300", "-1.0e+300"):
+            if typing.get_origin(tp) in (list, tuple) or any(typing.get_origin(a) in (list, tuple)
+                                                              for a in typing.get_args(tp)):
+                v = f"[{v}, {v}]"
+            text = v
+            for i, k in reversed(list(enumerate(path[1:], 1))):
+                item = ITEMS.get(path[:i])
+                if item:
+                    rest = "".join(f"{key}: {val}, " for key, val in item.items() if key != k)
+                    text = "[{%s%s: %s}]" % (rest, k, text)
+                else:
+                    text = "{%s: %s}" % (k, text)
+            p = tmp_path / "c.yaml"
+            p.write_text(f"extends: {BASES.get(path[0], SIL)}\n{path[0]}: {text}\n")
+            try:
+                load_config(p)
+            except ConfigError as e:
+                if not all("\n" not in x for x in e.lines):
+                    other.append(".".join(path))
+                continue
+            except Exception as e:  # noqa: BLE001 - any other exception is what this test looks for
+                other.append(f"{'.'.join(path)}: {type(e).__name__}: {e}")
+                continue
+            if not any(isinstance(m, Unbounded) for m in _field(path).metadata):
+                accepted.append(f"{'.'.join(path)} = {v}")
+    assert not other, other
+    assert not accepted, accepted

@@ -65,6 +65,19 @@ def derived(why: str, lower: bool = False, upper: bool = True) -> Derived:
     return Derived(why, lower, upper)
 
 
+class Unbounded:
+    """Marks a numeric field that needs no bound on one side, with the reason (a fault that
+    lasts past the run's end lasts to its end): tests/test_value_ranges.py accepts the reason
+    in place of the bound."""
+
+    def __init__(self, why: str):
+        self.why = why
+
+
+def unbounded(why: str) -> Unbounded:
+    return Unbounded(why)
+
+
 class Cycles:
     """Marks an int field that counts loop cycles: at the config's loop.period it must last at
     most `seconds` (a count is a time at the loop rate; checked by the root config, which

@@ -25,9 +25,11 @@ from typing import Annotated, Literal
 from pydantic import Field, model_validator
 
 from hal.contract import CHANNEL_BIT, DriverError, SensorSample, SensorStatus, TransientDriverError
-from hal.model.params import Strict, derived, plausible
+from hal.model.params import Strict, plausible, unbounded
 
 _LONGER = "longer than any run (115 days)"
+_TO_THE_END = unbounded("a fault lasting past the run's end lasts to its end, as one left out does; a stall's is "
+                        "at most MAX_STALL (checked below)")
 
 MAX_STALL = 60.0  # s of wall clock a stall fault may block read()
 
@@ -42,8 +44,7 @@ class FaultEvent(Strict):
         ge=0, description="start, s of simulated time")
     kind: Literal["drop", "freeze", "spike", "nan", "stale", "timeout", "driver_error", "transient_error", "stall"]
     channel: Channel | None = Field(None, description="sensor channel for drop, freeze, spike, nan")
-    duration: Annotated[float | None, derived("a stall at most MAX_STALL (checked below); any other fault "
-                                              "lasting past the run's end lasts to the end")] = Field(
+    duration: Annotated[float | None, _TO_THE_END] = Field(
         None, ge=0, description="s; 0 = one sample; omitted = to the end "
                                    "(stall: how long read() hangs)")
     value: Annotated[float, plausible(-1.0e7, 1.0e7, "100 bar, beyond what any channel reads")] = Field(
