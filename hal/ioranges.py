@@ -53,8 +53,9 @@ def io_problems(r: IoRanges | None, config: Any) -> list[Problem]:
         if hi < top:
             out.append((_locs(r, "pressure", ("watchdog", "pressure_margin"), end="high"),
                         f"the watchdog's upper pressure limit p_supply + pressure_margin = {top:g} Pa is above what "
-                        f"the sensors read ({hi:g} Pa): it could never trip, and a chamber near the supply "
-                        f"{P.P_sup:g} Pa reads as saturated{_how(r, 'pressure')}"))
+                        f"the sensors read ({hi:g} Pa): it could never trip"
+                        + (f", and a chamber at the supply {P.P_sup:g} Pa reads as saturated" if hi < P.P_sup else "")
+                        + _how(r, 'pressure')))
         if wd.pressure_min <= lo:
             out.append((_locs(r, "pressure", ("watchdog", "pressure_min"), end="low"),
                         f"the watchdog's lower pressure limit {wd.pressure_min:g} Pa is not above what the sensors "
