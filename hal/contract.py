@@ -208,6 +208,8 @@ class IoRanges:
     position: tuple[float, float] | None = None  # m of piston position every encoder input can report
     start: tuple[float, float] | None = None  # m: where the inputs say the two pistons are at start (x1, x2)
     output: tuple[float, float] | None = None  # V every valve output can write
+    step: dict[str, float] = field(default_factory=dict)  # one count of "pressure" (Pa), "position" (m),
+                                                          # "output" (V): the coarsest channel's
     blame: dict[str, list[str]] = field(default_factory=dict)
     how: dict[str, str] = field(default_factory=dict)
 

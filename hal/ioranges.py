@@ -11,7 +11,10 @@ the simulated plant's sensors too), so the cases below hold for each, before a r
   check could never trip;
 - the pistons start inside the stroke;
 - the outputs can write the safe voltages and the valve's closed centre, or no fault and no
-  exit path can close the valves.
+  exit path can close the valves;
+- one count of each channel is fine enough: a pressure or position step within the bounds the
+  watchdog's sensor checks assume, a valve step of at most 1 % of the valve's range (a DBC
+  factor typed 1.5e16 for 1.5e-4 rounded every command to the centre).
 
 `config` is the validated root config (duck-typed: hal never imports pneuctl): `plant`,
 `watchdog`, `controller_model` (the watchdog's limits come from the controller's copy).
@@ -25,6 +28,10 @@ from hal.contract import IoRanges
 from hal.model.params import ModelParams
 
 Problem = tuple[list[tuple[str | int, ...]], str]
+
+MAX_PRESSURE_STEP = 1.0e4  # Pa: the bound of watchdog.sensors.pressure_resolution (a 7-bit converter on 10 bar)
+MAX_POSITION_STEP = 1.0e-3  # m: the bound of watchdog.sensors.encoder_resolution
+MIN_OUTPUT_STEPS = 100
 
 
 def _locs(r: IoRanges, key: str, *more: tuple[str, ...], end: str = "") -> list[tuple[str | int, ...]]:
@@ -73,9 +80,20 @@ def io_problems(r: IoRanges | None, config: Any) -> list[Problem]:
             if abs(x) > P.L / 2.0:
                 out.append((_locs(r, "start"), f"piston x{i + 1} starts at {x:g} m, outside the stroke +-L/2 = "
                                                f"+-{P.L / 2.0:g} m{_how(r, 'start')}"))
+    v = config.plant.valve
+    for key, most, unit, why in (
+            ("pressure", MAX_PRESSURE_STEP, "Pa", "the watchdog's sensor checks assume at most that "
+             "(watchdog.sensors.pressure_resolution)"),
+            ("position", MAX_POSITION_STEP, "m", "the watchdog's sensor checks assume at most that "
+             "(watchdog.sensors.encoder_resolution)"),
+            ("output", (v.u_max - v.u_min) / MIN_OUTPUT_STEPS, "V", f"fewer than {MIN_OUTPUT_STEPS} steps across "
+             f"the valve's range u_min .. u_max cannot hold a force")):
+        step = r.step.get(key)
+        if step is not None and step > most:
+            out.append((_locs(r, key), f"one count of the {key} channels is {step:.4g} {unit}, coarser than "
+                                       f"{most:g} {unit}: {why}{_how(r, key)}"))
     if r.output is not None:
         lo, hi = r.output
-        v = config.plant.valve
         for name, u in (("u1", v.safe_command[0]), ("u2", v.safe_command[1]), ("u_center", v.u_center)):
             if not lo <= u <= hi:
                 what = f"the safe voltage {name} = {u:g} V (plant.valve.safe_voltage)" if name != "u_center" else \

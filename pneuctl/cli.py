@@ -52,7 +52,9 @@ class Number(click.ParamType):
         return v
 
 
-SECONDS = Number(0.0, None, lo_open=True, unit="seconds")  # a duration: finite, > 0
+# a duration: finite, > 0, and at most a week: a longer run is one without --duration (until
+# Ctrl-C or SIGTERM), and 1e300 s is a typing error that would hold the machine
+SECONDS = Number(0.0, 7 * 86400.0, lo_open=True, unit="seconds")
 
 
 def _cut(value, n: int = 40) -> str:

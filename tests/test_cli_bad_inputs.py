@@ -34,9 +34,9 @@ def one_error(r, *needles: str) -> str:
 
 
 @pytest.mark.parametrize("value, needle", [
-    ("nan", "must be a finite number of seconds > 0 (got nan)"),
-    ("inf", "must be a finite number of seconds > 0 (got inf)"),
-    ("-1", "must be a finite number of seconds > 0 (got -1)"),
+    ("nan", "must be a finite number of seconds in (0, 604800] (got nan)"),
+    ("inf", "must be a finite number of seconds in (0, 604800] (got inf)"),
+    ("-1", "must be a finite number of seconds in (0, 604800] (got -1)"),
     ("soon", "must be a number of seconds (got 'soon')"),
     ("1e-9", "--duration: must be at least one cycle, 0.4 ms (got 1e-09 s)"),
     ("100", "--duration: the scenario lasts 9 s; 100 s would run past its end (give at most 9)"),

@@ -79,3 +79,11 @@ def test_every_numeric_option_uses_number():
             walk(sub, f"{path} {name}")
     walk(main, "pneuctl")
     assert not loose, loose
+
+
+@pytest.mark.parametrize("cmd", [["run", "--config", str(ROOT / "config" / "sil.yaml")],
+                                 ["emulate-can", "--config", str(ROOT / "config" / "can-sil.yaml")]])
+def test_a_run_duration_beyond_a_week_is_refused_before_it_starts(cmd):
+    # 1e300 s started a loop that never ended
+    r = CliRunner().invoke(main, cmd + ["--duration", "1e300"])
+    _one_line(r, "--duration", "(0, 604800]", "(got 1e300)")

@@ -116,3 +116,17 @@ def test_every_built_in_driver_declares_its_ranges_or_simulates_them():
         r = registry.spec(name).load_driver().io_ranges(load_config(path))
         assert isinstance(r, IoRanges) and r.pressure is not None and r.output is not None, name
     assert Driver.io_ranges(None) is None  # the contract's default declares nothing (a v2 driver)
+
+
+def test_a_dbc_factor_too_coarse_for_the_channel(tmp_path):
+    # a factor typed 15259254737998596 for 0.00015259254737998596: every command rounds to 5 V
+    dbc = _dbc(tmp_path, "SG_ U1 : 16|16@1- (0.00015259254737998596,5)", "SG_ U1 : 16|16@1- (000015259254737998596,5)")
+    refused(tmp_path, CAN, f"can: {{dbc: {dbc}}}\n", "can.valves", "one count of the output channels is 1.526e+16 V",
+            "coarser than 0.1 V")
+    dbc = _dbc(tmp_path, "SG_ P11 : 64|16@1+ (15.259021896696423,0)", "SG_ P11 : 64|16@1+ (15259.021896696423,0)")
+    refused(tmp_path, CAN, f"can: {{dbc: {dbc}}}\n", "one count of the pressure channels is 1.526e+04 Pa")
+
+
+def test_an_encoder_coarser_than_the_watchdog_assumes(tmp_path):
+    refused(tmp_path, RIG, "daqmx: {encoders: {x1: {distance_per_pulse: 8.0e-3}}}\n",
+            "daqmx.encoders.x1.distance_per_pulse", "one count of the position channels is 0.002 m")

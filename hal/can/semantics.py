@@ -83,10 +83,17 @@ def io_ranges(section: CanConfig, layouts: Layouts) -> IoRanges:
             lo, hi = max(lo, a), min(hi, b)
         return (lo, hi), f"{', '.join(how)} in {layouts.file} through can.{group}"
 
+    def coarsest(group: str, names: tuple[str, ...], frame: Any) -> float:
+        return max(abs(frame.signals[getattr(getattr(section, group), ch).signal].factor
+                       * getattr(getattr(section, group), ch).scale) for ch in names)
+
     p, p_how = narrowest("sensors", CHANNELS[:4], layouts.sensor)
     x, x_how = narrowest("sensors", CHANNELS[4:], layouts.sensor)
     u, u_how = narrowest("valves", ("u1", "u2"), layouts.command)
-    return IoRanges(pressure=p, position=x, output=u,
+    steps = {"pressure": coarsest("sensors", CHANNELS[:4], layouts.sensor),
+             "position": coarsest("sensors", CHANNELS[4:], layouts.sensor),
+             "output": coarsest("valves", ("u1", "u2"), layouts.command)}
+    return IoRanges(pressure=p, position=x, output=u, step=steps,
                     blame={"pressure": ["can.sensors", "can.dbc"], "position": ["can.sensors", "can.dbc"],
                            "output": ["can.valves", "can.dbc"]},
                     how={"pressure": p_how, "position": x_how, "output": u_how})

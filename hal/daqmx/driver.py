@@ -309,8 +309,10 @@ class DaqmxDriver(Driver):
         return IoRanges(
             pressure=(p[0], p[1]), output=(cfg.valves.range[0], cfg.valves.range[1]),
             start=(e.x1.position_at_start, e.x2.position_at_start),
+            step={"position": max(EncoderScale.from_encoder(x).metres_per_tick for x in (e.x1, e.x2))},
             blame={"pressure": ["daqmx.pressure.range", "daqmx.pressure.sensor"], "output": ["daqmx.valves.range"],
-                   "start": ["daqmx.encoders.x1.position_at_start", "daqmx.encoders.x2.position_at_start"]},
+                   "start": ["daqmx.encoders.x1.position_at_start", "daqmx.encoders.x2.position_at_start"],
+                   "position": ["daqmx.encoders.x1.distance_per_pulse", "daqmx.encoders.x2.distance_per_pulse"]},
             how={"pressure": f"daqmx.pressure.range {lo:g}..{hi:g} V through daqmx.pressure.sensor reads "
                              f"{p[0]:g}..{p[1]:g} Pa abs inside its {100 * SATURATION_MARGIN:g} % saturation margin"})
 
