@@ -492,7 +492,7 @@ def test_config_errors_exit_2(tmp_path):
     (["--record", "", "--duration", "0.05"], "--record: an empty path"),
     (["--record", "/tmp/" + "r" * 300, "--duration", "0.05"], "cannot record there (File name too long)"),
     (["--record", "/dev/null", "--duration", "0.05"], "/dev/null: is a file, not a directory for a recording"),
-    (["--duration", "1e308"], "must be at most 1e+09 s"),
+    (["--duration", "1e308"], "must be a finite number of seconds in (0, 604800] (got 1e308)"),
 ])
 def test_bad_run_arguments_are_one_line_before_anything_starts(tmp_path, args, text):
     r = CliRunner().invoke(main, ["run", "--config", str(SIL_YAML), *args])

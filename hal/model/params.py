@@ -9,9 +9,10 @@ The controller builds its own `ModelParams` from its own (possibly mis-tuned) co
 from __future__ import annotations
 
 import math
-from typing import Annotated, NamedTuple
+from types import UnionType
+from typing import Annotated, Any, NamedTuple, Union, get_args, get_origin
 
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, ValidationInfo, field_validator, model_validator
 
 from hal.configfile import FieldProblems
 
@@ -50,10 +51,76 @@ def plausible(lo: float | None, hi: float | None, why: str) -> AfterValidator:
     return AfterValidator(Plausible(lo, hi, why))
 
 
+class Derived:
+    """Marks a numeric field whose bound comes from other fields (a stroke margin below half
+    the stroke, a threshold below tau_max): the validator named in `why` checks it, and
+    tests/test_value_ranges.py counts it as the field's bound."""
+
+    def __init__(self, why: str, lower: bool = False, upper: bool = True):
+        self.why, self.lower, self.upper = why, lower, upper
+
+
+def derived(why: str, lower: bool = False, upper: bool = True) -> Derived:
+    """`Annotated[float, derived("below tau_max (checked with the controller's model)")]`."""
+    return Derived(why, lower, upper)
+
+
+class Unbounded:
+    """Marks a numeric field that needs no bound on one side, with the reason (a fault that
+    lasts past the run's end lasts to its end): tests/test_value_ranges.py accepts the reason
+    in place of the bound."""
+
+    def __init__(self, why: str):
+        self.why = why
+
+
+def unbounded(why: str) -> Unbounded:
+    return Unbounded(why)
+
+
+class Cycles:
+    """Marks an int field that counts loop cycles: at the config's loop.period it must last at
+    most `seconds` (a count is a time at the loop rate; checked by the root config, which
+    knows the period). `why` appears in the message."""
+
+    def __init__(self, seconds: float, why: str):
+        self.seconds, self.why = seconds, why
+
+
+def cycle_count(seconds: float, why: str) -> Cycles:
+    return Cycles(seconds, why)
+
+
 class Strict(BaseModel):
-    """Base of every config section: unknown keys are errors, values are immutable."""
+    """Base of every config section: unknown keys are errors, values are immutable, and a
+    number is a number: YAML's true/false where a number belongs is refused (pydantic would
+    read `kp: true` as 1)."""
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    @field_validator("*", mode="before")
+    @classmethod
+    def _no_booleans_for_numbers(cls, v: Any, info: ValidationInfo) -> Any:
+        if isinstance(v, bool) or (isinstance(v, (list, tuple)) and any(isinstance(x, bool) for x in v)):
+            name = info.field_name
+            if name is not None and _numeric(cls.model_fields[name].annotation):
+                raise ValueError(f"must be a number, not a boolean (got {str(v).lower()})")
+        return v
+
+
+def _numeric(tp: Any) -> bool:
+    """An annotation of numbers (int, float, their Optional, lists and tuples of them) that
+    admits no bool."""
+    if tp is bool:
+        return False
+    if tp in (int, float):
+        return True
+    args = [a for a in get_args(tp) if a is not type(None) and a is not Ellipsis]
+    if get_origin(tp) is Annotated:
+        return _numeric(args[0])
+    if not args or any(a is bool for a in args):
+        return False
+    return all(_numeric(a) for a in args) if get_origin(tp) in (tuple, list, Union, UnionType) else False
 
 
 _VOLTS = "valve inputs are 0..10 V or +-10 V and 24 V is the supply: beyond +-24 V is a typo"
@@ -140,7 +207,8 @@ class ValveConfig(Strict):
         0.7, gt=0, description="spool damping ratio; 0.05 .. 10")
     flow_linear_above: float = Field(0.999, gt=0.5283, lt=1.0,
                                      description="pressure ratio above which the flow function is linearised to 0 at 1")
-    safe_voltage: list[float] | None = Field(None, min_length=2, max_length=2,
+    safe_voltage: list[Annotated[float, derived("in [u_min, u_max] (ValveConfig._voltage_order)",
+                                                lower=True)]] | None = Field(None, min_length=2, max_length=2,
                                              description="[u1, u2] of the safe state, V, written on every fault and "
                                              "exit path and armed in hardware where it can be; default: both at "
                                              "u_center (closed valves)")
@@ -185,8 +253,10 @@ class LinkConfig(Strict):
 
 
 class TendonConfig(Strict):
-    force_min: float = Field(5.0, gt=0, description="lowest allowed tendon tension F_min, N (no slack)")
-    force_max: float = Field(34.0, gt=0, description="highest allowed tendon tension F_max, N; below what the "
+    force_min: Annotated[float, derived("below force_max (PlantConfig._tension_range)")] = Field(
+        5.0, gt=0, description="lowest allowed tendon tension F_min, N (no slack)")
+    force_max: Annotated[float, derived("below the cylinder's pull at supply (PlantConfig._tension_range)")] = Field(
+        34.0, gt=0, description="highest allowed tendon tension F_max, N; below what the "
                              "cylinder can pull at supply pressure (checked)")
 
 
@@ -196,7 +266,8 @@ class EndStopConfig(Strict):
         "cylinder torque within the margin (checked), at most 1e6, resolved by the plant's step (checked)")
     damping: Annotated[float, plausible(None, 1.0e4, "at most 1e4")] = Field(
         2.0, ge=0, description="end stop damping, N m s/rad; at most 1e4, resolved by the plant's step (checked)")
-    margin: float = Field(0.002, ge=0, description="piston travel before the stroke end where the stop engages, m")
+    margin: Annotated[float, derived("below half the stroke (PlantConfig._tension_range)")] = Field(
+        0.002, ge=0, description="piston travel before the stroke end where the stop engages, m")
 
 
 class PlantConfig(Strict):

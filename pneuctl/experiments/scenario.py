@@ -45,12 +45,14 @@ from hal.configfile import (
     problem_lines,
     validate,
 )
-from hal.model.params import Strict, plausible
+from hal.model.params import Strict, derived, plausible
 from hal.model.stability import step_problems
 from hal.sil.faults import FaultEvent
 from pneuctl import commands
 from pneuctl.config import Config, config_only_keys, file_kind, has_keys, refuse_scenario_files, validate_config
 from pneuctl.control.limits import JointLimits, LimitError
+from pneuctl.experiments.rehearsal import rehearse
+from pneuctl.runtime.causes import Cause
 from pneuctl.runtime.setpoints import Segment, TorqueProfile, Trajectory
 
 MAX_PIECES = 100_000  # expanded trajectory pieces: a tuple of 4 floats each, ~20 MB at the limit
@@ -99,10 +101,14 @@ def trajectory_problems(tr: Trajectory) -> list[tuple[tuple, str]]:
              f"s, more than the {MAX_PIECES} pieces a run may hold (nested repeats multiply)")]
 
 
+_BEFORE_END = derived("before the scenario's end (load_scenario)")
+_IN_STROKE = derived("within the stroke (_environment_problems)", lower=True)
+
+
 class EnvEvent(Strict):
-    at: float = Field(ge=0)
-    contact_angle: float | None = None
-    contact_angle_deg: float | None = None
+    at: Annotated[float, _BEFORE_END] = Field(ge=0)
+    contact_angle: Annotated[float | None, _IN_STROKE] = None
+    contact_angle_deg: Annotated[float | None, _IN_STROKE] = None
     stiffness: Annotated[float, plausible(None, 1.0e6, "at most 1e6, like sil.contact.stiffness")] | None = Field(
         None, ge=0, description="contact stiffness k_c, N m/rad; default: the config's sil.contact.stiffness")
     damping: Annotated[float, plausible(None, 1.0e4, "at most 1e4, like sil.contact.damping")] | None = Field(
@@ -125,13 +131,28 @@ class EnvEvent(Strict):
 
 
 class TimedCommand(Strict):
-    at: float = Field(ge=0)
+    at: Annotated[float, _BEFORE_END] = Field(ge=0)
     command: str
+    expect: Literal["accepted", "refused"] = Field(
+        "accepted", description="what the loop must answer: a scenario whose command is answered otherwise "
+        "fails (`pneuctl sim` exits 3); refused for a command the scenario gives to show it refused (a reset "
+        "while the fault's cause is present)")
+
+
+# what a latched fault is called in `expect.faults` and in the fault event's `kind`
+FAULT_KINDS = tuple(c.name.lower() for c in Cause if c is not Cause.NONE)
+
+
+class Expectations(Strict):
+    faults: list[Literal[FAULT_KINDS]] = Field(  # type: ignore[valid-type]
+        [], max_length=len(FAULT_KINDS), description="the faults the scenario means to latch (e.g. what its "
+        "injected faults cause); any other fault makes `pneuctl sim` exit 3, as `pneuctl run` does")
 
 
 class MetricsSpec(Strict):
     kind: Literal["contact_loss", "tracking", "step", "none"] = "none"
-    settle: float = Field(1.0, ge=0, description="tracking: time after torque control starts before fitting, s")
+    settle: float = Field(1.0, ge=0, le=600.0, description="tracking: time after torque control starts before "
+                          "fitting, s; at most 600 s, the longest scenario")
 
 
 MAX_DURATION = 600.0  # s: 1.5e6 cycles at 0.4 ms, ~0.5 GB of telemetry (43 channels) read back whole
@@ -145,7 +166,7 @@ class Scenario(Strict):
     overrides: dict = {}
     duration: float = Field(gt=0, le=MAX_DURATION, description="simulated time, s; at most 10 min (the "
                             "telemetry of a run is read back whole for its metrics: ~0.5 GB at 0.4 ms)")
-    seed: int | None = Field(None, ge=0)
+    seed: int | None = Field(None, ge=0, le=2 ** 63 - 1)
     trajectory: Trajectory = Trajectory()
     torque: TorqueProfile = TorqueProfile()
     environment: list[EnvEvent] = []
@@ -153,6 +174,7 @@ class Scenario(Strict):
     faults: list[FaultEvent] = Field([], max_length=MAX_FAULTS,
                                      description="sensor / driver faults injected into the SIL driver")
     metrics: MetricsSpec = MetricsSpec()
+    expect: Expectations = Expectations()
     notes: str | None = None
 
     @model_validator(mode="after")
@@ -214,6 +236,8 @@ def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedSce
                              f"not a command a scenario can give")
         except commands.CommandError as e:
             lines.append(f"{tree.file}: commands.{i}.command: {e}")
+    lines += [f"{tree.file}: commands.{i}.command: at {t:g} s the loop would refuse it: {why}"
+              for i, t, why in rehearse(sc, cfg, limits) if sc.commands[i].expect == "accepted"]
     lines += _environment_problems(sc, cfg, tree, ctree)
     lines += problem_lines(tree, setpoint_problems(sc, limits))
     timed = ([("environment", i, e.at) for i, e in enumerate(sc.environment)]
@@ -249,6 +273,13 @@ def setpoint_problems(sc: Scenario, limits: JointLimits) -> list:
             break  # the next moves start from a wrong place: one line says enough
         q = target
     tp = sc.torque
+    if tp.frequency > 0.0:
+        try:
+            limits.torque_sine("torque", tp.offset, tp.amplitude, tp.frequency)
+        except LimitError as e:  # the same check as `set torque --sine` (its peak: below, per level)
+            what, msg = str(e).split(": ", 1)
+            if what in ("torque frequency", "torque amplitude"):
+                out.append(([("torque", what.split()[1])], msg))
     for loc, level in [(("torque", "offset"), tp.offset)] + [(("torque", "steps", i, "value"), st.value)
                                                              for i, st in enumerate(tp.steps)]:
         peak = abs(level) + abs(tp.amplitude)
