@@ -30,7 +30,15 @@ from pathlib import Path
 
 from pneuctl.config import OperatorConfig
 from pneuctl.control.limits import JointLimits
-from pneuctl.operator.server.link import FAULT_AT, FIELDS, FRAME, STATUS, ServerSide, shared_size
+from pneuctl.operator.server.link import (
+    EMERGENCY_TEXT,
+    FAULT_AT,
+    FIELDS,
+    FRAME,
+    STATUS,
+    ServerSide,
+    shared_size,
+)
 from pneuctl.operator.server.server import OperatorServer
 
 RING = 100
@@ -65,6 +73,8 @@ class ServedLoop:
         self.cycle = 100
         self._lock = threading.Lock()
         self._held: list[bytes] | None = None
+        self._stalled = False  # a loop that does not read its command pipe (it answers its emergency slots)
+        self._emergency_seen = [0] * len(EMERGENCY_TEXT)
         self._stop_r, self._stop_w = os.pipe()
         self._loop = threading.Thread(target=self._answer, name="fake-loop", daemon=True)
         self._serve = threading.Thread(target=self.server.serve, name="operator-server", daemon=True)
@@ -79,9 +89,14 @@ class ServedLoop:
     def _answer(self) -> None:
         buf = bytearray()
         while True:
-            r, _, _ = select.select([self.cmd_r, self._stop_r], [], [])
+            r, _, _ = select.select([self._stop_r] if self._stalled else [self.cmd_r, self._stop_r], [], [], 0.005)
             if self._stop_r in r:
                 return
+            if self._stalled:
+                continue
+            self._answer_emergency()
+            if self.cmd_r not in r:
+                continue
             data = os.read(self.cmd_r, 1 << 16)
             if not data:
                 return
@@ -101,6 +116,25 @@ class ServedLoop:
                         os.write(self.reply_w, reply)
                     else:
                         self._held.append(reply)
+
+    def _answer_emergency(self) -> None:
+        """As the loop's hook does: a count that moved in an emergency slot is one command taken."""
+        for kind, seen in enumerate(self._emergency_seen):
+            n = int(self.link.emergency[kind])
+            if n != seen:
+                self._emergency_seen[kind] = n
+                self.cycle += 1
+                text = EMERGENCY_TEXT[kind]
+                self.taken.append((text, None))
+                os.write(self.reply_w, (json.dumps({"token": [kind, n], "ok": True, "cycle": self.cycle,
+                                                    "message": f"{text}: taken"}) + "\n").encode())
+
+    def stall(self) -> None:
+        """Stop reading the command pipe and the emergency slots (a stalled loop): the pipe fills."""
+        self._stalled = True
+
+    def resume(self) -> None:
+        self._stalled = False
 
     def hold(self) -> None:
         """Take commands but answer none until release(): a loop that does not answer."""

@@ -104,6 +104,37 @@ def test_a_loop_that_does_not_read_makes_submit_refuse_instead_of_block():
     ls.close()
 
 
+def test_an_estop_and_a_stop_get_through_a_full_command_pipe():
+    """A loop that stalled while clients kept commanding leaves its pipe full: an estop and a
+    stop then go through the emergency slots, and the hook of the next cycle applies them
+    (two estops counted before the loop looked become one, answered for both)."""
+    cfg = load_config(SIL)
+    ls, ss = link_pair(ring=0)
+    slots = {}
+
+    def stalled(k, t):
+        if k == 100:
+            while ss.submit(commands.SetTorque(0.1), "set torque 0.1", "test", {}) is not None:
+                pass  # the pipe is full now
+            assert ss.submit(commands.EStop(), "estop", "test", {}) is None
+            slots["estop"] = [ss.submit_emergency(commands.EStop()), ss.submit_emergency(commands.EStop())]
+            slots["torque"] = ss.submit_emergency(commands.SetTorque(0.1))  # no slot: refused as before
+        if k == 200:
+            slots["stop"] = ss.submit_emergency(commands.Stop())
+
+    ls.chain = stalled
+    with Session.open(cfg, realtime=False, script=Script(before_cycle=ls)) as s:
+        s.run(400)
+        loop = s.loop
+        ls.close()
+    assert slots["estop"] == [(0, 1), (0, 2)] and slots["torque"] is None and slots["stop"] == (1, 1)
+    replies = [m for m in iter(ss.messages, None) for m in m if isinstance(m.get("token"), list)]
+    assert [(r["token"], r["ok"], r["cycle"]) for r in replies] == [([0, 2], True, 100), ([1, 1], True, 200)]
+    faults = [e for e in loop.events if e["event"] == "fault"]
+    assert faults[0]["cause"].startswith("estop (operator, emergency slot") and abs(faults[0]["t"] - 0.04) < 1e-9
+    assert loop.result.stopped_by == "stop command" and loop.result.cycles == 201  # ended after the stop
+
+
 def test_status_events_keep_transitions_and_commands_in_view_of_overrun_summaries(tmp_path):
     """On a busy host an overrun summary and the driver's changed counters come every second;
     status (and watch) show the last events without the overruns (their counts are status

@@ -68,6 +68,34 @@ def test_estop_and_stop_get_through_a_table_full_of_slow_observers(tmp_path):
                            "(operator.max_clients), and this one was the longest idle observer"] * 2
 
 
+def test_estop_and_stop_get_through_a_full_command_pipe(tmp_path):
+    """A loop that stalled while clients kept commanding: its pipe is full (of resets, whose
+    frames are as long as an estop's, so no estop fits), a set point is refused as before, an
+    estop and a stop go through the emergency slots and are taken when the loop reads again;
+    two estops counted before it looked are both answered by its one reply."""
+    with ServedLoop(tmp_path, rate=10000, burst=10000) as s:
+        s.stall()
+        flood = raw(s.path)
+        flood.sendall(b'{"command": "reset"}\n' * 1000)
+        s.wait(lambda: s.server.requests >= 1000 and s.server.refused, "the pipe full of resets")
+        with Client.connect(s.path) as c:
+            r = c.request("set torque 0.1")
+            assert r["error"] == "the loop is not taking commands now (its queue is full); try again", r
+        a, b, d = raw(s.path), raw(s.path), raw(s.path)
+        a.sendall(b'{"id": 1, "command": "estop"}\n')
+        b.sendall(b'{"id": 2, "command": "estop"}\n')
+        d.sendall(b'{"id": 3, "command": "stop"}\n')
+        s.wait(lambda: len(s.server.emergency[0]) == 2 and len(s.server.emergency[1]) == 1, "three counted")
+        s.resume()
+        replies = [json.loads(x.makefile("rb").readline()) for x in (a, b, d)]
+        assert [(r["id"], r["ok"], r.get("message")) for r in replies] == [
+            (1, True, "estop: taken"), (2, True, "estop: taken"), (3, True, "stop: taken")], replies
+        assert [t for t, _ in s.taken if t != "reset"] == ["estop", "stop"]  # the two estops were one
+        assert not s.server.emergency[0] and not s.server.emergency[1]  # nothing left owed
+        for x in (a, b, d, flood):
+            x.close()
+
+
 def test_commanders_evict_observers_and_get_a_reserve_but_observers_never_evict(tmp_path, monkeypatch):
     """An observe-level peer at a full table is refused; a command-level one evicts the client
     with the least claim to its slot (observe level first), never one whose command waits for

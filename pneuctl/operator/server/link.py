@@ -21,6 +21,12 @@ command that arrived is applied in that same cycle (an estop's safe voltages go 
 Nothing it does can block: the command pipe is read non-blocking, and a full reply pipe drops
 the line (counted).
 
+The emergency slots. An estop or a stop must reach the loop even when its command pipe is full
+(the loop stalled while clients kept commanding): the server then counts it in shared memory
+instead (one int64 per kind, EMERGENCY_AT) and moves the counter, and the hook submits the
+command itself when it sees the count change. Requests that arrive while one waits coalesce
+into one command; the server answers each of them with the loop's reply.
+
 Memory order. The status block is a seqlock: the loop (its only writer) makes the sequence
 odd, writes, makes it even; a reader copies and retries while it was odd or changed. That
 relies on stores becoming visible in program order, which x86-64 guarantees and Python
@@ -44,6 +50,7 @@ from typing import Any
 
 import numpy as np
 
+from pneuctl import commands
 from pneuctl.runtime.command_port import Reply, Request
 
 STATUS_EVERY = 25  # cycles between two status writes (10 ms at 2.5 kHz)
@@ -55,6 +62,9 @@ STATUS = struct.Struct(f"<q{len(FIELDS)}d")  # sequence, then the fields
 FAULT_AT = 512  # offset of the fault text: int32 length, then UTF-8
 FAULT_MAX = 400
 COUNTER_AT = 1024  # int64: commands written into the pipe by the server (the server's counter)
+EMERGENCY_AT = 1032  # int64 x 2: estops and stops the server could not write into a full pipe
+EMERGENCY = (commands.EStop, commands.Stop)  # the kinds that have a slot, in the slots' order
+EMERGENCY_TEXT = ("estop", "stop")
 RING_AT = 4096  # the loop's wake-latency ring (int64 ns), page-aligned
 FRAME = struct.Struct("<I")
 MAX_FRAME = 1 << 16
@@ -78,6 +88,8 @@ class LoopSide:
         self.chain = chain
         self.counter = np.frombuffer(self.mm, dtype=np.int64, count=1, offset=COUNTER_AT)
         self.seen = 0
+        self.emergency = np.frombuffer(self.mm, dtype=np.int64, count=len(EMERGENCY), offset=EMERGENCY_AT)
+        self.emergency_seen = [0] * len(EMERGENCY)
         self.buf = bytearray()
         self.pending: dict[int, Any] = {}  # port request id -> the server's token
         self.answers: deque[Reply] = deque()  # the port's replies to our requests (reply_to)
@@ -138,6 +150,15 @@ class LoopSide:
             req = Request(loop.port.next_id(), cmd, text, source, audit, logged=True, reply_to=self.answers)
             self.pending[req.id] = token
             loop.port.submit(req)
+        for kind, seen in enumerate(self.emergency_seen):
+            n = int(self.emergency[kind])
+            if n != seen:
+                self.emergency_seen[kind] = n
+                req = Request(loop.port.next_id(), EMERGENCY[kind](), EMERGENCY_TEXT[kind],
+                              "operator, emergency slot: the command pipe was full", None, logged=True,
+                              reply_to=self.answers)
+                self.pending[req.id] = [kind, n]  # the server answers every request counted up to n
+                loop.port.submit(req)
 
     def _gone(self, t: float) -> None:
         self.server_gone = True
@@ -220,6 +241,17 @@ class ServerSide:
         self.reply_r = reply_r
         self.buf = bytearray()
         self.tokens = 0
+        self.emergency = np.frombuffer(self.mm, dtype=np.int64, count=len(EMERGENCY), offset=EMERGENCY_AT)
+
+    def submit_emergency(self, cmd: Any) -> tuple[int, int] | None:
+        """Count an estop or a stop into its emergency slot (for a full pipe); (slot, count) for
+        the reply that answers it, or None for a command that has no slot."""
+        for kind, cls in enumerate(EMERGENCY):
+            if isinstance(cmd, cls):
+                self.emergency[kind] += 1
+                self.counter[0] += 1  # the hook looks when the counter moves
+                return kind, int(self.emergency[kind])
+        return None
 
     def submit(self, cmd: Any, text: str, source: str, audit: dict) -> int | None:
         """Into the loop's pipe; the reply carries the returned token. None when the pipe is

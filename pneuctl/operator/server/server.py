@@ -84,6 +84,8 @@ class OperatorServer:
         self.buckets: OrderedDict[tuple[int, int], TokenBucket] = OrderedDict()
         self.doors: OrderedDict[int, list] = OrderedDict()  # uid -> [bucket, last peer, last why]
         self.waiting: dict[int, tuple[Client, Any, str, float]] = {}  # token -> (client, id, text, deadline)
+        # estops and stops counted into the link's emergency slots: per slot, (count, client, id, text, deadline)
+        self.emergency: dict[int, list[tuple[int, Client, Any, str, float]]] = {0: [], 1: []}
         self.sel = selectors.DefaultSelector()
         # CLOCK_MONOTONIC is the machine's: the loop process's start, not this process's (its
         # imports take seconds on a busy machine)
@@ -132,9 +134,13 @@ class OperatorServer:
         t = 1.0
         for c in self.clients.values():
             t = min(t, c.last + self.op.idle_timeout - now)
-        for _, _, _, deadline in self.waiting.values():
+        for _, _, _, deadline in self._owed():
             t = min(t, deadline - now)
         return max(0.005, t)
+
+    def _owed(self) -> list[tuple[Client, Any, str, float]]:
+        """Every command sent to the loop and not answered yet: (client, id, text, deadline)."""
+        return [*self.waiting.values(), *(w[1:] for ws in self.emergency.values() for w in ws)]
 
     def _from_loop(self) -> None:
         msgs = self.link.messages()
@@ -145,19 +151,33 @@ class OperatorServer:
             if "event" in m:
                 self.status.recent.add(m["event"])
                 continue
+            if isinstance(m["token"], list):  # an emergency slot's reply answers every request counted up to it
+                kind, upto = m["token"]
+                owed = self.emergency.get(kind, [])
+                answered = [w for w in owed if w[0] <= upto]
+                owed[:] = [w for w in owed if w[0] > upto]
+                for _, c, rid, text, _ in answered:
+                    self._answer(c, rid, text, m)
+                continue
             w = self.waiting.pop(m["token"], None)
             if w is None:
                 continue
             c, rid, text, _ = w
-            self._audit("command", c.peer, command=text, accepted=m["ok"], message=m["message"], request_id=rid,
-                        cycle=m["cycle"], console=m["ok"])
-            out: dict = {"id": rid, "ok": m["ok"], "cycle": m["cycle"]}
-            out["message" if m["ok"] else "error"] = m["message"]
-            self._send(c, out)
+            self._answer(c, rid, text, m)
+
+    def _answer(self, c: Client, rid: Any, text: str, m: dict) -> None:
+        self._audit("command", c.peer, command=text, accepted=m["ok"], message=m["message"], request_id=rid,
+                    cycle=m["cycle"], console=m["ok"])
+        out: dict = {"id": rid, "ok": m["ok"], "cycle": m["cycle"]}
+        out["message" if m["ok"] else "error"] = m["message"]
+        self._send(c, out)
 
     def _answer_all(self, why: str) -> None:
-        for token in list(self.waiting):
-            c, rid, text, _ = self.waiting.pop(token)
+        owed = self._owed()
+        self.waiting.clear()
+        for ws in self.emergency.values():
+            ws.clear()
+        for c, rid, text, _ in owed:
             self._audit("command", c.peer, command=text, accepted=False, message=why, request_id=rid, cycle=None)
             self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
 
@@ -206,7 +226,7 @@ class OperatorServer:
         beyond max_clients."""
         if level != COMMAND:
             return False
-        waiting = {id(w[0]) for w in self.waiting.values()}
+        waiting = {id(w[0]) for w in self._owed()}
         victims = [c for c in self.clients.values() if id(c) not in waiting]
         if victims:
             c = min(victims, key=lambda c: (c.level == COMMAND, c.commanded, c.last))
@@ -326,6 +346,10 @@ class OperatorServer:
         token = self.link.submit(cmd, text, f"operator uid {p.uid} pid {p.pid}",
                                  {"uid": p.uid, "gid": p.gid, "pid": p.pid, "request_id": rid})
         if token is None:
+            slot = self.link.submit_emergency(cmd)  # an estop or a stop goes through all the same
+            if slot is not None:
+                self.emergency[slot[0]].append((slot[1], c, rid, text, now + op.reply_timeout))
+                return
             self._refuse(c, rid, "the loop is not taking commands now (its queue is full); try again", text)
             return
         self.waiting[token] = (c, rid, text, now + op.reply_timeout)
@@ -344,11 +368,18 @@ class OperatorServer:
             why = f"the loop did not take the command within {self.op.reply_timeout:g} s"
             self._audit("command", c.peer, command=text, accepted=False, message=why, request_id=rid, cycle=None)
             self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
+        for ws in self.emergency.values():
+            for _, c, rid, text, _ in [w for w in ws if now >= w[4]]:
+                why = f"the loop did not take the command within {self.op.reply_timeout:g} s"
+                self._audit("command", c.peer, command=text, accepted=False, message=why, request_id=rid, cycle=None)
+                self._send(c, {"id": rid, "ok": False, "cycle": None, "error": why})
+            ws[:] = [w for w in ws if now < w[4]]
+        owed = {id(w[0]) for w in self._owed()}
         for c in list(self.clients.values()):
             if c.bucket.log_due(now):
                 self._audit("operator refused", c.peer, why=c.bucket.why(self.op.rate))
                 c.bucket.logged_at(now)
-            busy = any(w[0] is c for w in self.waiting.values())
+            busy = id(c) in owed
             if not busy and now - c.last > self.op.idle_timeout:
                 self._dismiss(c, f"idle for {self.op.idle_timeout:g} s: closed")
         for c in list(self.leaving.values()):
