@@ -9,8 +9,9 @@ inherited from `joint.yaml` is reported against `joint.yaml`, not against the ri
 that extends it.
 
 Every input is bounded before it can cost much: a config file is a regular file named
-`*.yaml` or `*.yml` of at most 256 KiB (checked with `os.stat` before it is opened, and opened
-non-blocking, so a FIFO or a device never blocks or streams forever); its YAML may nest at
+`*.yaml` or `*.yml` of at most 256 KiB, read by the one bounded reader every file pneuctl
+opens goes through (hal.boundedread: a FIFO or a device never blocks or streams forever); a
+control character in it is one line with its line, column and escaped code; its YAML may nest at
 most 32 levels and expand (aliases, merge keys) to at most 50000 values; an `extends` tree
 reads at most 64 files. Values a message echoes are cut to 40 characters, and a file none of
 whose top-level keys belongs in the schema is refused as "not a config" without echoing any
@@ -23,7 +24,6 @@ This lives in `hal` (not `pneuctl`) because the SIL plant's public API
 from __future__ import annotations
 
 import os
-import stat
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -31,6 +31,8 @@ from typing import Any
 
 import pydantic
 import yaml
+
+from hal.boundedread import UnreadableFile, decode, read_bounded
 
 Origin = tuple[str, int]  # (file as shown to the user, 1-based line)
 
@@ -43,10 +45,6 @@ MAX_DEPTH = 32  # nesting levels (a config needs 4, a scenario with nested repea
 MAX_FILES = 64  # files read for one `extends` tree (bases named twice count twice)
 CONFIG_SUFFIXES = (".yaml", ".yml")
 ECHO_MAX = 40  # characters of a value or key that an error message echoes
-
-_SPECIAL = ((stat.S_ISFIFO, "a named pipe (FIFO)"), (stat.S_ISCHR, "a character device"),
-            (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
-
 
 class ConfigError(Exception):
     """A user error in a config file: one or more one-line messages, never a traceback."""
@@ -228,56 +226,22 @@ def _construct(loader: yaml.SafeLoader, node: yaml.Node, fname: str, prefix: tup
 def _read_text(path: Path, fname: str, via: str | None) -> str:
     """The text of a config file, after checking what the path names without opening it."""
     where = f"{via}: extends: {fname}" if via is not None else fname
-    try:
-        st = os.stat(path)
-    except FileNotFoundError:
-        raise ConfigError(f"{where}: file not found") from None
-    except OSError as e:
-        raise ConfigError(f"{where}: cannot read ({e.strerror})") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise ConfigError(f"{where}: is a directory, not a config file")
-    _refuse_special(st.st_mode, where)
-    real = Path(os.path.realpath(path))
-    for name in (Path(path).name, real.name):  # the name given, then (through symlinks) the file's own
-        if not name.lower().endswith(CONFIG_SUFFIXES):
-            shown = "" if name == Path(path).name else f" (it is {shorten(str(real), 80)})"
-            raise ConfigError(f"{where}: not a config file{shown}: a config file's name ends in .yaml or .yml")
-    if st.st_size > MAX_FILE_BYTES:
-        raise ConfigError(f"{where}: {st.st_size} bytes is too large for a config file "
-                          f"(at most 256 KiB = {MAX_FILE_BYTES} bytes)")
-    try:
-        # non-blocking: if the path was swapped for a FIFO since the stat, open must not wait
-        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0))
-    except OSError as e:
-        raise ConfigError(f"{where}: cannot read ({e.strerror})") from None
-    try:
-        _refuse_special(os.fstat(fd).st_mode, where)
-        chunks, n = [], 0
-        while n <= MAX_FILE_BYTES:
-            b = os.read(fd, MAX_FILE_BYTES + 1 - n)
-            if not b:
-                break
-            chunks.append(b)
-            n += len(b)
-    except OSError as e:
-        raise ConfigError(f"{where}: cannot read ({e.strerror})") from None
-    finally:
-        os.close(fd)
-    if n > MAX_FILE_BYTES:
-        raise ConfigError(f"{where}: more than {MAX_FILE_BYTES} bytes is too large for a config file "
-                          f"(at most 256 KiB)")
-    try:
-        return b"".join(chunks).decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise ConfigError(f"{fname}: not a UTF-8 text file (byte {e.start})") from None
 
+    def config_name(_st: os.stat_result) -> None:
+        real = Path(os.path.realpath(path))
+        for name in (Path(path).name, real.name):  # the name given, then (through symlinks) the file's own
+            if not name.lower().endswith(CONFIG_SUFFIXES):
+                shown = "" if name == Path(path).name else f" (it is {shorten(str(real), 80)})"
+                raise UnreadableFile(f"not a config file{shown}: a config file's name ends in .yaml or .yml")
 
-def _refuse_special(mode: int, where: str) -> None:
-    for test, what in _SPECIAL:
-        if test(mode):
-            raise ConfigError(f"{where}: is {what}, not a config file")
-    if not stat.S_ISREG(mode):
-        raise ConfigError(f"{where}: is not a regular file, not a config file")
+    try:
+        data = read_bounded(path, "config file", MAX_FILE_BYTES, check=config_name)
+    except UnreadableFile as e:
+        raise ConfigError(f"{where}: {e}") from None
+    try:
+        return decode(data)
+    except UnreadableFile as e:
+        raise ConfigError(f"{fname}: {e}") from None
 
 
 def _read_one(path: Path, fname: str, via: str | None = None,
@@ -285,7 +249,10 @@ def _read_one(path: Path, fname: str, via: str | None = None,
     text = _read_text(path, fname, via)
     origins: dict[tuple, Origin] = {}
     budget = budget if budget is not None else [MAX_NODES]
-    loader = _Loader(text, budget[0])
+    try:
+        loader = _Loader(text, budget[0])  # PyYAML's reader checks every character here, before parsing
+    except yaml.reader.ReaderError as e:
+        raise ConfigError(f"{fname}: {_unprintable(text, e)}") from None
     too_many = (f"holds more than {MAX_NODES} values" + ("" if budget[0] == MAX_NODES else
                 " together with the files read before it") + " (YAML aliases and merge keys multiplied out); "
                 "a config has a few hundred")
@@ -315,6 +282,18 @@ def _read_one(path: Path, fname: str, via: str | None = None,
     if not isinstance(data, dict):
         raise ConfigError(f"{fname}: top level must be a mapping of sections (got {type(data).__name__})")
     return data, origins
+
+
+def _unprintable(text: str, e: yaml.reader.ReaderError) -> str:
+    """Where the character PyYAML refuses is, and which it is, escaped: a control byte (NUL,
+    BEL, ESC) printed raw would act on the terminal, or vanish from the message."""
+    pos = e.position if isinstance(e.position, int) and 0 <= e.position <= len(text) else 0
+    line = text.count("\n", 0, pos) + 1
+    column = pos - (text.rfind("\n", 0, pos) + 1) + 1
+    c = e.character if isinstance(e.character, int) else ord(text[pos]) if pos < len(text) else 0
+    shown = f"\\x{c:02x}" if c < 0x100 else f"\\u{c:04x}" if c < 0x10000 else f"\\U{c:08x}"
+    return (f"line {line}, column {column}: the character {shown} is not allowed in YAML text (control characters "
+            f"other than tab and line breaks, and unassigned ones, are not)")
 
 
 def _yaml_problem(e: yaml.MarkedYAMLError) -> str:

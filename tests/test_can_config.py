@@ -136,9 +136,9 @@ def test_a_file_that_is_no_dbc_is_one_line(tmp_path):
     bad = tmp_path / "x.dbc"
     bad.write_text("BO_ nonsense\n")
     errs = dict(check(dbc=str(bad)))
-    assert "not a DBC file cantools can read" in errs["dbc"]
+    assert errs["dbc"] == f"{bad}: line 1, column 5: not a valid DBC file (a syntax error)"
     errs = dict(check(dbc=str(tmp_path / "absent.dbc")))
-    assert "no such file" in errs["dbc"]
+    assert "file not found" in errs["dbc"]
 
 
 def test_check_config_prints_the_load_and_refuses_classic():

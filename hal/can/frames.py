@@ -156,10 +156,56 @@ class Layouts:
     file: str
 
 
+# 512 KiB: the shipped DBC is 4 kB. cantools parsed ~170 kB/s on the VMs, so the largest file
+# accepted loads in about 3 s (docs/design.md, "Files pneuctl reads and writes")
+MAX_DBC_BYTES = 512 << 10
+
+
+class DbcError(ValueError):
+    """A DBC file that cannot be read or parsed: one reason, without the path (callers add it)."""
+
+
 def load_dbc(path: Path) -> Any:
+    """The cantools database of the DBC at `path`, read through the bounded reader (a FIFO or a
+    device never blocks or streams, a huge file is refused before it is parsed). DbcError
+    otherwise, which never quotes the file: a config may name any file (`dbc: /etc/shadow`), and
+    cantools' syntax errors print the line they failed on."""
     import cantools
 
-    return cantools.database.load_file(str(path), database_format="dbc", strict=True)
+    from hal.boundedread import UnreadableFile, read_bounded
+
+    try:
+        data = read_bounded(path, "DBC file", MAX_DBC_BYTES)
+    except UnreadableFile as e:
+        raise DbcError(str(e)) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        try:
+            text = data.decode("cp1252")  # what cantools reads a DBC as by default (Vector's tools write it)
+        except UnicodeDecodeError as e:
+            raise DbcError(f"not a valid DBC file (byte {e.start} is not text)") from None
+    try:
+        return cantools.database.load_string(text, database_format="dbc", strict=True)
+    except Exception as e:  # cantools raises several parser errors; all of them mean the same here
+        raise DbcError(_dbc_problem(e)) from None
+
+
+def _dbc_problem(e: Exception) -> str:
+    """Where the DBC is wrong, never what the file says there: a syntax error gives its line and
+    column; cantools' other errors (strict mode's overlapping signals, a frame id out of range)
+    name only what the DBC declares, but even those are cut."""
+    parse = getattr(e, "e_dbc", None) or e
+    line, column = getattr(parse, "line", None), getattr(parse, "column", None)
+    if isinstance(line, int):
+        at = f"line {line}" + (f", column {column}" if isinstance(column, int) else "")
+        return f"{at}: not a valid DBC file (a syntax error)"
+    detail = str(parse).strip().strip('"').splitlines()[0] if str(parse).strip() else type(parse).__name__
+    return f"not a valid DBC file ({_cut(detail)})"
+
+
+def _cut(text: str, n: int = 100) -> str:
+    return text if len(text) <= n else text[:n - 3] + "..."
 
 
 def build_layouts(section: Any, dbc_path: Path) -> Layouts:
@@ -171,12 +217,9 @@ def build_layouts(section: Any, dbc_path: Path) -> Layouts:
     file = display_path(dbc_path)
     try:
         db = load_dbc(dbc_path)
-    except FileNotFoundError:
-        raise LayoutError([("dbc", f"{file}: no such file (a relative path is read from the config/ directory)")]) \
-            from None
-    except Exception as e:  # cantools raises several parser errors; all of them mean the same here
-        first = str(e).splitlines()[0] if str(e) else type(e).__name__
-        raise LayoutError([("dbc", f"{file}: not a DBC file cantools can read ({first})")]) from None
+    except DbcError as e:
+        hint = " (a relative path is read from the config/ directory)" if str(e) == "file not found" else ""
+        raise LayoutError([("dbc", f"{file}: {e}{hint}")]) from None
     problems: list[tuple[str, str]] = []
     want = section.dbc_version
     if want is not None and (db.version or "") != want:

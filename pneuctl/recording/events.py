@@ -15,6 +15,7 @@ import sys
 from pathlib import Path
 from typing import IO, Any, BinaryIO, Callable
 
+from hal.boundedread import read_bounded
 from hal.imports import without
 from pneuctl.recording.telemetry import write_all
 
@@ -137,17 +138,25 @@ class EventLog:
             self._file = None
 
 
+MAX_EVENTS_BYTES = 64 << 20  # events are rate-limited: a day's run writes a few MB
+
+
 def read_events(path: str | Path) -> list[dict]:
-    """Events of a recording (a partly written last line is skipped)."""
-    out = []
+    """Events of a recording: every line that is a JSON object with an `event` name (a partly
+    written last line, or a line damaged some other way, is skipped). UnreadableFile for a path
+    that is not a readable events file (hal.boundedread)."""
+    out: list[dict] = []
     p = Path(path)
     if p.is_dir():
         p = p / "events.jsonl"
     if not p.exists():
         return out
-    for line in p.read_text().splitlines():
+    data = read_bounded(p, "events file", MAX_EVENTS_BYTES)
+    for line in data.decode("utf-8", errors="replace").splitlines():
         try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
+            e = json.loads(line)
+        except (ValueError, RecursionError):
             continue
+        if isinstance(e, dict) and isinstance(e.get("event"), str):
+            out.append(e)
     return out
