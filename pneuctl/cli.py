@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import sys
@@ -58,6 +59,33 @@ def _fail(lines: list[str]) -> None:
     sys.exit(EXIT_USAGE)
 
 
+class _CheckedPath(click.Path):
+    """click.Path that refuses a path no file can have: empty (`--record ''` ran without a
+    recording, `--out ''` wrote into the current directory), only whitespace, or with a NUL
+    character (which the OS cannot take). One line naming the option, as every user error."""
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, str):
+            why = ("is empty" if not value else "holds only whitespace" if not value.strip()
+                   else "holds a NUL character" if "\0" in value else None)
+            if why:
+                name = param.opts[0] if param is not None and param.opts and param.opts[0].startswith("-") \
+                    else (param.human_readable_name if param is not None else "path")
+                _fail([f"{name}: the path {why} (got {value!r:.40}); give a file or directory name"])
+        return super().convert(value, param, ctx)
+
+
+class _Command(click.Command):
+    """A command whose path parameters are checked (_CheckedPath): every command of the CLI."""
+
+    def __init__(self, *args, **kwargs):  # type: ignore[no-untyped-def]
+        super().__init__(*args, **kwargs)
+        for p in self.params:
+            if type(p.type) is click.Path:
+                p.type = copy.copy(p.type)
+                p.type.__class__ = _CheckedPath  # the same settings, one check more
+
+
 class _Cli(click.Group):
     """The command group; as the process's entry point it exits promptly when done.
 
@@ -73,6 +101,8 @@ class _Cli(click.Group):
     not with PNEUCTL_NORMAL_EXIT=1 (profilers, coverage). Every command closes its recorder,
     files, console and operator server before it returns.
     """
+
+    command_class = _Command
 
     def main(self, args=None, *a, **kw):  # type: ignore[no-untyped-def, override]
         try:
@@ -278,13 +308,17 @@ def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | Non
     from pneuctl.experiments.reproduce import reproduce
     from pneuctl.experiments.reproduce.jobs import RunFailed
     from pneuctl.experiments.reproduce.outdir import check_out_dir
-    from pneuctl.experiments.reproduce.report import check_readme, render_results, update_readme
+    from pneuctl.experiments.reproduce.report import REPORT_FILES, check_readme, render_results, update_readme
+    from pneuctl.recording.outputs import check_outputs
 
     if readme and quick:
         _fail(["reproduce: --readme takes the full results; drop --quick"])
     try:
         if readme:
             check_readme(readme)
+            # the README is read and written again; it must not be a file the report replaces
+            check_outputs([], [(f"the report's {n}", Path(out_dir) / n) for n in REPORT_FILES]
+                          + [("--readme", readme)])
         check_out_dir(Path(out_dir), overwrite)
         results = reproduce(out_dir, quick=quick, jobs=jobs, overwrite=overwrite, echo=click.echo)
     except ConfigError as e:
@@ -293,7 +327,12 @@ def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | Non
         click.echo(f"pneuctl reproduce: {e}; no report written", err=True)
         raise SystemExit(1) from e
     if readme:
-        update_readme(readme, render_results(results))
+        try:
+            update_readme(readme, render_results(results))
+        except ConfigError as e:
+            _fail(e.lines)
+        except OSError as e:
+            _fail([f"{e.filename or readme}: {e.strerror or e}; the report in {out_dir} is complete"])
         click.echo(f"{readme}: results block updated")
 
 
@@ -419,18 +458,21 @@ def emulate_can(config_file: str, duration: float | None, interface: str | None,
               help="write a MATLAB .mat file (load('file.mat') in MATLAB)")
 def export_cmd(recording: str, csv_file: str | None, mat_file: str | None) -> None:
     """Convert a recording (directory or telemetry file) to CSV and/or MATLAB .mat."""
-    from pneuctl.recording.export import to_csv, to_mat
+    from pneuctl.recording.export import check_export, to_csv, to_mat
 
     if not csv_file and not mat_file:
         _fail(["export: give --csv FILE and/or --mat FILE"])
-    _require_rows(recording)
+    tel = _require_rows(recording)
     try:
+        check_export(recording, [(o, f) for o, f in (("--csv", csv_file), ("--mat", mat_file)) if f])
         if csv_file:
-            click.echo(f"{csv_file}: {to_csv(recording, csv_file)} rows")
+            click.echo(f"{csv_file}: {to_csv(tel, csv_file)} rows")
         if mat_file:
-            click.echo(f"{mat_file}: {to_mat(recording, mat_file)} rows")
+            click.echo(f"{mat_file}: {to_mat(tel, mat_file)} rows")
+    except ConfigError as e:
+        _fail(e.lines)
     except OSError as e:
-        _fail([f"{e.filename or recording}: {e.strerror or e}"])
+        _fail([f"{e.filename or csv_file or mat_file}: {e.strerror or e}"])
     except ValueError as e:
         _fail([f"{recording}: {e}"])
 
@@ -441,28 +483,36 @@ def plot_cmd(recording: str) -> None:
     """Write paper-style figures (PNG) of a recording into its directory."""
     from pneuctl.experiments.plots import plot_run
 
-    _require_rows(recording)
+    tel = _require_rows(recording)
     try:
-        for p in plot_run(recording):
+        for p in plot_run(recording, tel):
             click.echo(f"figure: {p}")
+    except ConfigError as e:
+        _fail(e.lines)
     except OSError as e:
         _fail([f"{e.filename or recording}: {e.strerror or e}"])
     except ValueError as e:
         _fail([f"{recording}: {e}"])
 
 
-def _require_rows(recording: str) -> None:
-    """A readable recording with at least one row, or one line saying what is wrong with it."""
+def _require_rows(recording: str):
+    """A readable recording with at least one row, or one line saying what is wrong with it; a
+    partial last row left out (a run killed in the middle of a write) is said on stderr."""
     from pneuctl.recording.telemetry import load
 
     try:
-        n = len(load(recording)["t"])
+        tel = load(recording)
     except OSError as e:
         _fail([f"{recording}: {e.strerror or e}"])
-    except (ValueError, KeyError) as e:
+    except ValueError as e:
         _fail([f"{recording}: {e}"])
+    n = len(next(iter(tel.values())))
     if n == 0:
         _fail([f"{recording}: the recording holds no rows yet (nothing to plot or export)"])
+    if tel.ignored_bytes:
+        click.echo(f"{recording}: {n} complete rows; the {tel.ignored_bytes} bytes of a partial last row are "
+                   f"left out (the run stopped in the middle of a write)", err=True)
+    return tel
 
 
 # --- the operator interface: talk to a running loop (pneuctl.operator) -------------------------

@@ -19,6 +19,7 @@ from pneuctl.control.limits import JointLimits
 from pneuctl.control.supervisor import State
 from pneuctl.experiments import metrics
 from pneuctl.experiments.scenario import LoadedScenario
+from pneuctl.recording.outputs import write_text
 from pneuctl.recording.telemetry import FILE_NAME, load
 from pneuctl.runtime.loop import LoopResult
 from pneuctl.runtime.session import Recording, Script, Session
@@ -110,8 +111,7 @@ def run_scenario(ls: LoadedScenario, out: str | Path, progress: Callable[[int, i
         m = compute_metrics(ls, tel, events)
         m["realtime_factor"] = T_run / res.wall_s if res.wall_s > 0 else float("inf")
         m["compute_us_median"] = float(sorted(tel["compute_ns"])[len(tel["compute_ns"]) // 2] / 1e3)
-        with open(out / "metrics.json", "w") as f:
-            json.dump(m, f, indent=2, default=float)
+        write_text(out / "metrics.json", json.dumps(m, indent=2, default=float))
     return SimRun(out, res, m, events, m["realtime_factor"])
 
 

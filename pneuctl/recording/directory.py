@@ -14,6 +14,7 @@ from __future__ import annotations
 import errno
 import fcntl
 import os
+import stat
 from pathlib import Path
 
 from hal.configfile import ConfigError
@@ -32,15 +33,39 @@ def holds_recording(path: Path) -> list[str]:
     return found + sorted(p.name for p in path.glob("*" + FIGURE_SUFFIX))
 
 
+def recording_inputs(recording: str | os.PathLike) -> list[tuple[str, Path]]:
+    """The files of a recording (a directory or its telemetry file) that a command reading it
+    takes as input: what an output of that command may never name."""
+    from pneuctl.recording.telemetry import FILE_NAME, resolve
+
+    tel = resolve(recording)
+    d = tel.parent
+    named = [("the recording's telemetry", tel)]
+    if tel.name == FILE_NAME or Path(recording).is_dir():
+        named += [(f"the recording's {n}", d / n) for n in holds_recording(d) + [LOCK_NAME]
+                  if n != FILE_NAME and (d / n).exists()]
+    return named
+
+
 def refuse_if_recorded(path: str | os.PathLike, overwrite: bool) -> None:
     """The check `RecordingDir.open` makes, without taking the lock: for a command line that
     wants to say no before it starts printing progress."""
     p = Path(path)
     if p.exists() and not p.is_dir():
-        raise ConfigError(f"{p}: is a file, not a directory for a recording")
+        raise ConfigError(_not_a_dir(p))
     old = holds_recording(p)
     if old and not overwrite:
         raise ConfigError(_holds(p, old))
+
+
+def _not_a_dir(p: Path) -> str:
+    try:
+        regular = stat.S_ISREG(os.stat(p).st_mode)
+    except OSError:
+        regular = False
+    if regular:
+        return f"{p}: is a file, not a directory for a recording"
+    return f"{p}: exists and is not a directory (a recording needs a directory)"
 
 
 def _holds(p: Path, old: list[str]) -> str:
@@ -61,13 +86,18 @@ class RecordingDir:
         try:
             p.mkdir(parents=True, exist_ok=True)
         except FileExistsError:
-            raise ConfigError(f"{p}: is a file, not a directory for a recording") from None
+            raise ConfigError(_not_a_dir(p)) from None
         except OSError as e:
             raise ConfigError(f"{p}: cannot create the recording directory ({e.strerror})") from None
         try:
-            fd = os.open(p / LOCK_NAME, os.O_RDWR | os.O_CREAT, 0o644)
+            # never through a symlink: the lock file is truncated, and it must be ours to truncate
+            fd = os.open(p / LOCK_NAME, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK | os.O_CLOEXEC, 0o644)
         except OSError as e:
-            raise ConfigError(f"{p}: cannot write a recording there ({e.strerror})") from None
+            why = "its lock file is a symlink" if e.errno == errno.ELOOP else e.strerror
+            raise ConfigError(f"{p}: cannot write a recording there ({why})") from None
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise ConfigError(f"{p}: cannot write a recording there ({LOCK_NAME} is not a regular file)")
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as e:

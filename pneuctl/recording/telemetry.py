@@ -14,14 +14,19 @@ loses at most the batch in flight. `load(path)` returns {channel: array}.
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Callable, Iterable
 
 import numpy as np
+
+from hal.boundedread import UnreadableFile, opened, read_prefix
 
 MAGIC = b"PNEUTLM1"
 FILE_NAME = "telemetry"
@@ -184,13 +189,14 @@ class Telemetry(dict):
     """{channel name: numpy array}, all of one length; `.meta` is the file header."""
 
     meta: dict[str, Any]
+    ignored_bytes: int = 0  # of a partial last row, left out
 
     @property
     def state_names(self) -> dict[int, str]:
         return {int(k): v for k, v in self.meta.get("state_names", {}).items()}
 
     def units(self) -> dict[str, str]:
-        return {c["name"]: c["unit"] for c in self.meta["channels"]}
+        return {c["name"]: c.get("unit", "") for c in self.meta["channels"]}
 
     def cycles(self) -> Telemetry:
         """The rows of control cycles only: without the last row a run records on its exit path
@@ -201,6 +207,7 @@ class Telemetry(dict):
         keep = self["state"] != stopped[0]
         out = Telemetry({k: v[keep] for k, v in self.items()})
         out.meta = self.meta
+        out.ignored_bytes = self.ignored_bytes
         return out
 
 
@@ -209,34 +216,126 @@ class TelemetryFormatError(ValueError):
 
 
 MAX_HEADER = 16 << 20  # bytes: a header holds a config and the channel list, never megabytes
+MAX_CHANNELS = 4096  # a recording has about 60
+FORMAT_VERSION = 1
+DTYPES = frozenset(order + code for code in _STRUCT_CODE for order in ("<", "|"))  # what RowPacker writes
+KIND = "telemetry file"
 
 
 def read_header(path: str | os.PathLike) -> tuple[dict[str, Any], int]:
     """The header of a telemetry file (or recording directory) and the offset of its rows.
     TelemetryFormatError when the file is not a recording; every size is checked against the
     file before anything is read or allocated."""
+    with _opened(path) as (f, size):
+        return _header(f, size)
+
+
+@contextmanager
+def _opened(path: str | os.PathLike) -> Iterator[tuple[BinaryIO, int]]:
     p = resolve(path)
-    size = p.stat().st_size
-    with open(p, "rb") as f:
-        head = f.read(16)
-        if len(head) < 16 or head[:8] != MAGIC:
-            raise TelemetryFormatError("not a pneuctl telemetry file")
-        n = int.from_bytes(head[8:16], "little")
-        if n > min(size - 16, MAX_HEADER):
-            raise TelemetryFormatError(f"telemetry header is truncated or corrupt (it claims {n} bytes, the file "
-                                       f"holds {size} bytes)")
-        blob = f.read(n)
     try:
-        meta = json.loads(blob)
-        channels = meta.get("channels") if isinstance(meta, dict) else None
-        if not isinstance(channels, list) or not channels:
-            raise TelemetryFormatError("telemetry header is corrupt (no channel list)")
-        np.dtype([(c["name"], c["dtype"]) for c in channels])
-    except TelemetryFormatError:
-        raise
-    except (ValueError, TypeError, KeyError) as e:
+        with opened(p, KIND) as (f, size):
+            yield f, size
+    except UnreadableFile as e:
+        if p != Path(path) and str(e) == "file not found":
+            raise TelemetryFormatError(f"a directory without a {FILE_NAME} file: not a recording") from None
+        raise TelemetryFormatError(str(e)) from None
+
+
+def _header(f: BinaryIO, size: int) -> tuple[dict[str, Any], int]:
+    try:
+        head = read_prefix(f, 16)
+    except UnreadableFile as e:
+        raise TelemetryFormatError(str(e)) from None
+    if head[:7] == MAGIC[:7] and len(head) >= 8 and head[:8] != MAGIC:
+        raise TelemetryFormatError(f"a pneuctl telemetry file of another format ({_shown(head[:8])}); this pneuctl "
+                                   f"reads {MAGIC.decode()}")
+    if len(head) < 16 or head[:8] != MAGIC:
+        if len(head) < 16 and head == MAGIC[:len(head)]:
+            raise TelemetryFormatError(f"telemetry file is truncated ({len(head)} bytes, not even its header)")
+        raise TelemetryFormatError("not a pneuctl telemetry file")
+    n = int.from_bytes(head[8:16], "little")
+    if n > min(size - 16, MAX_HEADER):
+        raise TelemetryFormatError(f"telemetry header is truncated or corrupt (it claims {n} bytes, the file "
+                                   f"holds {size} bytes)")
+    if (16 + n) % 8:
+        raise TelemetryFormatError(f"telemetry header is corrupt (its length {n} does not end on 8 bytes, as the "
+                                   f"writer pads it)")
+    try:
+        blob = read_prefix(f, n)
+    except UnreadableFile as e:
+        raise TelemetryFormatError(str(e)) from None
+    if len(blob) < n:
+        raise TelemetryFormatError(f"telemetry header is truncated (the file ended after {16 + len(blob)} bytes)")
+    try:
+        meta = json.loads(blob.decode("utf-8"))
+    except (ValueError, RecursionError) as e:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
         raise TelemetryFormatError(f"telemetry header is corrupt ({type(e).__name__}: {_cut(str(e))})") from None
+    problem = header_problem(meta)
+    if problem:
+        raise TelemetryFormatError(f"telemetry header is corrupt ({problem})")
     return meta, 16 + n
+
+
+def _shown(b: bytes) -> str:
+    return repr(b)[2:-1]  # escaped as Python escapes bytes: never raw bytes of a file on the terminal
+
+
+def header_problem(meta: Any) -> str | None:
+    """What is wrong with a decoded header (None: nothing): every field a reader uses, by type
+    and range, so a corrupt header is one line here and never an exception in a plot or export."""
+    if not isinstance(meta, dict):
+        return f"not a JSON object but {_kind(meta)}"
+    if meta.get("format") != "pneuctl-telemetry":
+        return f"format must be 'pneuctl-telemetry' (got {_cut(repr(meta.get('format')), 40)})"
+    v = meta.get("format_version")
+    if type(v) is not int or v != FORMAT_VERSION:
+        return f"format_version {_cut(repr(v), 40)}: this pneuctl reads format_version {FORMAT_VERSION}"
+    channels = meta.get("channels")
+    if not isinstance(channels, list) or not channels:
+        return "no channel list"
+    if len(channels) > MAX_CHANNELS:
+        return f"{len(channels)} channels, at most {MAX_CHANNELS}"
+    seen: set[str] = set()
+    for i, c in enumerate(channels):
+        if not isinstance(c, dict):
+            return f"channel {i} is {_kind(c)}, not an object"
+        name = c.get("name")
+        if not isinstance(name, str) or not name.isidentifier() or len(name) > 63:
+            # an identifier of at most 63 characters: what a MATLAB variable of the export may be named
+            return f"channel {i}: name must be an identifier of at most 63 characters (got {_cut(repr(name), 40)})"
+        if name in seen:
+            return f"channel {i}: name {name!r} given twice"
+        seen.add(name)
+        if c.get("dtype") not in DTYPES:
+            got = _cut(repr(c.get("dtype")), 40)
+            return f"channel {name}: dtype must be one of {', '.join(sorted(DTYPES))} (got {got})"
+        for key in ("unit", "description", "source"):
+            if key in c and not isinstance(c[key], str):
+                return f"channel {name}: {key} must be text (got {_kind(c[key])})"
+    states = meta.get("state_names", {})
+    if not isinstance(states, dict) or not all(_is_int_text(k) and isinstance(v, str) for k, v in states.items()):
+        return "state_names must map whole numbers to names"
+    for key in ("config", "scenario"):
+        if meta.get(key) is not None and not isinstance(meta[key], dict):
+            return f"{key} must be an object (got {_kind(meta[key])})"
+    period = meta.get("period")
+    if period is not None and not (type(period) in (int, float) and math.isfinite(period) and period > 0):
+        return f"period must be a finite number of seconds > 0 (got {_cut(repr(period), 40)})"
+    return None
+
+
+def _is_int_text(k: str) -> bool:
+    try:
+        int(k)
+    except ValueError:
+        return False
+    return True
+
+
+def _kind(v: Any) -> str:
+    return {dict: "an object", list: "a list", str: "text", type(None): "null", bool: "true or false"}.get(
+        type(v), "a number")
 
 
 def _cut(text: str, n: int = 80) -> str:
@@ -250,13 +349,18 @@ def resolve(path: str | os.PathLike) -> Path:
 
 
 def load(path: str | os.PathLike) -> Telemetry:
-    """Read a telemetry file (or recording directory); a partial last row is dropped."""
-    p = resolve(path)
-    meta, offset = read_header(p)
-    dtype = np.dtype([(c["name"], c["dtype"]) for c in meta["channels"]])
-    size = p.stat().st_size - offset
-    count = max(0, size // dtype.itemsize)
-    rows = np.fromfile(p, dtype=dtype, count=count, offset=offset)
+    """Read a telemetry file (or recording directory): every complete row. A partial last row (a
+    run killed in the middle of a write) is left out; `ignored_bytes` says how many bytes that was."""
+    with _opened(path) as (f, size):
+        meta, offset = _header(f, size)
+        dtype = np.dtype([(c["name"], c["dtype"]) for c in meta["channels"]])
+        count, ignored = divmod(size - offset, dtype.itemsize)
+        raw = read_prefix(f, count * dtype.itemsize)  # the stat's size: a file still being written may grow
+    if len(raw) < count * dtype.itemsize:  # it shrank since the stat (truncated while we read)
+        count, rest = divmod(len(raw), dtype.itemsize)
+        raw, ignored = raw[:count * dtype.itemsize], ignored + rest
+    rows = np.frombuffer(raw, dtype=dtype, count=count)
     out = Telemetry({name: rows[name].copy() for name in dtype.names})
     out.meta = meta
+    out.ignored_bytes = ignored
     return out

@@ -33,6 +33,7 @@ from pneuctl import __version__
 from pneuctl.config import Config
 from pneuctl.operator.endpoint import Claim, claim, socket_path
 from pneuctl.operator.server import process as operator_server
+from pneuctl.recording.outputs import write_text
 from pneuctl.recording.threads import switch_interval
 from pneuctl.runtime.loop import ControlLoop, CycleHook, LoopResult
 from pneuctl.runtime.session import Recording, Script, Session, _other_cpus
@@ -170,7 +171,7 @@ def run(cfg: Config, duration: float | None = None, record: str | Path | None = 
             recording = _recording_counters(session)
             if session.dir is not None:
                 try:
-                    (rec / "summary.json").write_text(json.dumps({
+                    write_text(rec / "summary.json", json.dumps({
                         "stopped_by": r.stopped_by, "cycles": r.cycles, "missed": r.missed,
                         "overruns": r.overruns, "worst_lateness_ms": r.worst_lateness_ns / 1e6, "faults": r.faults,
                         "wall_s": r.wall_s, "stats": stats, "recording": recording,

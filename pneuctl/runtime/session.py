@@ -40,6 +40,7 @@ from pneuctl.control.supervisor import STATE_NAMES
 from pneuctl.recording.direct import DirectRecorder
 from pneuctl.recording.directory import RecordingDir
 from pneuctl.recording.events import EventLog
+from pneuctl.recording.outputs import write_text
 from pneuctl.recording.recorder import Recorder
 from pneuctl.recording.telemetry import FILE_NAME, TelemetryWriter
 from pneuctl.runtime.clock import DriverPacedClock, LockstepClock, RealtimeClock
@@ -155,7 +156,7 @@ class Session:
         if d is not None:
             self.dir = RecordingDir.open(d, self.overwrite)
             cfg_json = cfg.model_dump(mode="json")
-            (d / "config.json").write_text(json.dumps(cfg_json, indent=2))
+            write_text(d / "config.json", json.dumps(cfg_json, indent=2))
             header = {"kind": "run" if realtime else "sim", "config": cfg_json, "pneuctl_version": __version__,
                       "period": Ts, "state_names": STATE_NAMES, "driver": cfg.driver, "pid": os.getpid(),
                       "start_time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

@@ -26,6 +26,7 @@ from pneuctl.experiments.reproduce.outdir import check_out_dir, remove_stale_run
 from pneuctl.experiments.reproduce.report import REPORT, REPORT_FILES, render_report
 from pneuctl.experiments.scenario import load_scenario
 from pneuctl.recording.directory import RecordingDir
+from pneuctl.recording.outputs import write_text
 
 
 def reproduce(out: str | os.PathLike, quick: bool = False, jobs: int | None = None, overwrite: bool = False,
@@ -63,6 +64,6 @@ def reproduce(out: str | os.PathLike, quick: bool = False, jobs: int | None = No
             results["info"][(job.chain, job.scenario)] = done[job]
         echo("figures ...")
         figures = write_figures(out, todo, results)
-        (out / REPORT).write_text(render_report(results, figures, out))
+        write_text(out / REPORT, render_report(results, figures, out))
         echo(f"report: {out / REPORT} ({len(figures)} figures), {time.perf_counter() - t0:.0f} s")
     return results

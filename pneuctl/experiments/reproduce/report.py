@@ -15,16 +15,19 @@ from typing import Any
 
 import yaml
 
+from hal.boundedread import UnreadableFile, read_text
 from hal.configfile import ConfigError
 from pneuctl.experiments.metrics import REGAIN_BAND
 from pneuctl.experiments.reproduce.chains import CHAINS, PAPER_CHAIN
 from pneuctl.experiments.reproduce.figures import FIG_LOSS, FIG_RESPONSE, FIG_STEP, FIG_TRACKING
 from pneuctl.experiments.reproduce.results import ROWS, SOURCES
+from pneuctl.recording.outputs import write_text
 
 MARK_BEGIN = "<!-- pneuctl reproduce: results begin (generated, do not edit by hand) -->"
 MARK_END = "<!-- pneuctl reproduce: results end -->"
 
 REPORT = "report.md"
+MAX_README_BYTES = 4 << 20  # the project's README is 55 kB
 REPORT_FILES = (REPORT, FIG_TRACKING, FIG_RESPONSE, FIG_LOSS, FIG_STEP)
 
 
@@ -79,20 +82,23 @@ def render_results(results: dict[str, Any]) -> str:
 def update_readme(path: str | os.PathLike, block: str) -> None:
     """Replace what stands between MARK_BEGIN and MARK_END in `path` with `block`."""
     p = Path(path)
-    text = p.read_text()
+    try:
+        text = read_text(p, "README", MAX_README_BYTES)
+    except UnreadableFile as e:
+        raise ConfigError(f"{p}: {e}") from None
     check_readme(p, text)
     head, rest = text.split(MARK_BEGIN, 1)
     _, tail = rest.split(MARK_END, 1)
-    p.write_text(head + MARK_BEGIN + "\n" + block + MARK_END + tail)
+    write_text(p, head + MARK_BEGIN + "\n" + block + MARK_END + tail, "--readme")
 
 
 def check_readme(path: str | os.PathLike, text: str | None = None) -> None:
     """ConfigError unless `path` holds the markers once each, in order."""
     p = Path(path)
     try:
-        text = p.read_text() if text is None else text
-    except OSError as e:
-        raise ConfigError(f"{p}: cannot read it ({e.strerror})") from None
+        text = read_text(p, "README", MAX_README_BYTES) if text is None else text
+    except UnreadableFile as e:
+        raise ConfigError(f"{p}: {e}") from None
     if text.count(MARK_BEGIN) != 1 or text.count(MARK_END) != 1 or text.index(MARK_BEGIN) > text.index(MARK_END):
         raise ConfigError(f"{p}: needs the lines {MARK_BEGIN!r} and {MARK_END!r} once each, in that order, "
                           "around the results block")
