@@ -161,7 +161,8 @@ def test_check_config_with_a_secret_file_as_dbc(tmp_path):
     cfg.write_text(f"extends: {REPO / 'config' / 'can-sil.yaml'}\ncan:\n  dbc: {secret}\n")
     r = CliRunner().invoke(main, ["check-config", str(cfg)])
     assert r.exit_code == 2 and SECRET not in r.output
-    assert re.search(rf"{re.escape(str(secret))}: line 1, column \d+: not a valid DBC file \(a syntax error\)", r.stderr)
+    shown = rf"{re.escape(str(secret))}: line 1, column \d+: not a valid DBC file \(a syntax error\)"
+    assert re.search(shown, r.stderr)
 
 
 # --- a recording's events --------------------------------------------------------------------
