@@ -489,9 +489,9 @@ def test_config_errors_exit_2(tmp_path):
 
 
 @pytest.mark.parametrize("args,text", [
-    (["--record", "", "--duration", "0.05"], "--record: an empty path"),
+    (["--record", "", "--duration", "0.05"], "--record: the path is empty"),
     (["--record", "/tmp/" + "r" * 300, "--duration", "0.05"], "cannot record there (File name too long)"),
-    (["--record", "/dev/null", "--duration", "0.05"], "/dev/null: is a file, not a directory for a recording"),
+    (["--record", "/dev/null", "--duration", "0.05"], "/dev/null: exists and is not a directory (a recording needs a directory)"),
     (["--duration", "1e308"], "must be a finite number of seconds in (0, 604800] (got 1e308)"),
 ])
 def test_bad_run_arguments_are_one_line_before_anything_starts(tmp_path, args, text):
@@ -547,19 +547,19 @@ def test_a_second_ctrl_c_interrupts_start_up_or_the_loop_never_the_exit_path():
 def test_a_summary_is_written_whole_or_not_at_all(tmp_path, monkeypatch):
     import errno
 
-    from pneuctl.runtime.run import _write_whole
+    from pneuctl.runtime import run as run_mod
 
     target = tmp_path / "summary.json"
-    _write_whole(target, '{"cycles": 1}')
+    run_mod.write_text(target, '{"cycles": 1}')
     assert json.loads(target.read_text()) == {"cycles": 1}
 
-    def full(self, other):
+    def full(src, dst):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(Path, "replace", full)
+    monkeypatch.setattr(os, "replace", full)
     other = tmp_path / "other.json"
     with pytest.raises(OSError):
-        _write_whole(other, '{"cycles": 2}')
+        run_mod.write_text(other, '{"cycles": 2}')
     assert not other.exists() and list(tmp_path.iterdir()) == [target]  # no cut-short file, no leftover part
 
 
