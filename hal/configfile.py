@@ -340,7 +340,7 @@ def _drop_below(origins: dict[tuple, Origin], data: dict) -> None:
 
 def _load(path: Path, stack: list[Path], files: list[str], keys: dict[str, list[str]], budget: list[int],
           via: str | None = None) -> tuple[dict, dict[tuple, Origin]]:
-    real = path.resolve()
+    real = Path(os.path.realpath(path))  # not Path.resolve: a loop of symlinks is the reader's one line
     fname = display_path(path)
     if real in stack:
         chain = " -> ".join(display_path(p) for p in stack + [real])

@@ -134,10 +134,10 @@ def run_case(case: Case, tmp: Path) -> Outcome:
         res = json.loads(b"".join(chunks) or b"{}")
     except json.JSONDecodeError:
         return Outcome(case, "traceback", "the child died without an answer")
-    return judge(case, res, work)
+    return judge(case, res, work, argv)
 
 
-def judge(case: Case, res: dict, work: Path) -> Outcome:
+def judge(case: Case, res: dict, work: Path, argv: list[str]) -> Outcome:
     if not res:
         return Outcome(case, "traceback", "the child died without an answer")
     errs = [x for x in res["stderr"].splitlines() if x.strip() and not x.startswith(ERROR_NOISE)]
@@ -159,7 +159,7 @@ def judge(case: Case, res: dict, work: Path) -> Outcome:
     if extra is not None:
         return Outcome(case, "silent", extra)
     # check-config reports every problem of a file, one line each
-    several = len(errs) >= 1 and (case.argv(work)[0] if callable(case.argv) else case.argv[0]) == "check-config"
+    several = len(errs) >= 1 and argv[:1] == ["check-config"]
     if code not in (1, 2, 3) or (len(errs) != 1 and not several):
         return Outcome(case, "unclear", f"exit {code}, {len(errs)} error lines: {' | '.join(errs)[:200]}")
     return Outcome(case, "clean", errs[0][:160])

@@ -113,6 +113,20 @@ def test_check_config_of_a_yaml_with_control_bytes_is_no_traceback(tmp_path):
     assert line.startswith(f"{f}: line 2, column 7: the character \\x1b is not allowed")
 
 
+@pytest.mark.parametrize("extends", [False, True])
+def test_a_loop_of_symlinks_as_a_config_is_one_line(tmp_path, extends):
+    (tmp_path / "a.yaml").symlink_to(tmp_path / "b.yaml")
+    (tmp_path / "b.yaml").symlink_to(tmp_path / "a.yaml")
+    named = tmp_path / "a.yaml"
+    if extends:  # the loop is a base the config names
+        named = tmp_path / "c.yaml"
+        named.write_text("extends: a.yaml\n")
+    r = CliRunner().invoke(main, ["check-config", str(named)])
+    assert r.exit_code == 2 and (r.exception is None or isinstance(r.exception, SystemExit)), r.exception
+    (line,) = r.stderr.splitlines()
+    assert "Too many levels of symbolic links" in line and "Traceback" not in r.output, line
+
+
 # --- the CAN database -----------------------------------------------------------------------
 
 

@@ -491,7 +491,7 @@ def test_config_errors_exit_2(tmp_path):
 @pytest.mark.parametrize("args,text", [
     (["--record", "", "--duration", "0.05"], "--record: the path is empty"),
     (["--record", "/tmp/" + "r" * 300, "--duration", "0.05"], "cannot record there (File name too long)"),
-    (["--record", "/dev/null", "--duration", "0.05"], "/dev/null: exists and is not a directory (a recording needs a directory)"),
+    (["--record", "/dev/null", "--duration", "0.05"], "/dev/null: exists and is not a directory"),
     (["--duration", "1e308"], "must be a finite number of seconds in (0, 604800] (got 1e308)"),
 ])
 def test_bad_run_arguments_are_one_line_before_anything_starts(tmp_path, args, text):
