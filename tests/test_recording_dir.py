@@ -68,7 +68,7 @@ def test_a_recording_is_refused_unless_overwrite_and_overwrite_leaves_no_old_fil
     assert len(load(d)["t"]) == 21  # the new run only
     assert not (d / "overview.png").exists() and not (d / "metrics.json").exists()
     assert (d / "notes.txt").read_text() == "the operator's own notes"  # not ours: kept
-    assert (d / LOCK_NAME).exists()
+    assert (d / LOCK_NAME).exists() and not (d / ".pneuctl-replaced").exists()
 
 
 def test_sim_twice_into_one_directory(tmp_path):

@@ -180,6 +180,27 @@ def test_a_required_realtime_setting_refused_after_the_device_opened(tmp_path, d
     assert "Traceback" not in out + err
 
 
+def test_a_failed_start_with_overwrite_leaves_the_old_recording_as_it_was(tmp_path, drivers, monkeypatch):
+    rec = tmp_path / "rec"
+    old = CliRunner().invoke(main, ["sim", str(REPO / "config" / "scenarios" / "torque-step.yaml"), "--out", str(rec),
+                                    "--duration", "0.05"])
+    assert old.exit_code == 0, old.output
+    before = {f.name: f.read_bytes() for f in rec.iterdir() if f.is_file() and f.name != ".pneuctl.lock"}
+    assert {"telemetry", "events.jsonl", "config.json", "metrics.json"} <= set(before)
+
+    def deny(*a, **kw):
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(os, "sched_setscheduler", deny)
+    cfg = config(tmp_path, "rig-sim.yaml", "loop: {realtime: {require: [sched_fifo], lock_memory: false, "
+                                           "cpu_dma_latency: null}}\n")
+    r = invoke(cfg, rec, "--overwrite")
+    assert r.exit_code == 2, r.output
+    after = {f.name: f.read_bytes() for f in rec.iterdir() if f.is_file() and f.name != ".pneuctl.lock"}
+    assert after == before  # every file back, byte for byte; nothing of the refused run
+    assert not (rec / ".pneuctl-replaced").exists()
+
+
 @pytest.mark.parametrize("how", ["no interpreter", "exits at once", "says it cannot serve"])
 def test_the_operator_server_fails_to_start(tmp_path, drivers, monkeypatch, capfd, how):
     if how == "no interpreter":

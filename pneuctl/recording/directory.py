@@ -4,12 +4,14 @@ Two runs into the same directory used to truncate each other's telemetry and int
 their events. Now a run takes an exclusive `flock` on `DIR/.pneuctl.lock` (which holds its
 pid) for as long as it runs; a second run into that directory is refused at once, naming the
 first one's pid. A directory that already holds a recording is refused unless the caller
-asks to overwrite it; overwriting first removes every file a run writes there (telemetry,
-events, config, summary, metrics, figures), so old and new files can never mix. The lock is
+asks to overwrite it; overwriting first moves every file a run writes there (telemetry,
+events, config, summary, metrics, figures) aside into `DIR/.pneuctl-replaced/`, so old and new
+files can never mix, and removes them when the new run closes its directory. The lock is
 released by the kernel when the process dies, so a crashed run never leaves a stale lock.
 
 A run that fails to start after it opened its directory (`discard`) removes what it wrote
-there, and the directories it created, so a refused start leaves no half recording behind.
+there, and the directories it created, so a refused start leaves no half recording behind;
+a recording it was to replace is put back as it was (a failed start destroys nothing).
 """
 
 from __future__ import annotations
@@ -23,9 +25,25 @@ from pathlib import Path
 from hal.configfile import ConfigError
 
 LOCK_NAME = ".pneuctl.lock"
+REPLACED = ".pneuctl-replaced"  # the recording an --overwrite run replaces, until that run has started
 # every file a run or `pneuctl plot` writes into a recording directory
 RECORDING_FILES = ("telemetry", "events.jsonl", "config.json", "summary.json", "metrics.json")
 FIGURE_SUFFIX = ".png"
+
+
+def _remove_tree(d: Path) -> None:
+    """`d` and the files in it (one level: what `open` moved aside), if it is there."""
+    if not d.is_dir() or d.is_symlink():
+        return
+    for f in d.iterdir():
+        try:
+            f.unlink()
+        except OSError:
+            pass
+    try:
+        d.rmdir()
+    except OSError:
+        pass
 
 
 def holds_recording(path: Path) -> list[str]:
@@ -130,8 +148,12 @@ class RecordingDir:
             old = holds_recording(p)
             if old and not overwrite:
                 raise ConfigError(_holds(p, old))
-            for name in old:
-                (p / name).unlink()
+            aside = p / REPLACED
+            _remove_tree(aside)  # left by a run killed before it closed: that run had started
+            if old:
+                aside.mkdir()
+                for name in old:
+                    os.rename(p / name, aside / name)
             os.ftruncate(fd, 0)
             os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
         except BaseException:
@@ -140,7 +162,9 @@ class RecordingDir:
         return cls(p, fd, created)
 
     def close(self) -> None:
+        """The run is over: the recording it replaced is removed, the lock released."""
         if self._fd is not None:
+            _remove_tree(self.path / REPLACED)
             fd, self._fd = self._fd, None
             os.close(fd)
 
@@ -150,6 +174,17 @@ class RecordingDir:
         for name in RECORDING_FILES:
             try:
                 (self.path / name).unlink()
+            except OSError:
+                pass
+        aside = self.path / REPLACED
+        if self._fd is not None and aside.is_dir():  # the replaced recording back where it was
+            for f in aside.iterdir():
+                try:
+                    os.rename(f, self.path / f.name)
+                except OSError:
+                    pass
+            try:
+                aside.rmdir()
             except OSError:
                 pass
         self.close()
