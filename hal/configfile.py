@@ -24,6 +24,7 @@ This lives in `hal` (not `pneuctl`) because the SIL plant's public API
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -396,6 +397,16 @@ def _fmt_bound(v: Any) -> str:
     return str(v)
 
 
+_NUMBER_THEN_UNIT = re.compile(r"^\s*[-+]?(\d+\.?\d*|\.\d+)([eE][-+]?\d+)?\s*[^\d\s.eE+-][^\n]*$")
+
+
+def _unit_hint(value: Any) -> str:
+    """A number written with its unit ("5 bar", "10 mm"): say that values are bare SI numbers."""
+    if isinstance(value, str) and _NUMBER_THEN_UNIT.match(value):
+        return "; write the value in SI units without a unit name (Pa, m, s, kg, N, N m, rad)"
+    return ""
+
+
 def error_message(err: dict) -> str:
     """One pydantic error as the house-style message: `must be > 0 (got -1)`."""
     t = err["type"]
@@ -418,7 +429,7 @@ def error_message(err: dict) -> str:
     if t == "finite_number":
         return f"must be a finite number{got}"
     if t in ("float_parsing", "float_type"):
-        return f"must be a number{got}"
+        return f"must be a number{got}" + _unit_hint(err.get("input"))
     if t in ("int_parsing", "int_type", "int_from_float"):
         return f"must be a whole number{got}"
     if t in ("bool_parsing", "bool_type"):

@@ -191,6 +191,10 @@ CASES = {
     "string-for-number": (
         {"t.yaml": "driver: sil\nplant:\n  valve:\n    area_max: abc\n"}, "t.yaml",
         ["t.yaml: plant.valve.area_max: must be a number (got 'abc')"]),
+    "number-with-its-unit": (
+        {"t.yaml": "driver: sil\nplant:\n  gas:\n    p_supply: 7 bar\n"}, "t.yaml",
+        ["t.yaml: plant.gas.p_supply: must be a number (got '7 bar'); write the value in SI units without a "
+         "unit name (Pa, m, s, kg, N, N m, rad)"]),
     "mapping-for-number": (
         {"t.yaml": "driver: sil\nloop:\n  period:\n    value: 4.0e-4\n"}, "t.yaml",
         ["t.yaml: loop.period: must be a number (got a mapping)"]),
