@@ -49,8 +49,8 @@ def one_line(r) -> str:
 
 def _set(meta, path, value):
     *head, last = path
-    for k in head:
-        meta = meta[k]
+    for k in head:  # "@name": the channel of that name
+        meta = next(c for c in meta if c["name"] == k[1:]) if str(k).startswith("@") else meta[k]
     if value is KeyError:
         del meta[last]
     else:
@@ -72,6 +72,7 @@ DAMAGES = {  # (path into the header, value; KeyError deletes it) -> what the li
     "dtype-object": ((("channels", 0, "dtype"), "O"), "channel t: dtype must be one of"),
     "dtype-missing": ((("channels", 0, "dtype"), KeyError), "channel t: dtype must be one of"),
     "unit-number": ((("channels", 0, "unit"), 1), "channel t: unit must be text (got a number)"),
+    "state-float": ((("channels", "@state", "dtype"), "<f8"), "channel state: dtype must be an integer one"),
     "states": ((("state_names",), {"x": "IDLE"}), "state_names must map whole numbers to names"),
     "states-list": ((("state_names",), ["IDLE"]), "state_names must map whole numbers to names"),
     "config-list": ((("config",), [1]), "config must be an object (got a list)"),

@@ -310,6 +310,8 @@ def header_problem(meta: Any) -> str | None:
         if c.get("dtype") not in DTYPES:
             got = _cut(repr(c.get("dtype")), 40)
             return f"channel {name}: dtype must be one of {', '.join(sorted(DTYPES))} (got {got})"
+        if name == "state" and c["dtype"][1] not in "iu":  # a state is a whole number, the key of its name
+            return f"channel state: dtype must be an integer one (got {c['dtype']!r})"
         for key in ("unit", "description", "source"):
             if key in c and not isinstance(c[key], str):
                 return f"channel {name}: {key} must be text (got {_kind(c[key])})"
