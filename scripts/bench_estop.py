@@ -181,7 +181,7 @@ def main() -> None:
     cfg.write_text(f"extends: {ROOT / 'config' / 'sil.yaml'}\nname: estop\n"
                    # this one process plays every client: its connections share one request budget
                    f"operator: {{socket: {sock}, max_clients: {args.max_clients}, rate: 1000, burst: 1000}}\n"
-                   f"watchdog: {{late_max: 5.0, late_cycles: 1000000}}\n")
+                   f"watchdog: {{late_max: 5.0, late_cycles: 25000}}\n")
     r, w = os.pipe()
     log = open(base / "run.log", "w")
     proc = subprocess.Popen([sys.executable, __file__, "--child", str(cfg), str(w)], pass_fds=(w,),

@@ -116,7 +116,7 @@ def main() -> None:
     cfg = base / "soak.yaml"
     cfg.write_text(f"extends: {ROOT / 'config' / 'sil.yaml'}\nname: soak\nloop: {{realtime: {{spin_time: 0}}}}\n"
                    f"operator: {{socket: {sock}, rate: 10000, burst: 10000, max_clients: 16}}\n"
-                   f"watchdog: {{late_max: 5.0, late_cycles: 1000000}}\n")
+                   f"watchdog: {{late_max: 5.0, late_cycles: 25000}}\n")
     log_path = base / "run.log"
     log = open(log_path, "w")
     env = dict(os.environ, PNEUCTL_OPERATOR_MEMORY="1")
