@@ -41,8 +41,6 @@ BAD = ["nan", "NaN", "inf", "-inf", "-1", "1e400", "1e9", "", "5 s", "0x10"]
     (["emulate-can", "--config", str(ROOT / "config" / "can-sil.yaml"), "--priority"], "--priority"),
 ])
 def test_bad_numbers_are_one_line_naming_the_option(args, option, value):
-    if value == "1e9" and option == "--duration" and args[0] in ("sim", "run"):
-        pytest.skip("a long duration is checked against the config (test_cli_bad_inputs)")
     r = CliRunner().invoke(main, args + [value])
     _one_line(r, option)
 
