@@ -381,6 +381,88 @@ def load_tree(path: str | os.PathLike) -> ConfigTree:
     return ConfigTree(data=data, origins=origins, file=display_path(p), files=files, keys=keys)
 
 
+SET_ORIGIN = "--set"  # the origin of a value given on the command line (`--set plant.valve.area_max=1.5e-6`)
+
+
+def parse_sets(items: Sequence[str]) -> list[tuple[tuple[str | int, ...], Any]]:
+    """`KEY=VALUE` items of `--set` as (path, value): KEY a dotted path into the config (a
+    number in it indexes a list), VALUE read as YAML reads a value in a file (`1.5e-6`, `true`,
+    `[0.0, 4.0]`, `{on_fault: hold}`), so that a value means on the command line what it means
+    in a file. ConfigError with one line per bad item."""
+    out, lines = [], []
+    for item in items:
+        key, eq, text = item.partition("=")
+        key = key.strip()
+        shown = shorten(item, 80)
+        if not eq or not key:
+            lines.append(f"{SET_ORIGIN} {shown!r}: give KEY=VALUE, a dotted key into the config and its value "
+                         f"(e.g. plant.valve.area_max=1.5e-6)")
+            continue
+        parts = key.split(".")
+        if not all(p.isidentifier() or p.isdigit() for p in parts):
+            lines.append(f"{SET_ORIGIN} {shown!r}: the key must be dotted names (e.g. controller.torque_pid.kp)")
+            continue
+        try:
+            value = yaml.load(text, Loader=lambda t: _Loader(t, MAX_NODES)) if text.strip() else None
+        except (yaml.YAMLError, _TooDeep, _TooMany, _Recursive) as e:
+            why = getattr(e, "problem", None) or "a YAML syntax error"
+            lines.append(f"{SET_ORIGIN} {key}: the value {shorten(text)!r} is not a YAML value ({why})")
+            continue
+        if text.strip() == "" or value is None:
+            lines.append(f"{SET_ORIGIN} {key}: no value after '='; give one (to use a field's default, leave "
+                         f"--set out)")
+            continue
+        out.append((tuple(int(p) if p.isdigit() else p for p in parts), value))
+    if lines:
+        raise ConfigError(lines)
+    return out
+
+
+def with_sets(tree: ConfigTree, sets: Sequence[tuple[tuple[str | int, ...], Any]]) -> ConfigTree:
+    """`tree` with the `--set` values written over it, each remembered as given by `--set` (so a
+    validation error names `--set` and the key, as it names the file for a value in a file)."""
+    if not sets:
+        return tree
+    import copy
+
+    data = copy.deepcopy(tree.data)
+    origins = dict(tree.origins)
+    for path, value in sets:
+        node: Any = data
+        for i, part in enumerate(path[:-1]):
+            at = ".".join(map(str, path[:i + 1]))
+            if isinstance(node, dict) and not isinstance(part, int):
+                nxt = node.get(part)
+                if nxt is None:
+                    if isinstance(path[i + 1], int):  # an item of a list that is not there
+                        raise ConfigError(f"{SET_ORIGIN} {'.'.join(map(str, path))}: {at} has no item "
+                                          f"{path[i + 1]} (a --set changes an item of a list; give the list "
+                                          f"whole to make one: --set {at}=[...])")
+                    nxt = node[part] = {}
+            elif isinstance(node, list) and isinstance(part, int) and part < len(node):
+                nxt = node[part]
+            else:
+                up = ".".join(map(str, path[:i])) or "top level"
+                what = ("a section, not a list" if isinstance(node, dict) else f"a list with no item {part}"
+                        if isinstance(node, list) else "a value here, not a section")
+                raise ConfigError(f"{SET_ORIGIN} {'.'.join(map(str, path))}: {up} is {what}")
+            node = nxt
+        last = path[-1]
+        if isinstance(node, dict) and not isinstance(last, int):
+            node[last] = value
+        elif isinstance(node, list) and isinstance(last, int) and last < len(node):
+            node[last] = value
+        else:
+            what = ("a section, not a list" if isinstance(node, dict) else f"a list with no item {last}"
+                    if isinstance(node, list) else "a value here, not a section")
+            raise ConfigError(f"{SET_ORIGIN} {'.'.join(map(str, path))}: {'.'.join(map(str, path[:-1])) or 'top level'}"
+                              f" is {what}")
+        for o in [o for o in origins if o[:len(path)] == path]:
+            del origins[o]
+        origins[path] = (SET_ORIGIN, 0)
+    return ConfigTree(data=data, origins=origins, file=tree.file, files=tree.files, keys=tree.keys)
+
+
 def _fmt_value(v: Any) -> str:
     """A value as an error message echoes it: containers by kind, scalars cut to ECHO_MAX."""
     if isinstance(v, dict):
@@ -475,7 +557,7 @@ def _blame(tree: ConfigTree, candidates: list[tuple]) -> tuple:
     """Of several fields a cross-field problem involves, the one written in the file read first
     (tree.files: the named file, then its bases as `extends` reads them); the first candidate
     when none is written anywhere."""
-    rank = {f: i for i, f in enumerate(tree.files)}
+    rank = {SET_ORIGIN: -1, **{f: i for i, f in enumerate(tree.files)}}  # the command line before any file
     best, best_rank = candidates[0], len(rank) + 1
     for loc in candidates:
         o = tree.origins.get(loc)

@@ -185,9 +185,17 @@ def main() -> None:
     """Controller runtime for a pneumatically actuated antagonistic robot joint."""
 
 
+def _set_option(f):
+    return click.option(
+        "--set", "sets", multiple=True, metavar="KEY=VALUE",
+        help="a config value over the files, checked like one in a file (repeatable), e.g. "
+             "--set plant.valve.area_max=1.5e-6 --set controller.torque_pid.kp=20")(f)
+
+
 @main.command("check-config")
 @click.argument("file", type=click.Path())  # missing files, directories: reported by the loader
-def check_config(file: str) -> None:
+@_set_option
+def check_config(file: str, sets: tuple[str, ...]) -> None:
     """Validate FILE (with its `extends` chain) and summarise what it configures.
 
     FILE is a config or a scenario (which is checked with its config). Prints `ok` and a
@@ -199,7 +207,7 @@ def check_config(file: str) -> None:
 
     try:
         if is_scenario(load_tree(file).data):
-            ls = load_scenario(file)
+            ls = load_scenario(file, sets=sets)
             sc = ls.scenario
             tree, cfg = ls.config_tree, ls.config
             click.echo("ok")
@@ -207,7 +215,7 @@ def check_config(file: str) -> None:
                        f"environment events, {len(sc.commands)} commands, {len(sc.faults)} faults, "
                        f"metrics {sc.metrics.kind}")
         else:
-            tree, cfg = load_tree_and_config(file)
+            tree, cfg = load_tree_and_config(file, sets)
             click.echo("ok")
     except ConfigError as e:
         _fail(e.lines)
@@ -269,7 +277,9 @@ class _Progress:
 @click.option("--duration", type=SECONDS, default=None,
               help="run only this many seconds of the scenario (at most its duration)")
 @click.option("--overwrite", is_flag=True, help="replace a recording already in --out (default: refuse)")
-def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: float | None, overwrite: bool) -> None:
+@_set_option
+def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: float | None, overwrite: bool,
+        sets: tuple[str, ...]) -> None:
     """Run SCENARIO in SIL (lockstep, faster than real time); write telemetry, metrics, figures."""
     startup.hold()  # no garbage collection until the session is open (pneuctl/system/startup.py)
     import json
@@ -279,7 +289,7 @@ def sim(scenario: str, out_dir: str, plot: bool, seed: int | None, duration: flo
     from pneuctl.recording.directory import refuse_if_recorded
 
     try:
-        ls = load_scenario(scenario, seed=seed)
+        ls = load_scenario(scenario, seed=seed, sets=sets)
         refuse_if_recorded(out_dir, overwrite)
     except ConfigError as e:
         _fail(e.lines)
@@ -384,7 +394,9 @@ def reproduce_cmd(out_dir: str, quick: bool, jobs: int | None, readme: str | Non
 @click.option("--record", "record_dir", type=click.Path(), default=None,
               help="write a crash-safe recording (telemetry, events, config) into this directory")
 @click.option("--overwrite", is_flag=True, help="replace a recording already in --record (default: refuse)")
-def run_cmd(config_file: str, duration: float | None, record_dir: str | None, overwrite: bool) -> None:
+@_set_option
+def run_cmd(config_file: str, duration: float | None, record_dir: str | None, overwrite: bool,
+            sets: tuple[str, ...]) -> None:
     """Run the control loop in real time until Ctrl-C, SIGTERM, the duration or a fault."""
     startup.hold()  # no garbage collection until the session is open (pneuctl/system/startup.py)
     try:
@@ -393,7 +405,7 @@ def run_cmd(config_file: str, duration: float | None, record_dir: str | None, ov
         from pneuctl.runtime.run import StartupError, run
         from pneuctl.system.realtime import RealtimeError
 
-        cfg = load_config(config_file)
+        cfg = load_config(config_file, sets)
         if record_dir is not None:  # an empty one too: it is refused, not taken for no recording
             refuse_if_recorded(record_dir, overwrite)
     except ConfigError as e:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from functools import lru_cache
 from typing import Annotated
 
@@ -29,8 +30,10 @@ from hal.configfile import (
     deep_merge,
     error_message,
     load_tree,
+    parse_sets,
     shorten,
     validate,
+    with_sets,
 )
 from hal.model.params import ModelParams, PlantConfig, Strict, derived, plausible
 from pneuctl.control.config import ControllerConfig, SupervisorConfig
@@ -287,15 +290,17 @@ def refuse_scenario_files(tree: ConfigTree, sim_hint: bool = True) -> None:
             raise ConfigError(f"{f}: this is a scenario (it has {has}), but a config file is expected here{hint}")
 
 
-def load_tree_and_config(path: str | os.PathLike) -> tuple[ConfigTree, Config]:
+def load_tree_and_config(path: str | os.PathLike, sets: Sequence[str] = ()) -> tuple[ConfigTree, Config]:
     tree = load_tree(path)
     refuse_scenario_files(tree)
+    tree = with_sets(tree, parse_sets(sets))
     return tree, validate_config(tree)
 
 
-def load_config(path: str | os.PathLike) -> Config:
-    """Load and validate a config file; ConfigError with one line per problem."""
-    return load_tree_and_config(path)[1]
+def load_config(path: str | os.PathLike, sets: Sequence[str] = ()) -> Config:
+    """Load and validate a config file, with `--set KEY=VALUE` items over it; ConfigError with
+    one line per problem."""
+    return load_tree_and_config(path, sets)[1]
 
 
 def summary(cfg: Config, tree: ConfigTree) -> list[str]:

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated, Literal
@@ -42,8 +43,10 @@ from hal.configfile import (
     deep_merge,
     display_path,
     load_tree,
+    parse_sets,
     problem_lines,
     validate,
+    with_sets,
 )
 from hal.model.params import Strict, derived, plausible
 from hal.model.stability import step_problems
@@ -199,8 +202,10 @@ def is_scenario(data: dict) -> bool:
     return file_kind(data) == "scenario"
 
 
-def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedScenario:
-    """Load a scenario and its config (with overrides and seed applied); ConfigError on bad input."""
+def load_scenario(path: str | os.PathLike, seed: int | None = None, sets: Sequence[str] = ()) -> LoadedScenario:
+    """Load a scenario and its config (with its overrides, the seed and the command line's
+    `--set KEY=VALUE` items, in that order, applied); ConfigError on bad input."""
+    given = parse_sets(sets)  # the command line's mistakes first, before any file is read
     tree = load_tree(path)
     if file_kind(tree.data) == "config":
         raise ConfigError(f"{tree.file}: this is a config file (it has "
@@ -223,6 +228,7 @@ def load_scenario(path: str | os.PathLike, seed: int | None = None) -> LoadedSce
         ctree.origins[k] = (display_path(Path(path)), tree.origin(("overrides",) + k)[1]
                             if tree.origin(("overrides",) + k) else 0)
     ctree = ConfigTree(data=data, origins=ctree.origins, file=ctree.file, files=ctree.files, keys=ctree.keys)
+    ctree = with_sets(ctree, given)
     cfg = validate_config(ctree)
     if not registry.spec(cfg.driver).simulated:
         raise ConfigError(f"{tree.file}: config: a scenario runs the simulated plant; {sc.config} has "
