@@ -82,11 +82,13 @@ def read_rows(path: Path) -> dict[str, np.ndarray]:
     return {name: rows[name] for name in dtype.names}
 
 
-def digests(repo: Path, scenario: Path, python: str) -> dict[str, str]:
+def digests(repo: Path, scenario: Path, python: str, codes: tuple[int, ...] = (0,)) -> dict[str, str]:
+    """`codes`: the exit statuses that still give digests (3: a fault or a command the scenario did
+    not declare, which a randomised run cannot declare beforehand)."""
     with tempfile.TemporaryDirectory() as d:
         cmd = [python, "-m", "pneuctl.cli", "sim", str(scenario), "--out", d]
         r = subprocess.run(cmd, cwd=repo, capture_output=True, text=True)
-        if r.returncode != 0:
+        if r.returncode not in codes:
             raise SystemExit(f"{scenario.name}: pneuctl sim failed ({r.returncode}): {r.stderr.strip()[-500:]}")
         tel = read_rows(Path(d) / "telemetry")
         events = [json.loads(line) for line in (Path(d) / "events.jsonl").read_text().splitlines() if line.strip()]
@@ -103,17 +105,21 @@ def main() -> None:
     ap.add_argument("--save", help="write the digests to this JSON file")
     ap.add_argument("--compare", help="compare with digests saved earlier")
     ap.add_argument("--python", default=sys.executable)
+    ap.add_argument("--without-event-fields", default="", metavar="A,B",
+                    help="digest the events without these fields (to compare with digests saved before they "
+                         "were added: the rest of each event must still be identical)")
     ap.add_argument("scenarios", nargs="*", help="scenario files (default: config/scenarios/*.yaml of --repo and "
                     "the randomised fault-injection runs)")
     args = ap.parse_args()
     repo = Path(args.repo).resolve()
+    EVENT_SKIP.update(f for f in args.without_event_fields.split(",") if f)
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
+        randomised = [random_faults(repo, Path(tmp), seed) for seed in RANDOM_SEEDS]
         files = [Path(s).resolve() for s in args.scenarios] or (
-            sorted((repo / "config" / "scenarios").glob("*.yaml"))
-            + [random_faults(repo, Path(tmp), seed) for seed in RANDOM_SEEDS])
+            sorted((repo / "config" / "scenarios").glob("*.yaml")) + randomised)
         for f in files:
-            out[f.stem] = digests(repo, f, args.python)
+            out[f.stem] = digests(repo, f, args.python, (0, 3) if f in randomised else (0,))
             print(f"{f.stem}: {len(out[f.stem]) - 1} channels and the events", flush=True)
     if args.save:
         Path(args.save).write_text(json.dumps(out, indent=1, sort_keys=True))
