@@ -202,7 +202,7 @@ def check_config(file: str, sets: tuple[str, ...]) -> None:
     summary, or one line per error and exits with status 2.
     """
     from hal.configfile import load_tree
-    from pneuctl.config import load_tree_and_config, summary
+    from pneuctl.config import load_tree_and_config, placeholder_warnings, summary
     from pneuctl.experiments.scenario import is_scenario, load_scenario
 
     try:
@@ -221,6 +221,11 @@ def check_config(file: str, sets: tuple[str, ...]) -> None:
         _fail(e.lines)
     for line in summary(cfg, tree):
         click.echo("  " + line)
+    from hal import registry
+
+    if not registry.spec(cfg.driver).simulated:  # a simulated device takes any name
+        for line in placeholder_warnings(tree):
+            click.echo(line, err=True)
 
 
 @main.command("demo")

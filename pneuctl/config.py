@@ -15,9 +15,10 @@ from __future__ import annotations
 
 import math
 import os
+import re
 from collections.abc import Sequence
 from functools import lru_cache
-from typing import Annotated
+from typing import Annotated, Any
 
 import pydantic
 from pydantic import Field, create_model, field_validator, model_validator
@@ -288,6 +289,34 @@ def refuse_scenario_files(tree: ConfigTree, sim_hint: bool = True) -> None:
                     "; a config names its driver and sets sections such as plant and sil")
             has = has_keys(keys, SCENARIO_ONLY_KEYS, ("config", "duration"))
             raise ConfigError(f"{f}: this is a scenario (it has {has}), but a config file is expected here{hint}")
+
+
+PLACEHOLDER = re.compile(r"#.*\bPLACEHOLDER\b")
+
+
+def placeholder_warnings(tree: ConfigTree) -> list[str]:
+    """A warning for every value whose line in its file is marked `# PLACEHOLDER` (the shipped
+    rig.yaml marks its channel names so): it has to be set to the rig's own before a run, and
+    `ok` must not read as if it had been."""
+    from hal.boundedread import UnreadableFile, read_text
+    from hal.configfile import MAX_FILE_BYTES
+
+    lines: dict[str, list[str]] = {}
+    out = []
+    for loc, (fname, line) in sorted(tree.origins.items(), key=lambda kv: kv[1]):
+        if fname not in lines:
+            try:
+                lines[fname] = read_text(fname, "config file", MAX_FILE_BYTES).splitlines()
+            except (UnreadableFile, OSError):
+                lines[fname] = []
+        text = lines[fname][line - 1] if 0 < line <= len(lines[fname]) else ""
+        value: Any = tree.data
+        for part in loc:
+            value = value.get(part) if isinstance(value, dict) else None
+        if PLACEHOLDER.search(text) and value is not None and not isinstance(value, dict):
+            out.append(f"warning: {fname}: line {line}: {'.'.join(map(str, loc))}: {shorten(repr(value))} is "
+                       f"marked PLACEHOLDER there; set it to this rig's own before a run")
+    return out
 
 
 def load_tree_and_config(path: str | os.PathLike, sets: Sequence[str] = ()) -> tuple[ConfigTree, Config]:

@@ -577,3 +577,30 @@ def test_extends_or_scenario_config_naming_a_scenario_says_a_config_was_expected
 def test_scenario_missing_its_duration_is_still_checked_as_a_scenario(in_tmp):
     write(in_tmp, "s.yaml", f"name: s\nconfig: {SIL}\n")
     assert_fails(check("s.yaml"), ["s.yaml: duration: required but not given"])
+
+
+def test_placeholder_channel_names_are_warned_about_by_file_line_and_key(in_tmp):
+    r = CliRunner().invoke(main, ["check-config", str(ROOT / "config" / "rig.yaml")])
+    assert r.exit_code == 0 and r.stdout.startswith("ok"), r.output
+    warned = [x for x in r.stderr.splitlines() if x.startswith("warning: ")]
+    keys = [x.split(": ")[3] for x in warned]
+    assert keys == ["daqmx.pressure.channels.p11", "daqmx.pressure.channels.p12", "daqmx.pressure.channels.p21",
+                    "daqmx.pressure.channels.p22", "daqmx.encoders.x1.counter", "daqmx.encoders.x2.counter",
+                    "daqmx.valves.channels.u1", "daqmx.valves.channels.u2"], warned
+    rig_lines = (ROOT / "config" / "rig.yaml").read_text().splitlines()
+    for w in warned:  # each names the line that holds the value and its mark
+        line = int(w.split(": ")[2].split()[1])
+        assert "PLACEHOLDER" in rig_lines[line - 1] and w.split(": ")[4].strip("'").split("'")[0] in rig_lines[line - 1]
+    # a rig's own file that sets them is not warned about; the simulated device takes any name
+    own = write(in_tmp, "my-rig.yaml", f"""
+        extends: {ROOT / 'config' / 'rig.yaml'}
+        daqmx:
+          pressure: {{channels: {{p11: PXI1Slot2/ai0, p12: PXI1Slot2/ai1, p21: PXI1Slot2/ai2, p22: PXI1Slot2/ai3}}}}
+          encoders: {{x1: {{counter: PXI1Slot2/ctr0}}, x2: {{counter: PXI1Slot2/ctr1}}}}
+        """)
+    r = CliRunner().invoke(main, ["check-config", str(own)])
+    assert r.exit_code == 0, r.output
+    left = [x.split(": ")[3] for x in r.stderr.splitlines() if x.startswith("warning: ")]
+    assert left == ["daqmx.valves.channels.u1", "daqmx.valves.channels.u2"]
+    r = CliRunner().invoke(main, ["check-config", str(ROOT / "config" / "rig-sim.yaml")])
+    assert r.exit_code == 0 and "warning" not in r.stderr, r.output
