@@ -185,3 +185,17 @@ def test_doctor_with_a_bad_config_is_a_usage_error(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pneuctl.cli", "doctor", "--config", str(f), "--seconds", "0.1"],
                        capture_output=True, text=True, cwd=REPO, timeout=60)
     assert r.returncode == 2 and "driver" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_doctor_without_the_nidaqmx_package_says_the_fix_once(monkeypatch):
+    import hal.daqmx.doctor as daqmx_doctor
+    from hal.daqmx.driver import DaqmxSetupError
+
+    def missing():
+        raise DaqmxSetupError("daqmx: the nidaqmx package is not installed (No module named 'nidaqmx'); install "
+                              "it with pip install 'pneuctl[daqmx]'")
+
+    monkeypatch.setattr(daqmx_doctor, "import_nidaqmx", missing)
+    (check,) = daqmx_doctor.checks(object())
+    assert check.line() == ("FAIL  nidaqmx     the nidaqmx package is not installed (No module named 'nidaqmx'); "
+                            "do: pip install 'pneuctl[daqmx]'")

@@ -20,7 +20,9 @@ def checks(cfg: Any, simulated: bool = False) -> list[DoctorCheck]:
     try:
         nx = import_nidaqmx()
     except DaqmxSetupError as e:
-        return [DoctorCheck(FAIL, "nidaqmx", str(e).removeprefix("daqmx: "), "pip install 'pneuctl[daqmx]'")]
+        # the fix goes in the check's own field; the error's text says it again for other callers
+        what = str(e).removeprefix("daqmx: ").split("; install it with")[0]
+        return [DoctorCheck(FAIL, "nidaqmx", what, "pip install 'pneuctl[daqmx]'")]
     out = [DoctorCheck(PASS, "nidaqmx", f"package {getattr(nx, '__version__', '')} installed".replace("  ", " "))]
     scope: Any = None
     if simulated:
