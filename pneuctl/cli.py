@@ -523,26 +523,62 @@ def emulate_can(config_file: str, duration: float | None, interface: str | None,
 
 @main.command("export")
 @click.argument("recording", type=click.Path(exists=True))
-@click.option("--csv", "csv_file", type=click.Path(dir_okay=False), default=None, help="write a CSV file")
+@click.option("--csv", "csv_file", type=click.Path(dir_okay=False), default=None,
+              help="write a CSV file (and its events beside it: NAME.events.csv)")
 @click.option("--mat", "mat_file", type=click.Path(dir_okay=False), default=None,
               help="write a MATLAB .mat file (load('file.mat') in MATLAB)")
-def export_cmd(recording: str, csv_file: str | None, mat_file: str | None) -> None:
-    """Convert a recording (directory or telemetry file) to CSV and/or MATLAB .mat."""
-    from pneuctl.recording.export import check_export, to_csv, to_mat
+@click.option("--parquet", "parquet_file", type=click.Path(dir_okay=False), default=None,
+              help="write a Parquet file (pandas.read_parquet; units in the schema)")
+@click.option("--hdf5", "hdf5_file", type=click.Path(dir_okay=False), default=None,
+              help="write an HDF5 file (a dataset per channel with its unit; the events as a table)")
+@click.option("--channels", default=None, metavar="A,B,...", help="only these channels (t is always kept)")
+@click.option("--from", "t_from", type=Number(unit="seconds"), default=None, help="only rows from this time on")
+@click.option("--to", "t_to", type=Number(unit="seconds"), default=None, help="only rows up to this time")
+def export_cmd(recording: str, csv_file: str | None, mat_file: str | None, parquet_file: str | None,
+               hdf5_file: str | None, channels: str | None, t_from: float | None, t_to: float | None) -> None:
+    """Convert a recording (directory or telemetry file) to CSV, MATLAB .mat, Parquet or HDF5."""
+    from pneuctl.recording.events import read_events
+    from pneuctl.recording.export import (
+        check_export,
+        events_csv,
+        events_path,
+        select,
+        to_csv,
+        to_hdf5,
+        to_mat,
+        to_parquet,
+    )
+    from pneuctl.recording.telemetry import resolve
 
-    if not csv_file and not mat_file:
-        _fail(["export: give --csv FILE and/or --mat FILE"])
+    wanted = [(o, f) for o, f in (("--csv", csv_file), ("--mat", mat_file), ("--parquet", parquet_file),
+                                  ("--hdf5", hdf5_file)) if f]
+    if not wanted:
+        _fail(["export: give --csv FILE, --mat FILE, --parquet FILE and/or --hdf5 FILE"])
     tel = _require_rows(recording)
     try:
-        check_export(recording, [(o, f) for o, f in (("--csv", csv_file), ("--mat", mat_file)) if f])
+        outputs = wanted + ([("--csv (its events)", str(events_path(csv_file)))] if csv_file else [])
+        check_export(recording, outputs)
+        names = [c.strip() for c in channels.split(",") if c.strip()] if channels is not None else None
+        if names == []:
+            raise ConfigError("--channels: give channel names, e.g. --channels q,p11,tau_d")
+        tel = select(tel, names, t_from, t_to)
+        events = read_events(resolve(recording).parent)
+        if t_from is not None or t_to is not None:
+            lo, hi = (-math.inf if t_from is None else t_from), (math.inf if t_to is None else t_to)
+            events = [e for e in events if not isinstance(e.get("t"), (int, float)) or lo <= e["t"] <= hi]
         if csv_file:
-            click.echo(f"{csv_file}: {to_csv(tel, csv_file)} rows")
+            click.echo(f"{csv_file}: {to_csv(tel, csv_file)} rows; {events_path(csv_file)}: "
+                       f"{events_csv(events, events_path(csv_file))} events")
         if mat_file:
             click.echo(f"{mat_file}: {to_mat(tel, mat_file)} rows")
+        if parquet_file:
+            click.echo(f"{parquet_file}: {to_parquet(tel, events, parquet_file)} rows")
+        if hdf5_file:
+            click.echo(f"{hdf5_file}: {to_hdf5(tel, events, hdf5_file)} rows")
     except ConfigError as e:
         _fail(e.lines)
     except OSError as e:
-        _fail([f"{e.filename or csv_file or mat_file}: {e.strerror or e}"])
+        _fail([f"{e.filename or wanted[0][1]}: {e.strerror or e}"])
     except ValueError as e:
         _fail([f"{recording}: {e}"])
 

@@ -344,10 +344,12 @@ def test_csv_and_mat_hold_the_telemetry(rt_run, tmp_path):
     with open(tmp_path / "r.csv") as f:
         rows = list(csv.reader(f))
     header = rows[0]
-    assert [h.split(" [")[0] for h in header] == list(tel)
+    assert [h.split(" [")[0] for h in header] == list(tel) + ["state_name"]  # the state by name, last
     assert "u1 [V]" in header and "state" in header and "p11 [Pa]" in header
     assert len(rows) == n + 1
-    data = np.array(rows[1:], dtype=float)
+    names = tel.state_names
+    assert [r[-1] for r in rows[1:]] == [names[int(v)] for v in tel["state"]]
+    data = np.array([r[:-1] for r in rows[1:]], dtype=float)
     for j, name in enumerate(tel):
         np.testing.assert_allclose(data[:, j], tel[name].astype(float), rtol=1e-8, atol=0, err_msg=name)
     assert to_mat(rec, tmp_path / "r.mat") == n
