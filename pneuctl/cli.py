@@ -531,12 +531,15 @@ def emulate_can(config_file: str, duration: float | None, interface: str | None,
               help="write a Parquet file (pandas.read_parquet; units in the schema)")
 @click.option("--hdf5", "hdf5_file", type=click.Path(dir_okay=False), default=None,
               help="write an HDF5 file (a dataset per channel with its unit; the events as a table)")
+@click.option("--mcap", "mcap_file", type=click.Path(dir_okay=False), default=None,
+              help="write an MCAP file (Foxglove, PlotJuggler: topics of channels, the events as logs)")
 @click.option("--channels", default=None, metavar="A,B,...", help="only these channels (t is always kept)")
 @click.option("--from", "t_from", type=Number(unit="seconds"), default=None, help="only rows from this time on")
 @click.option("--to", "t_to", type=Number(unit="seconds"), default=None, help="only rows up to this time")
 def export_cmd(recording: str, csv_file: str | None, mat_file: str | None, parquet_file: str | None,
-               hdf5_file: str | None, channels: str | None, t_from: float | None, t_to: float | None) -> None:
-    """Convert a recording (directory or telemetry file) to CSV, MATLAB .mat, Parquet or HDF5."""
+               hdf5_file: str | None, mcap_file: str | None, channels: str | None, t_from: float | None,
+               t_to: float | None) -> None:
+    """Convert a recording (directory or telemetry file) to CSV, MATLAB .mat, Parquet, HDF5 or MCAP."""
     from pneuctl.recording.events import read_events
     from pneuctl.recording.export import (
         check_export,
@@ -548,12 +551,13 @@ def export_cmd(recording: str, csv_file: str | None, mat_file: str | None, parqu
         to_mat,
         to_parquet,
     )
+    from pneuctl.recording.mcap_export import to_mcap
     from pneuctl.recording.telemetry import resolve
 
     wanted = [(o, f) for o, f in (("--csv", csv_file), ("--mat", mat_file), ("--parquet", parquet_file),
-                                  ("--hdf5", hdf5_file)) if f]
+                                  ("--hdf5", hdf5_file), ("--mcap", mcap_file)) if f]
     if not wanted:
-        _fail(["export: give --csv FILE, --mat FILE, --parquet FILE and/or --hdf5 FILE"])
+        _fail(["export: give one or more of --csv FILE, --mat FILE, --parquet FILE, --hdf5 FILE, --mcap FILE"])
     tel = _require_rows(recording)
     try:
         outputs = wanted + ([("--csv (its events)", str(events_path(csv_file)))] if csv_file else [])
@@ -575,6 +579,8 @@ def export_cmd(recording: str, csv_file: str | None, mat_file: str | None, parqu
             click.echo(f"{parquet_file}: {to_parquet(tel, events, parquet_file)} rows")
         if hdf5_file:
             click.echo(f"{hdf5_file}: {to_hdf5(tel, events, hdf5_file)} rows")
+        if mcap_file:
+            click.echo(f"{mcap_file}: {to_mcap(tel, events, mcap_file)} rows")
     except ConfigError as e:
         _fail(e.lines)
     except OSError as e:

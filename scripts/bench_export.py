@@ -32,6 +32,7 @@ def main() -> None:
     from pneuctl.cli import main as cli
     from pneuctl.recording.events import read_events
     from pneuctl.recording.export import events_csv, events_path, to_csv, to_hdf5, to_mat, to_parquet
+    from pneuctl.recording.mcap_export import to_mcap
     from pneuctl.recording.telemetry import load
 
     with tempfile.TemporaryDirectory() as d:
@@ -61,9 +62,10 @@ def main() -> None:
             "mat": lambda t, e, out: to_mat(t, out),
             "parquet": lambda t, e, out: to_parquet(t, e, out),
             "hdf5": lambda t, e, out: to_hdf5(t, e, out),
+            "mcap": lambda t, e, out: to_mcap(t, e, out),
         }
         suffix = {"numpy .npz (reference)": ".npz", "csv": ".csv", "mat": ".mat", "parquet": ".parquet",
-                  "hdf5": ".h5"}
+                  "hdf5": ".h5", "mcap": ".mcap"}
         times: dict[str, list[float]] = {k: [] for k in writers}
         sizes: dict[str, int] = {}
         for _ in range(args.repeats):

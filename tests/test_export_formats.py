@@ -124,3 +124,40 @@ def test_the_csv_events_file_is_an_output_like_the_others(rec, tmp_path):
     r = export(rec, "--csv", str(tmp_path / "x.csv"), "--parquet", str(tmp_path / "x.events.csv"))
     assert r.exit_code == 2
     assert "--csv (its events)" in r.stderr and not (tmp_path / "x.csv").exists()
+
+
+def test_mcap_holds_every_channel_by_topic_with_units_the_states_and_the_events_as_logs(rec, tmp_path):
+    from mcap.reader import make_reader
+
+    from pneuctl.recording.mcap_export import topics_of
+
+    r = export(rec, "--mcap", str(tmp_path / "r.mcap"))
+    assert r.exit_code == 0, r.output
+    tel, events = load(rec), read_events(rec)
+    got: dict[str, dict[str, list]] = {}
+    logs: dict[str, list[dict]] = {"/events": [], "/commands": []}
+    units: dict[str, dict] = {}
+    with open(tmp_path / "r.mcap", "rb") as f:
+        for schema, channel, message in make_reader(f).iter_messages():
+            msg = json.loads(message.data)
+            if channel.topic in logs:
+                assert schema.name == "foxglove.Log"
+                logs[channel.topic].append(msg)
+                continue
+            units[channel.topic] = json.loads(channel.metadata.get("units", "{}"))
+            assert message.log_time == round(msg["t"] * 1e9)
+            for k, v in msg.items():
+                got.setdefault(channel.topic, {}).setdefault(k, []).append(v)
+    topics = topics_of(tel)
+    assert set(got) == set(topics) | {"/state"}
+    for topic, chans in topics.items():
+        assert units[topic] == {c: tel.units()[c] for c in chans}
+        for c in chans:  # JSON numbers read back to the same float; NaN is null
+            want = [None if isinstance(v, float) and v != v else v for v in tel[c].tolist()]
+            assert got[topic][c] == want, (topic, c)
+    assert got["/state"]["name"] == [tel.state_names[int(s)] for s in tel["state"]]
+    commands = [e for e in events if e["event"] == "command"]
+    assert len(logs["/commands"]) == len(commands) == 2 and len(logs["/events"]) == len(events) - 2
+    assert [m["name"] for m in logs["/events"]] == [e["event"] for e in events if e["event"] != "command"]
+    fault = next(m for m in logs["/events"] if m["name"] == "fault")
+    assert fault["level"] == 3 and "pressure_range" in fault["message"]  # a warning, with the fault's kind

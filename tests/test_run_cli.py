@@ -151,7 +151,7 @@ def test_export_and_plot(recorded, tmp_path):
     assert f"{csv}: {n} rows" in e.stdout and f"{mat}: {n} rows" in e.stdout
     lines = csv.read_text().splitlines()
     header = lines[0].split(",")
-    assert [h.split(" [")[0] for h in header] == list(tel)
+    assert [h.split(" [")[0] for h in header] == list(tel) + ["state_name"]
     assert "t [s]" in header and "u1 [V]" in header and "overrun" in header
     assert len(lines) == n + 1
     assert float(lines[-1].split(",")[0]) == pytest.approx(tel["t"][-1])
@@ -169,7 +169,7 @@ def test_export_and_plot(recorded, tmp_path):
 def test_export_usage_errors(recorded, tmp_path):
     p, d = recorded
     r = CliRunner().invoke(main, ["export", str(d)])
-    assert r.exit_code == 2 and "give --csv FILE and/or --mat FILE" in r.stderr
+    assert r.exit_code == 2 and "give one or more of --csv FILE, --mat FILE" in r.stderr
     bad = tmp_path / "notes.txt"
     bad.write_text("not telemetry")
     r = CliRunner().invoke(main, ["export", str(bad), "--csv", str(tmp_path / "x.csv")])
