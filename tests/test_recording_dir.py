@@ -95,3 +95,17 @@ def test_a_directory_that_cannot_hold_a_recording_is_one_true_line(tmp_path, whe
     (line,) = [x for x in r.stderr.splitlines() if x.strip()]
     assert line.startswith(f"{where}: {why}")
     assert "readable" not in r.output
+
+
+def test_a_foreign_file_where_a_replaced_recording_goes_is_one_line(tmp_path):
+    from pneuctl.recording.directory import REPLACED, RecordingDir
+
+    d = tmp_path / "rec"
+    d.mkdir()
+    (d / "telemetry").write_bytes(b"old")
+    (d / REPLACED).symlink_to(tmp_path)  # not ours: never followed, never removed
+    with pytest.raises(ConfigError) as e:
+        RecordingDir.open(d, overwrite=True)
+    (line,) = e.value.lines
+    assert line == f"{d}: cannot write a recording there ({REPLACED} is not a directory of ours)"
+    assert (d / "telemetry").read_bytes() == b"old" and (d / REPLACED).is_symlink()

@@ -150,6 +150,8 @@ class RecordingDir:
                 raise ConfigError(_holds(p, old))
             aside = p / REPLACED
             _remove_tree(aside)  # left by a run killed before it closed: that run had started
+            if os.path.lexists(aside):
+                raise ConfigError(f"{p}: cannot write a recording there ({REPLACED} is not a directory of ours)")
             if old:
                 aside.mkdir()
                 for name in old:
