@@ -9,6 +9,8 @@ from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
+from dbc_files import DBC
+from dbc_files import edited_dbc as _dbc
 
 from hal.can.busload import bus_load, classic_bits, fd_bits
 from hal.can.config import CanConfig
@@ -19,7 +21,6 @@ from pneuctl.config import load_config
 from pneuctl.runtime.session import Session
 
 REPO = Path(__file__).resolve().parent.parent
-DBC = REPO / "config" / "can" / "pneuctl.dbc"
 Ts = 4.0e-4
 
 
@@ -72,14 +73,6 @@ def test_timeouts_checked_against_the_heartbeat_and_the_period():
     assert "two heartbeat periods" in errs["heartbeat_timeout"]
     errs = dict(check(period=1e-3, valve_node={"command_timeout": 1.5e-3}))
     assert "two loop periods" in errs["valve_node.command_timeout"]
-
-
-def _dbc(tmp_path: Path, old: str, new: str) -> Path:
-    text = DBC.read_text()
-    assert old in text
-    p = tmp_path / "edited.dbc"
-    p.write_text(text.replace(old, new))
-    return p
 
 
 def _config(tmp_path: Path, dbc: Path, driver: str = "can-emulated") -> Path:

@@ -10,6 +10,7 @@ import textwrap
 from pathlib import Path
 
 import pytest
+from dbc_files import edited_dbc as _dbc
 
 from hal import registry
 from hal.configfile import ConfigError
@@ -20,7 +21,6 @@ ROOT = Path(__file__).resolve().parents[1]
 RIG = ROOT / "config" / "rig.yaml"
 RIG_SIM = ROOT / "config" / "rig-sim.yaml"
 CAN = ROOT / "config" / "can-sil.yaml"
-DBC = ROOT / "config" / "can" / "pneuctl.dbc"
 
 
 def cfg(tmp_path: Path, base: Path, text: str, name: str = "c.yaml"):
@@ -70,14 +70,6 @@ def test_pistons_starting_outside_the_stroke_or_against_each_other(tmp_path):
 def test_the_sil_sensors_go_through_the_same_check(tmp_path):
     refused(tmp_path, ROOT / "config" / "sil.yaml", "sil: {sensors: {pressure_max: 6.0e+5}}\n",
             "sil.sensors.pressure_max", "is above what the sensors read (600000 Pa): it could never trip")
-
-
-def _dbc(tmp_path: Path, old: str, new: str) -> Path:
-    text = DBC.read_text()
-    assert old in text
-    p = tmp_path / "edited.dbc"
-    p.write_text(text.replace(old, new))
-    return p
 
 
 @pytest.mark.parametrize("signal, old, new", [
