@@ -45,6 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pneuctl.operator.client import Client, Unreachable  # noqa: E402
+from scripts._operatorbench import connect_when_up, loop_config  # noqa: E402
 
 SAFE = 5.0
 STATUS = b'{"id": 1, "command": "status"}\n'
@@ -176,12 +177,8 @@ def main() -> None:
     args = ap.parse_args()
 
     base = Path(tempfile.mkdtemp(prefix="bench-estop-"))
-    sock = base / "s" / "estop.sock"
-    cfg = base / "estop.yaml"
-    cfg.write_text(f"extends: {ROOT / 'config' / 'sil.yaml'}\nname: estop\n"
-                   # this one process plays every client: its connections share one request budget
-                   f"operator: {{socket: {sock}, max_clients: {args.max_clients}, rate: 1000, burst: 1000}}\n"
-                   f"watchdog: {{late_max: 5.0, late_cycles: 25000}}\n")
+    # this one process plays every client: its connections share one request budget
+    cfg, sock = loop_config(base, "estop", f"max_clients: {args.max_clients}, rate: 1000, burst: 1000")
     r, w = os.pipe()
     log = open(base / "run.log", "w")
     proc = subprocess.Popen([sys.executable, __file__, "--child", str(cfg), str(w)], pass_fds=(w,),
@@ -190,15 +187,7 @@ def main() -> None:
     res: dict[str, list[tuple[float, float]]] = {"none": [], "slow": []}
     replaced = 0
     try:
-        end = time.monotonic() + 120
-        while True:
-            try:
-                cmd = Client.connect(sock)
-                break
-            except Unreachable:
-                if proc.poll() is not None or time.monotonic() > end:
-                    sys.exit(f"the loop did not start; see {base / 'run.log'}")
-                time.sleep(0.1)
+        cmd = connect_when_up(sock, proc, base / "run.log", within=120)
         cmd.command("reset")  # a commander: the server evicts observers before it
         time.sleep(2.0)  # warm-up
         for w_i in range(2 * args.windows):

@@ -39,6 +39,7 @@ sys.path.insert(0, str(ROOT))
 
 from pneuctl.operator.client import Client, Unreachable  # noqa: E402
 from pneuctl.recording.telemetry import load  # noqa: E402
+from scripts._operatorbench import connect_when_up, loop_config  # noqa: E402
 
 Ts = 4.0e-4
 MALFORMED = [b"{not json\n", b'{"id": 1, "command": "frobnicate the valves"}\n',
@@ -100,27 +101,14 @@ def main() -> None:
     args = ap.parse_args()
 
     base = Path(tempfile.mkdtemp(prefix="bench-operator-"))
-    sock = base / "s" / "bench.sock"
-    cfg = base / "bench.yaml"
-    cfg.write_text(f"extends: {ROOT / 'config' / 'sil.yaml'}\nname: bench\n"
-                   f"operator: {{socket: {sock}, rate: {4 * args.rate:g}, burst: {int(4 * args.rate)}}}\n"
-                   # a host stall is no fault here: the run must last all its windows
-                   f"watchdog: {{late_max: 5.0, late_cycles: 25000}}\n")
+    cfg, sock = loop_config(base, "bench", f"rate: {4 * args.rate:g}, burst: {int(4 * args.rate)}")
     pneuctl = str(Path(sys.executable).with_name("pneuctl"))
     log = open(base / "run.log", "w")
     # no --duration: the bench stops it with a `stop` when the windows are done
     proc = subprocess.Popen([pneuctl, "run", "--config", str(cfg), "--record", str(base / "rec")],
                             stdout=log, stderr=subprocess.STDOUT)
     try:
-        end = time.monotonic() + 60
-        while True:
-            try:
-                probe = Client.connect(sock)
-                break
-            except Unreachable:
-                if proc.poll() is not None or time.monotonic() > end:
-                    sys.exit(f"the loop did not start; see {base / 'run.log'}")
-                time.sleep(0.1)
+        probe = connect_when_up(sock, proc, base / "run.log", within=60)
         time.sleep(args.warmup)
         windows = []  # (kind, k0, k1, counts)
         for w in range(2 * args.windows):

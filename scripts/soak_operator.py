@@ -36,6 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from pneuctl.operator.client import Client, Unreachable  # noqa: E402
+from scripts._operatorbench import connect_when_up, loop_config  # noqa: E402
 
 
 def memory(pid: int) -> dict[str, int]:
@@ -112,11 +113,8 @@ def main() -> None:
     args = ap.parse_args()
 
     base = Path(tempfile.mkdtemp(prefix="soak-operator-"))
-    sock = base / "s" / "soak.sock"
-    cfg = base / "soak.yaml"
-    cfg.write_text(f"extends: {ROOT / 'config' / 'sil.yaml'}\nname: soak\nloop: {{realtime: {{spin_time: 0}}}}\n"
-                   f"operator: {{socket: {sock}, rate: 10000, burst: 10000, max_clients: 16}}\n"
-                   f"watchdog: {{late_max: 5.0, late_cycles: 25000}}\n")
+    cfg, sock = loop_config(base, "soak", "rate: 10000, burst: 10000, max_clients: 16",
+                            extra="loop: {realtime: {spin_time: 0}}\n")
     log_path = base / "run.log"
     log = open(log_path, "w")
     env = dict(os.environ, PNEUCTL_OPERATOR_MEMORY="1")
@@ -125,16 +123,8 @@ def main() -> None:
     rows = []
     traffic = None
     try:
-        end = time.monotonic() + 300
-        while True:
-            try:
-                probe = Client.connect(sock, timeout=60)  # a busy host starts a server slowly
-                probe.status()
-                break
-            except Unreachable as e:
-                if proc.poll() is not None or time.monotonic() > end:
-                    sys.exit(f"the loop did not start ({e}); see {log_path}")
-                time.sleep(0.1)
+        probe = connect_when_up(sock, proc, log_path, within=300, timeout=60,  # a busy host starts a server slowly
+                                status=True)
         spid = server_pid(proc.pid)
         traffic = Traffic(sock, args.clients)
         t0 = time.monotonic()
