@@ -543,6 +543,7 @@ def export_cmd(recording: str, csv_file: str | None, mat_file: str | None, parqu
     from pneuctl.recording.events import read_events
     from pneuctl.recording.export import (
         check_export,
+        events_between,
         events_csv,
         events_path,
         select,
@@ -566,10 +567,7 @@ def export_cmd(recording: str, csv_file: str | None, mat_file: str | None, parqu
         if names == []:
             raise ConfigError("--channels: give channel names, e.g. --channels q,p11,tau_d")
         tel = select(tel, names, t_from, t_to)
-        events = read_events(resolve(recording).parent)
-        if t_from is not None or t_to is not None:
-            lo, hi = (-math.inf if t_from is None else t_from), (math.inf if t_to is None else t_to)
-            events = [e for e in events if not isinstance(e.get("t"), (int, float)) or lo <= e["t"] <= hi]
+        events = events_between(read_events(resolve(recording).parent), t_from, t_to)
         if csv_file:
             click.echo(f"{csv_file}: {to_csv(tel, csv_file)} rows; {events_path(csv_file)}: "
                        f"{events_csv(events, events_path(csv_file))} events")

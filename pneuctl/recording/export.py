@@ -97,6 +97,13 @@ def select(tel: Telemetry, channels: list[str] | None = None, t_from: float | No
     return out
 
 
+def events_between(events: list[dict], t_from: float | None = None, t_to: float | None = None) -> list[dict]:
+    """The events of the window `select` cuts the telemetry to (an event without a time is kept)."""
+    lo = -np.inf if t_from is None else t_from
+    hi = np.inf if t_to is None else t_to
+    return [e for e in events if not isinstance(e.get("t"), (int, float)) or lo <= e["t"] <= hi]
+
+
 def _state_names(tel: Telemetry) -> np.ndarray | None:
     if "state" not in tel:
         return None
